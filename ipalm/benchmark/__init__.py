@@ -1,0 +1,1 @@
+"""The property-estimation benchmark: built in the benchmark issue."""

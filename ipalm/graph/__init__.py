@@ -1,0 +1,40 @@
+"""The domain model and the store: one interface (``GraphStore``), two backends, a file store.
+
+Open a store with ``open_store(url)`` (``sqlite:///path.db``, ``neo4j://...`` or ``bolt://...``)
+and call ``setup()`` once; write documents with ``write_measurement`` and read them back with
+``get_measurement`` and ``list_measurements``.
+"""
+
+from ipalm.graph.documents import MeasurementDocument, parse_measurement_document
+from ipalm.graph.errors import (
+    Conflict,
+    DocumentError,
+    FieldError,
+    IpalmError,
+    NotFound,
+    PayloadTooLarge,
+    StoreUnavailable,
+)
+from ipalm.graph.files import FileStore
+from ipalm.graph.model import MeasurementFilter, MeasurementRecord, Page, WriteResult
+from ipalm.graph.store import GraphStore, UploadItem, open_store
+
+__all__ = [
+    "Conflict",
+    "DocumentError",
+    "FieldError",
+    "FileStore",
+    "GraphStore",
+    "IpalmError",
+    "MeasurementDocument",
+    "MeasurementFilter",
+    "MeasurementRecord",
+    "NotFound",
+    "Page",
+    "PayloadTooLarge",
+    "StoreUnavailable",
+    "UploadItem",
+    "WriteResult",
+    "open_store",
+    "parse_measurement_document",
+]

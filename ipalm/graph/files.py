@@ -1,0 +1,125 @@
+"""The content-addressed file store: raw sensor files, images and recordings.
+
+Files are addressed by the SHA-256 of their bytes and kept at ``<root>/<aa>/<bb>/<sha256>``.
+Writes are atomic (a temporary file in the same directory, fsync, rename), equal contents are
+stored once, and a size limit applies. No name from a document ever becomes a path: the only
+path component that comes from outside is a hex digest, checked before use.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO
+
+from ipalm.graph.errors import PayloadTooLarge
+
+DEFAULT_MAX_FILE_BYTES = 256 * 1024 * 1024
+_SHA256 = re.compile(r"^[0-9a-f]{64}$")
+_CHUNK = 1024 * 1024
+
+
+def is_sha256(text: str) -> bool:
+    """Whether ``text`` is a lowercase hex SHA-256 digest (and so safe as a file name)."""
+    return bool(_SHA256.match(text))
+
+
+@dataclass(frozen=True, slots=True)
+class StoredBlob:
+    """The outcome of one ``put``: the content address, the size, and whether it was new."""
+
+    sha256: str
+    size: int
+    created: bool
+
+
+class FileStore:
+    """Content-addressed blobs under one root directory."""
+
+    def __init__(self, root: str | os.PathLike[str],
+                 max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> None:
+        self.root = Path(root)
+        self.max_bytes = max_bytes
+
+    def path_for(self, sha256: str) -> Path:
+        """Where the blob ``sha256`` lives. Raises ValueError for anything but a hex digest."""
+        if not is_sha256(sha256):
+            raise ValueError(f"not a SHA-256 digest: {sha256[:80]!r}")
+        return self.root / sha256[:2] / sha256[2:4] / sha256
+
+    def exists(self, sha256: str) -> bool:
+        """Whether the blob is stored."""
+        return is_sha256(sha256) and self.path_for(sha256).is_file()
+
+    def put(self, data: bytes | BinaryIO) -> StoredBlob:
+        """Store bytes (or a binary stream) and return their address.
+
+        Raises PayloadTooLarge, before anything is kept, when the content exceeds the limit.
+        """
+        self.root.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=".incoming-", dir=self.root)
+        tmp = Path(tmp_name)
+        try:
+            digest = hashlib.sha256()
+            size = 0
+            with os.fdopen(fd, "wb") as out:
+                for chunk in _chunks(data):
+                    size += len(chunk)
+                    if size > self.max_bytes:
+                        raise PayloadTooLarge(
+                            f"file is larger than the limit of {self.max_bytes} bytes")
+                    digest.update(chunk)
+                    out.write(chunk)
+                out.flush()
+                os.fsync(out.fileno())
+            sha = digest.hexdigest()
+            target = self.path_for(sha)
+            if target.is_file():
+                return StoredBlob(sha, size, created=False)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(tmp, target)
+            _fsync_dir(target.parent)
+            return StoredBlob(sha, size, created=True)
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def open(self, sha256: str) -> BinaryIO:
+        """Open a stored blob for reading. Raises FileNotFoundError if it is not stored."""
+        return self.path_for(sha256).open("rb")
+
+    def read(self, sha256: str) -> bytes:
+        """The bytes of a stored blob."""
+        return self.path_for(sha256).read_bytes()
+
+    def delete(self, sha256: str) -> None:
+        """Remove a blob if present (used to undo blobs a failed write created)."""
+        self.path_for(sha256).unlink(missing_ok=True)
+
+    def __iter__(self) -> Iterator[str]:
+        """The digests of every stored blob, sorted."""
+        if not self.root.is_dir():
+            return iter(())
+        return iter(sorted(p.name for p in self.root.glob("??/??/*") if is_sha256(p.name)))
+
+
+def _chunks(data: bytes | BinaryIO) -> Iterator[bytes]:
+    if isinstance(data, bytes | bytearray | memoryview):
+        view = memoryview(data)
+        for start in range(0, len(view), _CHUNK):
+            yield bytes(view[start:start + _CHUNK])
+        return
+    while chunk := data.read(_CHUNK):
+        yield chunk
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

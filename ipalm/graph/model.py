@@ -1,0 +1,366 @@
+"""The domain model: what the store holds and returns, as immutable records.
+
+Input documents live in ``ipalm.graph.documents`` (pydantic, validated at the boundary); these
+records are what reads return, the same for every backend. Units are canonical SI; rotations are
+unit quaternions (x, y, z, w); times are timezone-aware UTC datetimes.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from datetime import datetime
+from importlib import resources
+from typing import Any, Literal
+
+PropertyKind = Literal["continuous", "categorical"]
+LabelKind = Literal["category", "material"]
+JsonObject = dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class PropertyDef:
+    """A property definition: its kind, canonical SI unit, positivity and element names.
+
+    ``aliases`` maps other names (the 2022 entry names such as ``mat-vision``) onto this
+    property, each with the sensing modality the name implies (or None).
+    """
+
+    name: str
+    kind: PropertyKind
+    unit: str = ""
+    positive: bool = False
+    elements: tuple[str, ...] = ()
+    label_kind: LabelKind | None = None
+    default_unit: str | None = None
+    aliases: dict[str, str | None] = field(default_factory=dict)
+    description: str = ""
+
+    def to_json(self) -> JsonObject:
+        """The definition as a JSON-ready dict (the inverse of ``from_json``)."""
+        return {
+            "name": self.name, "kind": self.kind, "unit": self.unit, "positive": self.positive,
+            "elements": list(self.elements), "label_kind": self.label_kind,
+            "default_unit": self.default_unit, "aliases": dict(self.aliases),
+            "description": self.description,
+        }
+
+    @classmethod
+    def from_json(cls, data: JsonObject) -> PropertyDef:
+        """Build a definition from its JSON form (as in ``data/properties.json``)."""
+        return cls(
+            name=data["name"], kind=data["kind"], unit=data.get("unit", ""),
+            positive=bool(data.get("positive", False)),
+            elements=tuple(data.get("elements", ())), label_kind=data.get("label_kind"),
+            default_unit=data.get("default_unit"), aliases=dict(data.get("aliases", {})),
+            description=data.get("description", ""),
+        )
+
+
+def builtin_properties() -> list[PropertyDef]:
+    """The property definitions shipped with ipalm (``ipalm/graph/data/properties.json``)."""
+    text = resources.files("ipalm.graph").joinpath("data/properties.json").read_text("utf-8")
+    return [PropertyDef.from_json(item) for item in json.loads(text)["properties"]]
+
+
+@dataclass(frozen=True, slots=True)
+class UserRecord:
+    """A user account. ``password_hash`` is an argon2 hash, never a password."""
+
+    id: str
+    username: str
+    email: str
+    organization: str
+    is_admin: bool
+    created: datetime
+    password_hash: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class FileRecord:
+    """A stored file: its content address, size and media type, and the label it was given."""
+
+    sha256: str
+    size: int
+    media_type: str | None
+    name: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ObjectInstanceRecord:
+    """One physical object instance (a YCB banana, a lab's own sponge)."""
+
+    id: str
+    dataset: str | None
+    dataset_id: str | None
+    maker: str | None
+    common_name: str | None
+    category: str | None
+    other: JsonObject | None
+    file: FileRecord | None
+    created: datetime
+
+
+@dataclass(frozen=True, slots=True)
+class SetupElementRecord:
+    """A device or algorithm of a setup."""
+
+    id: str
+    type: str
+    name: str
+    parameters: JsonObject | None
+    output_quantities: tuple[str, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class SetupRecord:
+    """A setup: identified by its set of elements."""
+
+    id: str
+    elements: tuple[SetupElementRecord, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class SensorOutputRecord:
+    """One quantity recorded by one element in one measurement: inline values or a file."""
+
+    id: str
+    sensor_id: str
+    sensor_name: str
+    quantity: str
+    unit: str | None
+    values: tuple[float, ...] | None
+    file: FileRecord | None
+    parameters: JsonObject | None
+
+
+@dataclass(frozen=True, slots=True)
+class AlgorithmRecord:
+    """The code that produced an estimate: a repository and an optional version."""
+
+    repository: str
+    version: str | None
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateElementRecord:
+    """One component of a continuous estimate, in the property's canonical unit.
+
+    ``input_unit`` is the unit the upload gave (kept for provenance); ``mean`` and ``std`` are
+    converted from it.
+    """
+
+    name: str
+    mean: float
+    std: float | None
+    unit: str
+    input_unit: str | None
+    other: JsonObject | None
+    file: FileRecord | None
+
+
+@dataclass(frozen=True, slots=True)
+class LabelProbabilityRecord:
+    """The probability of one label (a category or a material) in a categorical estimate."""
+
+    label: str
+    label_kind: LabelKind
+    p: float
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateRecord:
+    """A property estimate produced by a measurement."""
+
+    id: str
+    measurement_id: str
+    property: str
+    kind: PropertyKind
+    method: str | None
+    ground_truth: bool
+    algorithm: AlgorithmRecord | None
+    elements: tuple[EstimateElementRecord, ...]
+    probabilities: tuple[LabelProbabilityRecord, ...]
+    other: JsonObject | None
+
+
+@dataclass(frozen=True, slots=True)
+class PoseRecord:
+    """A pose: translation in metres, rotation as a unit quaternion (x, y, z, w)."""
+
+    translation: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+    grasped: bool | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class GraspRecord:
+    """The grasp used in a measurement."""
+
+    translation: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+    grasped: bool | None
+    closing_speed: float | None
+    max_effort: float | None
+    effort_unit: str | None
+
+
+@dataclass(frozen=True, slots=True)
+class MeasurementRecord:
+    """A measurement with everything it owns, as one read returns it."""
+
+    id: str
+    upload_id: str
+    created: datetime
+    measured_at: datetime | None
+    owner: str
+    object_instance: ObjectInstanceRecord
+    setup: SetupRecord
+    sensor_outputs: tuple[SensorOutputRecord, ...]
+    estimates: tuple[EstimateRecord, ...]
+    grasp: GraspRecord | None
+    object_pose: PoseRecord | None
+    gripper_pose: PoseRecord | None
+    ground_truth: bool
+    method: str | None
+    image: FileRecord | None
+
+
+@dataclass(frozen=True, slots=True)
+class WriteResult:
+    """What writing one document did.
+
+    ``created`` is False when the upload id was already stored: then nothing was written and
+    ``measurement_id`` is the existing measurement's. ``warnings`` name what was kept as stored
+    (a differing common name of an existing object, say), each with its field path.
+    """
+
+    measurement_id: str
+    upload_id: str
+    created: bool
+    warnings: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class MeasurementFilter:
+    """Filters of a measurement listing; None means no constraint.
+
+    ``category`` matches instances of that category or of any category below it (is-a).
+    ``setup_element`` is an element's name; ``owner`` a username; the time range is half-open,
+    ``created_after <= created < created_before``.
+    """
+
+    dataset: str | None = None
+    object_instance: str | None = None
+    category: str | None = None
+    property: str | None = None
+    setup_element: str | None = None
+    owner: str | None = None
+    ground_truth: bool | None = None
+    created_after: datetime | None = None
+    created_before: datetime | None = None
+
+
+SortOrder = Literal["created", "-created"]
+
+
+@dataclass(frozen=True, slots=True)
+class Page:
+    """One page of a keyset-paginated listing."""
+
+    items: tuple[MeasurementRecord, ...]
+    total_count: int
+    end_cursor: str | None
+    has_next_page: bool
+
+
+@dataclass(frozen=True, slots=True)
+class CategoryRecord:
+    """An object category, with its is-a parents and who introduced it (None if seeded)."""
+
+    name: str
+    parents: tuple[str, ...]
+    introduced_by: str | None
+
+
+@dataclass(frozen=True, slots=True)
+class MaterialRecord:
+    """A material, with its is-a parent (``plastic`` for ``soft-plastic``)."""
+
+    name: str
+    parent: str | None
+    introduced_by: str | None
+
+
+# The records below are stored by the issues that compute them (priors, grasping, benchmark);
+# the store's schema already has their tables and node labels.
+
+
+@dataclass(frozen=True, slots=True)
+class PriorRecord:
+    """A category's distribution of one property: family, parameters and sufficient statistics."""
+
+    category: str
+    property: str
+    family: str
+    parameters: JsonObject
+    statistics: JsonObject
+    instance_count: int
+    measurement_count: int
+    sources: tuple[str, ...]
+    updated: datetime
+
+
+@dataclass(frozen=True, slots=True)
+class BeliefRecord:
+    """One instance's distribution of one property (its category prior and its measurements)."""
+
+    object_instance_id: str
+    property: str
+    family: str
+    parameters: JsonObject
+    statistics: JsonObject
+    measurement_count: int
+    sources: tuple[str, ...]
+    updated: datetime
+
+
+@dataclass(frozen=True, slots=True)
+class GraspProposalRecord:
+    """A proposed grasp of an object by a gripper, in the object's frame."""
+
+    id: str
+    object_instance_id: str
+    gripper: str
+    pose: PoseRecord
+    width: float
+    score: float
+    algorithm: AlgorithmRecord | None
+    outcome: bool | None
+    created: datetime
+
+
+@dataclass(frozen=True, slots=True)
+class BenchmarkTaskRecord:
+    """A benchmark task: a property, a set of instances, a ground-truth source, a modality."""
+
+    id: str
+    name: str
+    property: str
+    modality: str | None
+    ground_truth_source: str
+    object_instance_ids: tuple[str, ...]
+    description: str
+
+
+@dataclass(frozen=True, slots=True)
+class SubmissionRecord:
+    """A benchmark submission and its scores (metric name to value)."""
+
+    id: str
+    task_id: str
+    owner: str
+    setup_id: str | None
+    algorithm: AlgorithmRecord | None
+    created: datetime
+    scores: dict[str, float]

@@ -1,0 +1,412 @@
+"""The store interface: one abstract class whose methods are the whole contract.
+
+Backends (``sqlite_store``, ``neo4j_store``) implement the abstract methods; the shared write
+path (validate, plan, store files, write in one transaction) lives here so that both backends
+accept and reject exactly the same documents. ``open_store`` picks a backend from a URL.
+"""
+
+from __future__ import annotations
+
+import base64
+import itertools
+import json
+import mimetypes
+import os
+import secrets
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
+from typing import Any, ClassVar
+
+from ipalm.graph.documents import MeasurementDocument, parse_measurement_document
+from ipalm.graph.errors import DocumentError, FieldError, NotFound, PayloadTooLarge
+from ipalm.graph.files import DEFAULT_MAX_FILE_BYTES, FileStore
+from ipalm.graph.model import (
+    CategoryRecord,
+    FileRecord,
+    LabelKind,
+    MaterialRecord,
+    MeasurementFilter,
+    MeasurementRecord,
+    ObjectInstanceRecord,
+    Page,
+    PropertyDef,
+    SortOrder,
+    UserRecord,
+    WriteResult,
+    builtin_properties,
+)
+from ipalm.graph.normalize import MeasurementPlan, ObjectSpec, Vocabulary, plan_measurement
+
+DEFAULT_STORE_URL = "sqlite:///./ipalm-data/ipalm.db"
+DEFAULT_FILES_DIR = "./ipalm-data/files"
+MAX_PAGE_SIZE = 500
+
+_id_counter = itertools.count()
+
+
+def new_id() -> str:
+    """A new opaque id, ordered by creation time within a process (hex time, counter, random)."""
+    return f"{time.time_ns():016x}{next(_id_counter) % 0x10000:04x}{secrets.token_hex(4)}"
+
+
+def utc_now() -> datetime:
+    """The current time, timezone-aware UTC."""
+    return datetime.now(UTC)
+
+
+def format_time(value: datetime) -> str:
+    """A UTC time as fixed-width ISO 8601, so that text order is time order."""
+    return value.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def parse_time(text: str) -> datetime:
+    """The inverse of ``format_time``."""
+    return datetime.strptime(text, "%Y-%m-%dT%H:%M:%S.%fZ").replace(tzinfo=UTC)
+
+
+def encode_cursor(created: str, item_id: str) -> str:
+    """An opaque cursor for keyset pagination on (created, id)."""
+    return base64.urlsafe_b64encode(json.dumps([created, item_id]).encode()).decode()
+
+
+def decode_cursor(cursor: str) -> tuple[str, str]:
+    """The (created, id) a cursor stands for; DocumentError if it is not one of ours."""
+    try:
+        created, item_id = json.loads(base64.urlsafe_b64decode(cursor.encode()))
+        parse_time(created)
+        if not isinstance(item_id, str):
+            raise ValueError(item_id)
+    except (ValueError, TypeError) as exc:
+        raise DocumentError([FieldError("after", "not a valid cursor")]) from exc
+    return created, item_id
+
+
+@dataclass(frozen=True, slots=True)
+class UploadItem:
+    """One document to write and the files it refers to (file name to bytes).
+
+    ``media_types`` optionally gives the media type of a file; otherwise it is guessed from
+    the name, which is only ever a label.
+    """
+
+    document: Mapping[str, Any] | MeasurementDocument
+    files: Mapping[str, bytes] = field(default_factory=dict)
+    media_types: Mapping[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class PlannedUpload:
+    """A planned document with its files already stored: what a backend writes."""
+
+    plan: MeasurementPlan
+    files: Mapping[str, FileRecord]
+
+
+def object_fill_and_warnings(existing: ObjectInstanceRecord, spec: ObjectSpec,
+                             path: str = "object_instance") -> tuple[dict[str, Any], list[str]]:
+    """Which empty fields of a stored object the upload fills, and which differ (kept as stored).
+
+    Identity fields are equal by construction; the rest (maker, common name, category, other)
+    fill a stored empty value, and a differing value is kept as stored with a warning.
+    """
+    fill: dict[str, Any] = {}
+    warnings: list[str] = []
+    for name in ("dataset", "dataset_id", "maker", "common_name", "category", "other"):
+        given = getattr(spec, name)
+        stored = getattr(existing, name)
+        if given is None or given == stored:
+            continue
+        if stored is None:
+            fill[name] = given
+        else:
+            warnings.append(f"{path}.{name}: {given!r} differs from the stored {stored!r};"
+                            " the stored value is kept")
+    return fill, warnings
+
+
+class GraphStore(ABC):
+    """The graph of objects, setups, measurements and their estimates, on one backend.
+
+    Every method is safe to call from several threads. Writes are atomic: a document (or a
+    batch) is either stored whole or not at all, and a rejected one leaves the store unchanged.
+    ``round_trips`` counts the queries sent to the backend, so that tests can check that batched
+    reads do not grow with the page size.
+    """
+
+    backend: ClassVar[str]
+
+    def __init__(self, files: FileStore) -> None:
+        self.files = files
+        self.round_trips = 0
+        self._vocabulary: Vocabulary | None = None
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    @abstractmethod
+    def setup(self) -> None:
+        """Create or migrate the schema and load the built-in property definitions. Idempotent."""
+
+    @abstractmethod
+    def ping(self) -> None:
+        """Raise StoreUnavailable unless the backend answers."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release connections."""
+
+    def __enter__(self) -> GraphStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- users -----------------------------------------------------------------------------
+
+    @abstractmethod
+    def create_user(self, username: str, email: str, organization: str,
+                    password_hash: str | None = None, is_admin: bool = False) -> UserRecord:
+        """Create a user; Conflict if the username or the email is taken."""
+
+    @abstractmethod
+    def get_user(self, username: str) -> UserRecord | None:
+        """The user with this username, if any."""
+
+    # -- vocabulary ------------------------------------------------------------------------
+
+    @abstractmethod
+    def properties(self) -> list[PropertyDef]:
+        """Every property definition, sorted by name."""
+
+    @abstractmethod
+    def upsert_property(self, prop: PropertyDef) -> None:
+        """Create or replace a property definition."""
+
+    @abstractmethod
+    def upsert_category(self, name: str, parents: Sequence[str] = (),
+                        introduced_by: str | None = None) -> None:
+        """Create a category if new and add is-a links to ``parents`` (created if missing)."""
+
+    @abstractmethod
+    def categories(self) -> list[CategoryRecord]:
+        """Every category, sorted by name."""
+
+    @abstractmethod
+    def upsert_material(self, name: str, parent: str | None = None,
+                        introduced_by: str | None = None) -> None:
+        """Create a material if new; set its parent when given (the parent is created too)."""
+
+    @abstractmethod
+    def materials(self) -> list[MaterialRecord]:
+        """Every material, sorted by name."""
+
+    @abstractmethod
+    def set_label_alias(self, kind: LabelKind, alias: str, target: str) -> None:
+        """Map a label (``plastic``, ``foodbox``) onto a category or material name."""
+
+    @abstractmethod
+    def label_aliases(self, kind: LabelKind) -> dict[str, str]:
+        """The alias table of one label kind."""
+
+    def vocabulary(self) -> Vocabulary:
+        """The property vocabulary documents are checked against (cached per store)."""
+        if self._vocabulary is None:
+            self._vocabulary = Vocabulary(self.properties())
+        return self._vocabulary
+
+    # -- writes ----------------------------------------------------------------------------
+
+    def write_measurement(self, document: Mapping[str, Any] | MeasurementDocument, owner: str,
+                          files: Mapping[str, bytes] | None = None,
+                          media_types: Mapping[str, str] | None = None) -> WriteResult:
+        """Write one document with its files atomically; idempotent by upload id.
+
+        Raises DocumentError (every problem with its field path), NotFound for an unknown
+        owner, PayloadTooLarge for a file over the limit. Nothing is stored on any error.
+        """
+        item = UploadItem(document, files or {}, media_types or {})
+        try:
+            result = self.write_measurements([item], owner)[0]
+            return replace(result, warnings=tuple(w.removeprefix("[0].")
+                                                  for w in result.warnings))
+        except DocumentError as exc:
+            raise DocumentError(
+                FieldError(e.path.removeprefix("[0]").lstrip("."), e.message) for e in exc.errors
+            ) from None
+
+    def write_measurements(self, items: Sequence[UploadItem], owner: str) -> list[WriteResult]:
+        """Write several documents in one transaction: all are stored, or none.
+
+        Error paths start with the document's position, as in ``[3].estimates[0].mean``.
+        A repeated upload id (already stored, or earlier in the batch) writes nothing and
+        returns the existing measurement with ``created=False``.
+        """
+        user = self.get_user(owner)
+        if user is None:
+            raise NotFound(f"no user {owner!r}")
+        vocabulary = self.vocabulary()
+        plans: list[MeasurementPlan] = []
+        errors: list[FieldError] = []
+        for i, item in enumerate(items):
+            try:
+                doc = parse_measurement_document(item.document)
+                plans.append(plan_measurement(doc, vocabulary, item.files.keys()))
+            except DocumentError as exc:
+                errors.extend(exc.prefixed(f"[{i}]").errors)
+        if errors:
+            raise DocumentError(errors)
+        for i, item in enumerate(items):
+            for key, data in item.files.items():
+                if len(data) > self.files.max_bytes:
+                    raise PayloadTooLarge(f"[{i}].files.{key}: the file has {len(data)} bytes,"
+                                          f" more than the limit of {self.files.max_bytes}")
+        created_blobs: list[str] = []
+        try:
+            uploads = []
+            for plan, item in zip(plans, items, strict=True):
+                records: dict[str, FileRecord] = {}
+                for key, data in item.files.items():
+                    blob = self.files.put(data)
+                    if blob.created:
+                        created_blobs.append(blob.sha256)
+                    media = item.media_types.get(key) or mimetypes.guess_type(key)[0]
+                    records[key] = FileRecord(blob.sha256, blob.size, media, key)
+                uploads.append(PlannedUpload(plan, records))
+            return self._write_plans(uploads, user)
+        except BaseException:
+            for sha in created_blobs:
+                self.files.delete(sha)
+            raise
+
+    @abstractmethod
+    def _write_plans(self, uploads: Sequence[PlannedUpload], owner: UserRecord) -> list[WriteResult]:
+        """Write planned documents in one transaction (the backend's half of a write).
+
+        Raises DocumentError for problems only the store can see (an unknown object id).
+        """
+
+    @abstractmethod
+    def delete_measurement(self, measurement_id: str) -> bool:
+        """Delete a measurement with everything it owns; False if there was none.
+
+        Shared nodes (the object, the setup, files, vocabulary) stay.
+        """
+
+    # -- objects ---------------------------------------------------------------------------
+
+    @abstractmethod
+    def find_object_instance(self, *, id: str | None = None, dataset: str | None = None,
+                             dataset_id: str | None = None, maker: str | None = None,
+                             common_name: str | None = None) -> ObjectInstanceRecord | None:
+        """Find an object by id, by (dataset, dataset id) or by (maker, common name).
+
+        Fields left empty never match anything (no loose equality of empty fields).
+        """
+
+    @abstractmethod
+    def upsert_object_instance(self, ref: Mapping[str, Any], owner: str
+                               ) -> tuple[ObjectInstanceRecord, bool, list[str]]:
+        """Find or create an object instance from an ``object_instance`` document part.
+
+        Returns the record, whether it was created, and warnings for values kept as stored.
+        """
+
+    @abstractmethod
+    def get_object_instances(self, ids: Sequence[str]) -> list[ObjectInstanceRecord | None]:
+        """Objects by id, in the order asked (None where unknown), in one round trip."""
+
+    @abstractmethod
+    def mark_same_object(self, a: str, b: str) -> None:
+        """Record that two object instances are one physical object. NotFound if either is."""
+
+    @abstractmethod
+    def same_objects(self, object_id: str) -> list[str]:
+        """Ids of every instance linked to this one, directly or through others, sorted."""
+
+    # -- reads -----------------------------------------------------------------------------
+
+    def get_measurement(self, measurement_id: str) -> MeasurementRecord | None:
+        """One measurement with all its parts, or None."""
+        return self.get_measurements([measurement_id])[0]
+
+    @abstractmethod
+    def get_measurements(self, ids: Sequence[str]) -> list[MeasurementRecord | None]:
+        """Measurements by id, in the order asked, each with all its nested parts.
+
+        The number of round trips is bounded and does not depend on ``len(ids)``.
+        """
+
+    @abstractmethod
+    def list_measurements(self, where: MeasurementFilter | None = None, first: int = 50,
+                          after: str | None = None, order: SortOrder = "created") -> Page:
+        """One page of measurements matching ``where``, sorted by creation time.
+
+        ``first`` is capped at MAX_PAGE_SIZE; ``after`` is the ``end_cursor`` of the previous page.
+        """
+
+    @abstractmethod
+    def counts(self) -> dict[str, int]:
+        """How many nodes of each kind are stored (measurements, objectInstances, ...)."""
+
+    @abstractmethod
+    def content(self) -> list[str]:
+        """Every stored fact as a canonical JSON line, sorted: what ``digest`` hashes."""
+
+    def digest(self) -> str:
+        """A SHA-256 over all stored content and the file store's blobs.
+
+        Equal digests mean byte-for-byte equal content, whatever order it was written in.
+        """
+        import hashlib
+
+        h = hashlib.sha256()
+        for line in self.content():
+            h.update(line.encode("utf-8"))
+            h.update(b"\n")
+        for sha in self.files:
+            h.update(f"blob {sha}\n".encode())
+        return h.hexdigest()
+
+
+def check_page_size(first: int) -> int:
+    """Validate a page size: 0 < first <= MAX_PAGE_SIZE; DocumentError otherwise."""
+    if not isinstance(first, int) or isinstance(first, bool) or not 0 < first <= MAX_PAGE_SIZE:
+        raise DocumentError([FieldError(
+            "first", f"must be an integer between 1 and {MAX_PAGE_SIZE}, got {first!r}")])
+    return first
+
+
+def open_store(url: str | None = None, files_dir: str | None = None,
+               max_file_bytes: int = DEFAULT_MAX_FILE_BYTES) -> GraphStore:
+    """Open the store named by ``url`` (default: ``$IPALM_STORE``, else a local SQLite file).
+
+    ``sqlite:///relative/path.db``, ``sqlite:////absolute/path.db``, ``neo4j://user:pw@host:7687``
+    or ``bolt://...``. Files go under ``files_dir`` (default ``$IPALM_FILES``). The schema is not
+    touched: call ``setup()``.
+    """
+    url = url or os.environ.get("IPALM_STORE") or DEFAULT_STORE_URL
+    files = FileStore(files_dir or os.environ.get("IPALM_FILES") or DEFAULT_FILES_DIR,
+                      max_file_bytes)
+    scheme = url.split("://", 1)[0].lower() if "://" in url else ""
+    if scheme == "sqlite":
+        from ipalm.graph.sqlite_store import SQLiteStore
+
+        return SQLiteStore(url, files)
+    if scheme in ("neo4j", "bolt", "neo4j+s", "bolt+s", "neo4j+ssc", "bolt+ssc"):
+        from ipalm.graph.neo4j_store import Neo4jStore
+
+        return Neo4jStore(url, files)
+    raise ValueError(f"unsupported store URL {url!r}: use sqlite:///path.db, neo4j:// or bolt://")
+
+
+__all__ = [
+    "DEFAULT_STORE_URL",
+    "MAX_PAGE_SIZE",
+    "GraphStore",
+    "PlannedUpload",
+    "UploadItem",
+    "builtin_properties",
+    "open_store",
+]

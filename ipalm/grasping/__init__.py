@@ -1,0 +1,1 @@
+"""Grasp proposals from point clouds, behind the ``sim`` extra: built in the grasping issue."""

@@ -1,0 +1,1 @@
+"""Butler, the experiment recorder, formatting, upload and import: built in the Butler issue."""

@@ -1,0 +1,1 @@
+"""Category priors and instance beliefs: built in the priors issue."""
