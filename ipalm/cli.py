@@ -11,17 +11,25 @@ from ipalm import __version__
 
 
 def _store_arg(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--store", default=None,
-                        help="store URL (default: $IPALM_STORE, else sqlite:///./ipalm-data/ipalm.db)")
-    parser.add_argument("--files", default=None,
-                        help="file store directory (default: $IPALM_FILES, else ./ipalm-data/files)")
+    parser.add_argument(
+        "--store",
+        default=None,
+        help="store URL (default: $IPALM_STORE, else sqlite:///./ipalm-data/ipalm.db)",
+    )
+    parser.add_argument(
+        "--files",
+        default=None,
+        help="file store directory (default: $IPALM_FILES, else ./ipalm-data/files)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``ipalm`` subcommand."""
     parser = argparse.ArgumentParser(
-        prog="ipalm", description="ipalm: a knowledge graph of physical object properties"
-                                  " for robot manipulation.")
+        prog="ipalm",
+        description="ipalm: a knowledge graph of physical object properties"
+        " for robot manipulation.",
+    )
     parser.add_argument("--version", action="version", version=f"ipalm {__version__}")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
 
@@ -33,8 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     store = commands.add_parser("store", help="set up or inspect the store")
     store_commands = store.add_subparsers(dest="store_command", metavar="ACTION", required=True)
-    setup = store_commands.add_parser(
-        "setup", help="create or migrate the schema (idempotent)")
+    setup = store_commands.add_parser("setup", help="create or migrate the schema (idempotent)")
     _store_arg(setup)
     stats = store_commands.add_parser("stats", help="print how many nodes of each kind exist")
     _store_arg(stats)
@@ -49,8 +56,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     if args.command == "serve":
-        print("ipalm serve: not implemented yet (it comes with the GraphQL-service issue)",
-              file=sys.stderr)
+        print(
+            "ipalm serve: not implemented yet (it comes with the GraphQL-service issue)",
+            file=sys.stderr,
+        )
         return 2
     if args.command == "store":
         from ipalm.graph import IpalmError, open_store

@@ -17,8 +17,10 @@ from ipalm.graph.files import FileStore
 from ipalm.graph.store import GraphStore, open_store
 
 NEO4J_URI = os.environ.get("IPALM_TEST_NEO4J_URI")
-NEO4J_SKIP = ("no Neo4j configured: set IPALM_TEST_NEO4J_URI (start one with"
-              " `python tools/neo4j/neo4j_server.py start`)")
+NEO4J_SKIP = (
+    "no Neo4j configured: set IPALM_TEST_NEO4J_URI (start one with"
+    " `python tools/neo4j/neo4j_server.py start`)"
+)
 
 
 @pytest.fixture(scope="session")

@@ -55,54 +55,159 @@ def test_every_problem_is_reported_at_once_with_its_path() -> None:
     assert "required" in found["grasp.translation"].lower()
 
 
-@pytest.mark.parametrize("mutate, path, words", [
-    (lambda d: d.pop("object_instance"), "object_instance", "required"),
-    (lambda d: d.pop("setup"), "setup", "required"),
-    (lambda d: d.update(object_instance="banana"), "object_instance", "dictionary"),
-    (lambda d: d.update(object_instance={}), "object_instance", "not identified"),
-    (lambda d: d.update(object_instance={"dataset_id": "x"}), "object_instance", "needs dataset"),
-    (lambda d: d.update(object_instance={"common_name": "x"}), "object_instance", "not identified"),
-    (lambda d: d.update(setup=[]), "setup", "at least 1"),
-    (lambda d: d.update(setup=[{"type": "arm", "name": None}]), "setup[0].name", "string"),
-    (lambda d: d.update(estimates={"property": "mass"}), "estimates", "list"),
-    (lambda d: d.update(estimates=[{"property": "mass", "elements": [{"mean": "1.5"}]}]),
-     "estimates[0].elements[0].mean", "number"),
-    (lambda d: d.update(estimates=[{"property": "mass", "elements": [{"mean": True}]}]),
-     "estimates[0].elements[0].mean", "number"),
-    (lambda d: d.update(estimates=[{"property": "mass", "elements": [{"mean": math.inf}]}]),
-     "estimates[0].elements[0].mean", "finite"),
-    (lambda d: d.update(estimates=[{"property": "material", "probabilities": [
-        {"label": "metal", "p": 7.0}]}]), "estimates[0].probabilities[0].p", "[0, 1]"),
-    (lambda d: d.update(estimates=[{"property": "material", "probabilities": [
-        {"label": "metal", "p": 0.5}, {"label": "wood", "p": 0.4}]}]), "estimates[0]", "sum to 1"),
-    (lambda d: d.update(estimates=[{"property": "material", "probabilities": [
-        {"label": "metal", "p": 0.5}, {"label": "metal", "p": 0.5}]}]), "estimates[0]",
-     "more than once"),
-    (lambda d: d.update(estimates=[{"property": "mass"}]), "estimates[0]", "either elements"),
-    (lambda d: d.update(estimates=[{"property": "mass", "elements": [], }]), "estimates[0]",
-     "not be empty"),
-    (lambda d: d.update(grasp={"translation": [0, 0, 0, 0], "rotation": {"quaternion": [0, 0, 0, 1]}}),
-     "grasp.translation", "3 numbers"),
-    (lambda d: d.update(grasp={"translation": [0, 0, 0], "rotation": [0, 0, 0]}),
-     "grasp.rotation", "a rotation is"),
-    (lambda d: d.update(grasp={"translation": [0, 0, 0], "rotation": {"euler": [0, 0, 0]}}),
-     "grasp.rotation.euler.unit", "required"),
-    (lambda d: d.update(grasp={"translation": [0, 0, 0], "rotation": {"quaternion": [0, 0, 1]}}),
-     "grasp.rotation.quaternion", "4 components"),
-    (lambda d: d.update(grasp={"translation": [0, 0, 0], "rotation": {"quaternion": [0, 0, 0, 1]},
-                               "max_effort": 10}), "grasp", "effort_unit"),
-    (lambda d: d.update(gripper_pose={"translation": [0, 0, 0], "rotation": {"quaternion": [0, 0, 0, 1]},
-                                      "grasped": "yes"}), "gripper_pose.grasped", "boolean"),
-    (lambda d: d.update(sensor_outputs=[{"sensor": "robotiq_2f85", "quantity": "current"}]),
-     "sensor_outputs[0]", "either values or file"),
-    (lambda d: d.update(sensor_outputs=[{"sensor": "robotiq_2f85", "quantity": "current",
-                                         "values": [1.0, math.nan]}]),
-     "sensor_outputs[0].values[1]", "finite"),
-    (lambda d: d.update(upload_id="../../etc"), "upload_id", "upload id"),
-    (lambda d: d.update(measured_at="2022-04-29T16:51:04"), "measured_at", "time zone"),
-    (lambda d: d.update(ground_truth=None), "ground_truth", "boolean"),
-    (lambda d: d.update(bogus=1), "bogus", "Extra inputs"),
-])
+@pytest.mark.parametrize(
+    "mutate, path, words",
+    [
+        (lambda d: d.pop("object_instance"), "object_instance", "required"),
+        (lambda d: d.pop("setup"), "setup", "required"),
+        (lambda d: d.update(object_instance="banana"), "object_instance", "dictionary"),
+        (lambda d: d.update(object_instance={}), "object_instance", "not identified"),
+        (
+            lambda d: d.update(object_instance={"dataset_id": "x"}),
+            "object_instance",
+            "needs dataset",
+        ),
+        (
+            lambda d: d.update(object_instance={"common_name": "x"}),
+            "object_instance",
+            "not identified",
+        ),
+        (lambda d: d.update(setup=[]), "setup", "at least 1"),
+        (lambda d: d.update(setup=[{"type": "arm", "name": None}]), "setup[0].name", "string"),
+        (lambda d: d.update(estimates={"property": "mass"}), "estimates", "list"),
+        (
+            lambda d: d.update(estimates=[{"property": "mass", "elements": [{"mean": "1.5"}]}]),
+            "estimates[0].elements[0].mean",
+            "number",
+        ),
+        (
+            lambda d: d.update(estimates=[{"property": "mass", "elements": [{"mean": True}]}]),
+            "estimates[0].elements[0].mean",
+            "number",
+        ),
+        (
+            lambda d: d.update(estimates=[{"property": "mass", "elements": [{"mean": math.inf}]}]),
+            "estimates[0].elements[0].mean",
+            "finite",
+        ),
+        (
+            lambda d: d.update(
+                estimates=[
+                    {"property": "material", "probabilities": [{"label": "metal", "p": 7.0}]}
+                ]
+            ),
+            "estimates[0].probabilities[0].p",
+            "[0, 1]",
+        ),
+        (
+            lambda d: d.update(
+                estimates=[
+                    {
+                        "property": "material",
+                        "probabilities": [
+                            {"label": "metal", "p": 0.5},
+                            {"label": "wood", "p": 0.4},
+                        ],
+                    }
+                ]
+            ),
+            "estimates[0]",
+            "sum to 1",
+        ),
+        (
+            lambda d: d.update(
+                estimates=[
+                    {
+                        "property": "material",
+                        "probabilities": [
+                            {"label": "metal", "p": 0.5},
+                            {"label": "metal", "p": 0.5},
+                        ],
+                    }
+                ]
+            ),
+            "estimates[0]",
+            "more than once",
+        ),
+        (lambda d: d.update(estimates=[{"property": "mass"}]), "estimates[0]", "either elements"),
+        (
+            lambda d: d.update(
+                estimates=[
+                    {
+                        "property": "mass",
+                        "elements": [],
+                    }
+                ]
+            ),
+            "estimates[0]",
+            "not be empty",
+        ),
+        (
+            lambda d: d.update(
+                grasp={"translation": [0, 0, 0, 0], "rotation": {"quaternion": [0, 0, 0, 1]}}
+            ),
+            "grasp.translation",
+            "3 numbers",
+        ),
+        (
+            lambda d: d.update(grasp={"translation": [0, 0, 0], "rotation": [0, 0, 0]}),
+            "grasp.rotation",
+            "a rotation is",
+        ),
+        (
+            lambda d: d.update(grasp={"translation": [0, 0, 0], "rotation": {"euler": [0, 0, 0]}}),
+            "grasp.rotation.euler.unit",
+            "required",
+        ),
+        (
+            lambda d: d.update(
+                grasp={"translation": [0, 0, 0], "rotation": {"quaternion": [0, 0, 1]}}
+            ),
+            "grasp.rotation.quaternion",
+            "4 components",
+        ),
+        (
+            lambda d: d.update(
+                grasp={
+                    "translation": [0, 0, 0],
+                    "rotation": {"quaternion": [0, 0, 0, 1]},
+                    "max_effort": 10,
+                }
+            ),
+            "grasp",
+            "effort_unit",
+        ),
+        (
+            lambda d: d.update(
+                gripper_pose={
+                    "translation": [0, 0, 0],
+                    "rotation": {"quaternion": [0, 0, 0, 1]},
+                    "grasped": "yes",
+                }
+            ),
+            "gripper_pose.grasped",
+            "boolean",
+        ),
+        (
+            lambda d: d.update(sensor_outputs=[{"sensor": "robotiq_2f85", "quantity": "current"}]),
+            "sensor_outputs[0]",
+            "either values or file",
+        ),
+        (
+            lambda d: d.update(
+                sensor_outputs=[
+                    {"sensor": "robotiq_2f85", "quantity": "current", "values": [1.0, math.nan]}
+                ]
+            ),
+            "sensor_outputs[0].values[1]",
+            "finite",
+        ),
+        (lambda d: d.update(upload_id="../../etc"), "upload_id", "upload id"),
+        (lambda d: d.update(measured_at="2022-04-29T16:51:04"), "measured_at", "time zone"),
+        (lambda d: d.update(ground_truth=None), "ground_truth", "boolean"),
+        (lambda d: d.update(bogus=1), "bogus", "Extra inputs"),
+    ],
+)
 def test_structural_problem_names_its_path(mutate: Any, path: str, words: str) -> None:
     doc = minimal()
     mutate(doc)
@@ -115,33 +220,84 @@ def test_a_document_that_is_not_an_object_is_rejected() -> None:
     assert "JSON object" in problems([1, 2])[""]
 
 
-@pytest.mark.parametrize("estimate, path, words", [
-    ({"property": "weightiness", "elements": [{"mean": 1.0, "unit": "kg"}]},
-     "estimates[0].property", "unknown property"),
-    ({"property": "mass", "elements": [{"mean": 1.0, "unit": "blorps"}]},
-     "estimates[0].elements[0].unit", "unknown unit"),
-    ({"property": "mass", "elements": [{"mean": 1.0, "unit": "m"}]},
-     "estimates[0].elements[0].unit", "cannot be converted"),
-    ({"property": "mass", "elements": [{"mean": 1.0}]},
-     "estimates[0].elements[0].unit", "unit is required"),
-    ({"property": "mass", "elements": [{"mean": -3.0, "unit": "kg"}]},
-     "estimates[0].elements[0].mean", "positive"),
-    ({"property": "size", "elements": [{"mean": 1.0, "unit": "m"}]},
-     "estimates[0].elements[0].name", "which one"),
-    ({"property": "size", "elements": [{"name": "w", "mean": 1.0, "unit": "m"}]},
-     "estimates[0].elements[0].name", "not an element"),
-    ({"property": "size", "elements": [{"name": "x", "mean": 1.0, "unit": "m"},
-                                       {"name": "x", "mean": 2.0, "unit": "m"}]},
-     "estimates[0].elements[1].name", "twice"),
-    ({"property": "mass", "probabilities": [{"label": "heavy", "p": 1.0}]},
-     "estimates[0]", "continuous property"),
-    ({"property": "material", "kind": "continuous", "probabilities": [{"label": "wood", "p": 1.0}]},
-     "estimates[0].kind", "categorical"),
-    ({"property": "mass", "elements": [{"mean": 1.0, "unit": "kg", "file": "trace.csv"}]},
-     "estimates[0].elements[0].file", "not supplied"),
-    ({"property": "mass", "elements": [{"mean": 1.0, "unit": "kg", "other": {"x": math.nan}}]},
-     "estimates[0].elements[0].other.x", "finite"),
-])
+@pytest.mark.parametrize(
+    "estimate, path, words",
+    [
+        (
+            {"property": "weightiness", "elements": [{"mean": 1.0, "unit": "kg"}]},
+            "estimates[0].property",
+            "unknown property",
+        ),
+        (
+            {"property": "mass", "elements": [{"mean": 1.0, "unit": "blorps"}]},
+            "estimates[0].elements[0].unit",
+            "unknown unit",
+        ),
+        (
+            {"property": "mass", "elements": [{"mean": 1.0, "unit": "m"}]},
+            "estimates[0].elements[0].unit",
+            "cannot be converted",
+        ),
+        (
+            {"property": "mass", "elements": [{"mean": 1.0}]},
+            "estimates[0].elements[0].unit",
+            "unit is required",
+        ),
+        (
+            {"property": "mass", "elements": [{"mean": -3.0, "unit": "kg"}]},
+            "estimates[0].elements[0].mean",
+            "positive",
+        ),
+        (
+            {"property": "size", "elements": [{"mean": 1.0, "unit": "m"}]},
+            "estimates[0].elements[0].name",
+            "which one",
+        ),
+        (
+            {"property": "size", "elements": [{"name": "w", "mean": 1.0, "unit": "m"}]},
+            "estimates[0].elements[0].name",
+            "not an element",
+        ),
+        (
+            {
+                "property": "size",
+                "elements": [
+                    {"name": "x", "mean": 1.0, "unit": "m"},
+                    {"name": "x", "mean": 2.0, "unit": "m"},
+                ],
+            },
+            "estimates[0].elements[1].name",
+            "twice",
+        ),
+        (
+            {"property": "mass", "probabilities": [{"label": "heavy", "p": 1.0}]},
+            "estimates[0]",
+            "continuous property",
+        ),
+        (
+            {
+                "property": "material",
+                "kind": "continuous",
+                "probabilities": [{"label": "wood", "p": 1.0}],
+            },
+            "estimates[0].kind",
+            "categorical",
+        ),
+        (
+            {"property": "mass", "elements": [{"mean": 1.0, "unit": "kg", "file": "trace.csv"}]},
+            "estimates[0].elements[0].file",
+            "not supplied",
+        ),
+        (
+            {
+                "property": "mass",
+                "elements": [{"mean": 1.0, "unit": "kg", "other": {"x": math.nan}}],
+            },
+            "estimates[0].elements[0].other.x",
+            "finite",
+        ),
+    ],
+)
 def test_vocabulary_problem_names_its_path(estimate: dict[str, Any], path: str, words: str) -> None:
     doc = minimal()
     doc["estimates"] = [estimate]
@@ -165,8 +321,12 @@ def test_units_are_converted_and_the_given_unit_kept() -> None:
     doc["estimates"] = [
         {"property": "mass", "elements": [{"mean": 120.0, "std": 5.0, "unit": "g"}]},
         {"property": "density", "elements": [{"mean": 0.25, "std": 0.01, "unit": "g/cm^3"}]},
-        {"property": "size", "elements": [{"name": n, "mean": 85.0, "std": 50.0, "unit": "mm"}
-                                          for n in ("x", "y", "z")]},
+        {
+            "property": "size",
+            "elements": [
+                {"name": n, "mean": 85.0, "std": 50.0, "unit": "mm"} for n in ("x", "y", "z")
+            ],
+        },
     ]
     plan = plan_measurement(parse_measurement_document(doc), Vocabulary(builtin_properties()))
     mass, density, size = plan.estimates
@@ -188,9 +348,14 @@ def test_aliases_map_onto_properties_and_keep_the_original_as_method() -> None:
 
 def test_euler_degrees_become_a_unit_quaternion() -> None:
     doc = minimal()
-    doc["object_pose"] = {"translation": [0, 0, 0], "rotation": {"euler": [0, 0, 90], "unit": "deg"}}
-    doc["gripper_pose"] = {"translation": [0, 0, 0],
-                           "rotation": {"euler": [0, 0, math.pi / 2], "unit": "rad"}}
+    doc["object_pose"] = {
+        "translation": [0, 0, 0],
+        "rotation": {"euler": [0, 0, 90], "unit": "deg"},
+    }
+    doc["gripper_pose"] = {
+        "translation": [0, 0, 0],
+        "rotation": {"euler": [0, 0, math.pi / 2], "unit": "rad"},
+    }
     plan = plan_measurement(parse_measurement_document(doc), Vocabulary(builtin_properties()))
     assert plan.object_pose is not None and plan.gripper_pose is not None
     half = math.sqrt(0.5)
@@ -208,10 +373,13 @@ def test_sample_documents_are_valid() -> None:
     vocabulary = Vocabulary(builtin_properties())
     for i in range(8):
         doc = legacy_shaped_document(i)
-        plan = plan_measurement(parse_measurement_document(copy.deepcopy(doc)), vocabulary,
-                                sample_files(doc).keys())
+        plan = plan_measurement(
+            parse_measurement_document(copy.deepcopy(doc)), vocabulary, sample_files(doc).keys()
+        )
         assert plan.upload_id == doc["upload_id"]
 
 
 def test_format_location() -> None:
-    assert format_location(("estimates", 0, "elements", 2, "mean")) == "estimates[0].elements[2].mean"
+    assert (
+        format_location(("estimates", 0, "elements", 2, "mean")) == "estimates[0].elements[2].mean"
+    )

@@ -20,35 +20,69 @@ from ipalm.graph.store import MAX_PAGE_SIZE, GraphStore, UploadItem, utc_now
 def full_document(upload_id: str = "full-1") -> dict[str, Any]:
     return {
         "upload_id": upload_id,
-        "object_instance": {"dataset": "ycb", "dataset_id": "011_banana", "common_name": "banana",
-                            "category": "banana", "other": {"colour": "yellow"}},
+        "object_instance": {
+            "dataset": "ycb",
+            "dataset_id": "011_banana",
+            "common_name": "banana",
+            "category": "banana",
+            "other": {"colour": "yellow"},
+        },
         "setup": [
             {"type": "arm", "name": "kinova_gen3_6dof", "parameters": {"dof": 6}},
             {"type": "gripper", "name": "robotiq_2f85", "output_quantities": ["current"]},
             {"type": "camera", "name": "intel_d435"},
         ],
         "sensor_outputs": [
-            {"sensor": "robotiq_2f85", "quantity": "current", "unit": "A",
-             "values": [0.0, 0.07999999821186066, 0.98, 1e-300]},
+            {
+                "sensor": "robotiq_2f85",
+                "quantity": "current",
+                "unit": "A",
+                "values": [0.0, 0.07999999821186066, 0.98, 1e-300],
+            },
             {"sensor": "intel_d435", "quantity": "image", "file": "C:\\Users\\jhart\\img_cam1.png"},
         ],
         "estimates": [
-            {"property": "mass", "method": "scale", "ground_truth": True,
-             "algorithm": {"repository": "https://example.org/weigh", "version": "1.2"},
-             "elements": [{"mean": 118.0, "std": 2.0, "unit": "g", "other": {"n": 3}}]},
-            {"property": "size", "elements": [
-                {"name": "x", "mean": 85.0, "std": 5.0, "unit": "mm"},
-                {"name": "y", "mean": 35.0, "std": 5.0, "unit": "mm"},
-                {"name": "z", "mean": 190.0, "std": 5.0, "unit": "mm"}]},
-            {"property": "mat-vision", "algorithm": {"repository": "https://github.com/hartvjir/detectron2"},
-             "probabilities": [{"label": "plastic", "p": 0.3}, {"label": "banana-peel", "p": 0.7}]},
+            {
+                "property": "mass",
+                "method": "scale",
+                "ground_truth": True,
+                "algorithm": {"repository": "https://example.org/weigh", "version": "1.2"},
+                "elements": [{"mean": 118.0, "std": 2.0, "unit": "g", "other": {"n": 3}}],
+            },
+            {
+                "property": "size",
+                "elements": [
+                    {"name": "x", "mean": 85.0, "std": 5.0, "unit": "mm"},
+                    {"name": "y", "mean": 35.0, "std": 5.0, "unit": "mm"},
+                    {"name": "z", "mean": 190.0, "std": 5.0, "unit": "mm"},
+                ],
+            },
+            {
+                "property": "mat-vision",
+                "algorithm": {"repository": "https://github.com/hartvjir/detectron2"},
+                "probabilities": [
+                    {"label": "plastic", "p": 0.3},
+                    {"label": "banana-peel", "p": 0.7},
+                ],
+            },
         ],
-        "grasp": {"translation": [0.0, 0.0, 0.02], "rotation": {"quaternion": [0, 0, 0, 1]},
-                  "grasped": True, "closing_speed": 0.05, "max_effort": 40, "effort_unit": "N"},
-        "object_pose": {"translation": [0.465, -0.013, 0.081],
-                        "rotation": {"euler": [173.309, 15.525, -21.009], "unit": "deg"}},
-        "gripper_pose": {"translation": [0.4, 0.03, 0.16],
-                         "rotation": {"euler": [-180.0, 0.0, 0.0], "unit": "deg"}, "grasped": True},
+        "grasp": {
+            "translation": [0.0, 0.0, 0.02],
+            "rotation": {"quaternion": [0, 0, 0, 1]},
+            "grasped": True,
+            "closing_speed": 0.05,
+            "max_effort": 40,
+            "effort_unit": "N",
+        },
+        "object_pose": {
+            "translation": [0.465, -0.013, 0.081],
+            "rotation": {"euler": [173.309, 15.525, -21.009], "unit": "deg"},
+        },
+        "gripper_pose": {
+            "translation": [0.4, 0.03, 0.16],
+            "rotation": {"euler": [-180.0, 0.0, 0.0], "unit": "deg"},
+            "grasped": True,
+        },
         "ground_truth": False,
         "method": "elasticity",
         "image": "photo.png",
@@ -84,14 +118,26 @@ def test_a_full_document_round_trips(store: GraphStore) -> None:
     assert result.created and result.warnings == ()
     m = store.get_measurement(result.measurement_id)
     assert m is not None
-    assert (m.upload_id, m.owner, m.method, m.ground_truth) == ("full-1", "alice", "elasticity", False)
+    assert (m.upload_id, m.owner, m.method, m.ground_truth) == (
+        "full-1",
+        "alice",
+        "elasticity",
+        False,
+    )
     assert m.measured_at is not None and m.measured_at.isoformat() == "2022-04-29T16:51:04+00:00"
     obj = m.object_instance
     assert (obj.dataset, obj.dataset_id, obj.common_name, obj.category) == (
-        "ycb", "011_banana", "banana", "banana")
+        "ycb",
+        "011_banana",
+        "banana",
+        "banana",
+    )
     assert obj.other == {"colour": "yellow"}
     assert sorted((e.type, e.name) for e in m.setup.elements) == [
-        ("arm", "kinova_gen3_6dof"), ("camera", "intel_d435"), ("gripper", "robotiq_2f85")]
+        ("arm", "kinova_gen3_6dof"),
+        ("camera", "intel_d435"),
+        ("gripper", "robotiq_2f85"),
+    ]
     arm = next(e for e in m.setup.elements if e.type == "arm")
     assert arm.parameters == {"dof": 6}
     current, image = m.sensor_outputs
@@ -103,8 +149,12 @@ def test_a_full_document_round_trips(store: GraphStore) -> None:
     assert m.image is not None and store.files.read(m.image.sha256) == b"photo bytes"
     assert m.image.media_type == "image/png"
     mass, size, material = m.estimates
-    assert (mass.property, mass.kind, mass.method, mass.ground_truth) == ("mass", "continuous",
-                                                                         "scale", True)
+    assert (mass.property, mass.kind, mass.method, mass.ground_truth) == (
+        "mass",
+        "continuous",
+        "scale",
+        True,
+    )
     assert mass.algorithm is not None and mass.algorithm.version == "1.2"
     (element,) = mass.elements
     assert element.mean == pytest.approx(0.118) and element.std == pytest.approx(0.002)
@@ -113,10 +163,16 @@ def test_a_full_document_round_trips(store: GraphStore) -> None:
     assert [e.mean for e in size.elements] == pytest.approx([0.085, 0.035, 0.19])
     assert (material.property, material.method) == ("material", "mat-vision")
     assert [(p.label, p.label_kind, p.p) for p in material.probabilities] == [
-        ("plastic", "material", 0.3), ("banana-peel", "material", 0.7)]
+        ("plastic", "material", 0.3),
+        ("banana-peel", "material", 0.7),
+    ]
     assert m.grasp is not None
     assert (m.grasp.grasped, m.grasp.closing_speed, m.grasp.max_effort, m.grasp.effort_unit) == (
-        True, 0.05, 40.0, "N")
+        True,
+        0.05,
+        40.0,
+        "N",
+    )
     assert m.object_pose is not None and m.gripper_pose is not None
     assert m.object_pose.translation == (0.465, -0.013, 0.081)
     assert math.isclose(sum(c * c for c in m.object_pose.rotation), 1.0)
@@ -162,52 +218,88 @@ BAD_DOCUMENTS: list[tuple[str, Any, str]] = [
     ("missing object", lambda d: d.pop("object_instance"), "object_instance"),
     ("missing setup", lambda d: d.pop("setup"), "setup"),
     ("wrong type", lambda d: d.update(sensor_outputs="many"), "sensor_outputs"),
-    ("NaN mean", lambda d: d["estimates"][0]["elements"][0].update(mean=math.nan),
-     "estimates[0].elements[0].mean"),
-    ("infinite std", lambda d: d["estimates"][0]["elements"][0].update(std=math.inf),
-     "estimates[0].elements[0].std"),
-    ("huge after conversion", lambda d: d["estimates"][0]["elements"][0].update(
-        mean=1e308, unit="Gg"), "estimates[0].elements[0].mean"),
-    ("probability outside", lambda d: d["estimates"][2]["probabilities"][0].update(p=1.5),
-     "estimates[2].probabilities[0].p"),
-    ("probabilities sum to 7", lambda d: d["estimates"][2].update(probabilities=[
-        {"label": "a", "p": 1.0}] * 7), "estimates[2]"),
-    ("negative std", lambda d: d["estimates"][0]["elements"][0].update(std=-1.0),
-     "estimates[0].elements[0].std"),
+    (
+        "NaN mean",
+        lambda d: d["estimates"][0]["elements"][0].update(mean=math.nan),
+        "estimates[0].elements[0].mean",
+    ),
+    (
+        "infinite std",
+        lambda d: d["estimates"][0]["elements"][0].update(std=math.inf),
+        "estimates[0].elements[0].std",
+    ),
+    (
+        "huge after conversion",
+        lambda d: d["estimates"][0]["elements"][0].update(mean=1e308, unit="Gg"),
+        "estimates[0].elements[0].mean",
+    ),
+    (
+        "probability outside",
+        lambda d: d["estimates"][2]["probabilities"][0].update(p=1.5),
+        "estimates[2].probabilities[0].p",
+    ),
+    (
+        "probabilities sum to 7",
+        lambda d: d["estimates"][2].update(probabilities=[{"label": "a", "p": 1.0}] * 7),
+        "estimates[2]",
+    ),
+    (
+        "negative std",
+        lambda d: d["estimates"][0]["elements"][0].update(std=-1.0),
+        "estimates[0].elements[0].std",
+    ),
     ("2-vector", lambda d: d["grasp"].update(translation=[0.0, 1.0]), "grasp.translation"),
-    ("non-unit quaternion", lambda d: d["grasp"].update(rotation={"quaternion": [1, 1, 1, 1]}),
-     "grasp.rotation.quaternion"),
-    ("unknown unit", lambda d: d["estimates"][0]["elements"][0].update(unit="bananas"),
-     "estimates[0].elements[0].unit"),
-    ("wrong dimension", lambda d: d["estimates"][1]["elements"][0].update(unit="kg"),
-     "estimates[1].elements[0].unit"),
+    (
+        "non-unit quaternion",
+        lambda d: d["grasp"].update(rotation={"quaternion": [1, 1, 1, 1]}),
+        "grasp.rotation.quaternion",
+    ),
+    (
+        "unknown unit",
+        lambda d: d["estimates"][0]["elements"][0].update(unit="bananas"),
+        "estimates[0].elements[0].unit",
+    ),
+    (
+        "wrong dimension",
+        lambda d: d["estimates"][1]["elements"][0].update(unit="kg"),
+        "estimates[1].elements[0].unit",
+    ),
     ("missing file", lambda d: d.update(image="absent.png"), "image"),
-    ("unknown property", lambda d: d["estimates"][0].update(property="karma"),
-     "estimates[0].property"),
-    ("unknown sensor", lambda d: d["sensor_outputs"][0].update(sensor="lidar"),
-     "sensor_outputs[0].sensor"),
+    (
+        "unknown property",
+        lambda d: d["estimates"][0].update(property="karma"),
+        "estimates[0].property",
+    ),
+    (
+        "unknown sensor",
+        lambda d: d["sensor_outputs"][0].update(sensor="lidar"),
+        "sensor_outputs[0].sensor",
+    ),
     ("unknown key", lambda d: d["grasp"].update(position=[0, 0, 0]), "grasp.position"),
 ]
 
 
 @pytest.mark.parametrize("name, mutate, path", BAD_DOCUMENTS, ids=[b[0] for b in BAD_DOCUMENTS])
-def test_a_rejected_document_leaves_the_store_unchanged(store: GraphStore, name: str,
-                                                        mutate: Any, path: str) -> None:
+def test_a_rejected_document_leaves_the_store_unchanged(
+    store: GraphStore, name: str, mutate: Any, path: str
+) -> None:
     store.write_measurement(full_document("kept"), "alice", FULL_FILES)
     before = snapshot(store)
     blobs = list(store.files)
     doc = full_document("rejected")
     mutate(doc)
     with pytest.raises(DocumentError) as info:
-        store.write_measurement(doc, "alice", {**FULL_FILES, "new.bin": b"new"} if False
-                                else FULL_FILES)
+        store.write_measurement(
+            doc, "alice", {**FULL_FILES, "new.bin": b"new"} if False else FULL_FILES
+        )
     assert path in {e.path for e in info.value.errors}, info.value.errors
     assert snapshot(store) == before
     assert list(store.files) == blobs
 
 
 def test_an_unknown_object_id_is_rejected_by_the_store_with_nothing_written(
-        store: GraphStore) -> None:
+    store: GraphStore,
+) -> None:
     before = snapshot(store)
     doc = full_document()
     doc["object_instance"] = {"id": "no-such-object"}
@@ -218,13 +310,17 @@ def test_an_unknown_object_id_is_rejected_by_the_store_with_nothing_written(
     assert list(store.files) == []
 
 
-def test_a_file_over_the_limit_is_refused_before_anything_is_kept(store: GraphStore,
-                                                                  tmp_path: Any) -> None:
+def test_a_file_over_the_limit_is_refused_before_anything_is_kept(
+    store: GraphStore, tmp_path: Any
+) -> None:
     store.files = FileStore(tmp_path / "small-files", max_bytes=10)
     before = snapshot(store)
-    with pytest.raises(PayloadTooLarge, match="photo.png"):
-        store.write_measurement(full_document(), "alice",
-                                {"C:\\Users\\jhart\\img_cam1.png": b"ok", "photo.png": b"x" * 11})
+    with pytest.raises(PayloadTooLarge, match=r"photo\.png"):
+        store.write_measurement(
+            full_document(),
+            "alice",
+            {"C:\\Users\\jhart\\img_cam1.png": b"ok", "photo.png": b"x" * 11},
+        )
     assert snapshot(store) == before
     assert list(store.files) == []
 
@@ -237,8 +333,9 @@ def test_an_unknown_owner_is_not_found(store: GraphStore) -> None:
 def test_file_names_from_documents_never_become_paths(store: GraphStore, tmp_path: Any) -> None:
     doc = full_document()
     names = ["..\\..\\x", "/etc/passwd", "C:\\Users\\evil.png", "../../../tmp/owned"]
-    doc["sensor_outputs"] = [{"sensor": "intel_d435", "quantity": f"q{i}", "file": n}
-                             for i, n in enumerate(names)]
+    doc["sensor_outputs"] = [
+        {"sensor": "intel_d435", "quantity": f"q{i}", "file": n} for i, n in enumerate(names)
+    ]
     doc.pop("image")
     files = {n: f"content {i}".encode() for i, n in enumerate(names)}
     result = store.write_measurement(doc, "alice", files)
@@ -258,8 +355,12 @@ def test_file_names_from_documents_never_become_paths(store: GraphStore, tmp_pat
 def test_objects_are_matched_by_dataset_id_and_differences_are_reported(store: GraphStore) -> None:
     first = store.write_measurement(full_document("a"), "alice", FULL_FILES)
     doc = full_document("b")
-    doc["object_instance"] = {"dataset": "ycb", "dataset_id": "011_banana",
-                              "common_name": "banana_ycb", "maker": "YCB"}
+    doc["object_instance"] = {
+        "dataset": "ycb",
+        "dataset_id": "011_banana",
+        "common_name": "banana_ycb",
+        "maker": "YCB",
+    }
     second = store.write_measurement(doc, "alice", FULL_FILES)
     a = store.get_measurement(first.measurement_id)
     b = store.get_measurement(second.measurement_id)
@@ -269,16 +370,19 @@ def test_objects_are_matched_by_dataset_id_and_differences_are_reported(store: G
     assert b.object_instance.maker == "YCB"
     assert second.warnings == (
         "object_instance.common_name: 'banana_ycb' differs from the stored 'banana';"
-        " the stored value is kept",)
+        " the stored value is kept",
+    )
     assert store.counts()["objectInstances"] == 1
 
 
 def test_upsert_and_find_objects(store: GraphStore) -> None:
     sponge, created, warnings = store.upsert_object_instance(
-        {"maker": "Spontex", "common_name": "sponge", "category": "sponge"}, "alice")
+        {"maker": "Spontex", "common_name": "sponge", "category": "sponge"}, "alice"
+    )
     assert created and warnings == []
     again, created_again, _ = store.upsert_object_instance(
-        {"maker": "Spontex", "common_name": "sponge"}, "alice")
+        {"maker": "Spontex", "common_name": "sponge"}, "alice"
+    )
     assert (again.id, created_again) == (sponge.id, False)
     assert store.find_object_instance(maker="Spontex", common_name="sponge") == sponge
     assert store.find_object_instance(common_name="sponge") is None
@@ -292,8 +396,10 @@ def test_upsert_and_find_objects(store: GraphStore) -> None:
 
 
 def test_same_object_links_are_transitive(store: GraphStore) -> None:
-    ids = [store.upsert_object_instance({"dataset": ds, "dataset_id": "banana"}, "alice")[0].id
-           for ds in ("ycb", "lab", "other", "unrelated")]
+    ids = [
+        store.upsert_object_instance({"dataset": ds, "dataset_id": "banana"}, "alice")[0].id
+        for ds in ("ycb", "lab", "other", "unrelated")
+    ]
     store.mark_same_object(ids[0], ids[1])
     store.mark_same_object(ids[2], ids[1])
     store.mark_same_object(ids[1], ids[0])
@@ -351,7 +457,9 @@ def test_filters(store: GraphStore) -> None:
     assert count(ground_truth=True) == 1 and count(ground_truth=False) == 16
     assert count(property="elasticity") == 4 and count(property="mat-sound") == 5
     assert count(property="material") == 5
-    assert count(setup_element="robotiq_2f85") == 17 and count(setup_element="kinova_gen3_6dof") == 17
+    assert (
+        count(setup_element="robotiq_2f85") == 17 and count(setup_element="kinova_gen3_6dof") == 17
+    )
     assert count(setup_element="intel_d435") == 17 and count(setup_element="lidar") == 0
     assert count(category="mug") == 4 and count(category="container") == 4
     assert count(category="banana") == 5
@@ -386,7 +494,9 @@ def test_reading_a_page_costs_the_same_round_trips_for_5_and_50(store: GraphStor
         costs.append(store.round_trips)
     assert costs[0] == costs[1]
     store.round_trips = 0
-    assert len(store.get_measurements([m.id for m in store.list_measurements(first=50).items])) == 50
+    assert (
+        len(store.get_measurements([m.id for m in store.list_measurements(first=50).items])) == 50
+    )
 
 
 # -- deleting ------------------------------------------------------------------------------

@@ -290,7 +290,9 @@ class Estimate(Document):
                 problems.append("probabilities must not be empty")
             total = sum(p.p for p in self.probabilities)
             if self.probabilities and abs(total - 1.0) > 1e-3:
-                problems.append(f"probabilities must sum to 1 (within 1e-3), they sum to {total:.6g}")
+                problems.append(
+                    f"probabilities must sum to 1 (within 1e-3), they sum to {total:.6g}"
+                )
             counts = Counter(p.label for p in self.probabilities)
             duplicates = sorted(label for label, n in counts.items() if n > 1)
             if duplicates:
@@ -345,13 +347,20 @@ def errors_from_pydantic(exc: ValidationError) -> list[FieldError]:
     return errors
 
 
-def parse_measurement_document(data: Mapping[str, Any] | MeasurementDocument) -> MeasurementDocument:
+def parse_measurement_document(
+    data: Mapping[str, Any] | MeasurementDocument,
+) -> MeasurementDocument:
     """Validate a decoded JSON document; raise DocumentError listing every problem with its path."""
     if isinstance(data, MeasurementDocument):
         return data
     if not isinstance(data, Mapping):
-        raise DocumentError([FieldError("", f"a measurement document must be a JSON object, "
-                                            f"got {type(data).__name__}")])
+        raise DocumentError(
+            [
+                FieldError(
+                    "", f"a measurement document must be a JSON object, got {type(data).__name__}"
+                )
+            ]
+        )
     try:
         return MeasurementDocument.model_validate(data)
     except ValidationError as exc:

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class FieldError:
-    """One problem in a document: where it is (a field path such as ``estimates[0].mean``) and what."""
+    """One problem in a document: its field path (such as ``estimates[0].mean``) and what."""
 
     path: str
     message: str

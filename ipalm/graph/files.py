@@ -41,8 +41,9 @@ class StoredBlob:
 class FileStore:
     """Content-addressed blobs under one root directory."""
 
-    def __init__(self, root: str | os.PathLike[str],
-                 max_bytes: int = DEFAULT_MAX_FILE_BYTES) -> None:
+    def __init__(
+        self, root: str | os.PathLike[str], max_bytes: int = DEFAULT_MAX_FILE_BYTES
+    ) -> None:
         self.root = Path(root)
         self.max_bytes = max_bytes
 
@@ -72,7 +73,8 @@ class FileStore:
                     size += len(chunk)
                     if size > self.max_bytes:
                         raise PayloadTooLarge(
-                            f"file is larger than the limit of {self.max_bytes} bytes")
+                            f"file is larger than the limit of {self.max_bytes} bytes"
+                        )
                     digest.update(chunk)
                     out.write(chunk)
                 out.flush()
@@ -111,7 +113,7 @@ def _chunks(data: bytes | BinaryIO) -> Iterator[bytes]:
     if isinstance(data, bytes | bytearray | memoryview):
         view = memoryview(data)
         for start in range(0, len(view), _CHUNK):
-            yield bytes(view[start:start + _CHUNK])
+            yield bytes(view[start : start + _CHUNK])
         return
     while chunk := data.read(_CHUNK):
         yield chunk

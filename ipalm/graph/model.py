@@ -39,9 +39,14 @@ class PropertyDef:
     def to_json(self) -> JsonObject:
         """The definition as a JSON-ready dict (the inverse of ``from_json``)."""
         return {
-            "name": self.name, "kind": self.kind, "unit": self.unit, "positive": self.positive,
-            "elements": list(self.elements), "label_kind": self.label_kind,
-            "default_unit": self.default_unit, "aliases": dict(self.aliases),
+            "name": self.name,
+            "kind": self.kind,
+            "unit": self.unit,
+            "positive": self.positive,
+            "elements": list(self.elements),
+            "label_kind": self.label_kind,
+            "default_unit": self.default_unit,
+            "aliases": dict(self.aliases),
             "description": self.description,
         }
 
@@ -49,10 +54,14 @@ class PropertyDef:
     def from_json(cls, data: JsonObject) -> PropertyDef:
         """Build a definition from its JSON form (as in ``data/properties.json``)."""
         return cls(
-            name=data["name"], kind=data["kind"], unit=data.get("unit", ""),
+            name=data["name"],
+            kind=data["kind"],
+            unit=data.get("unit", ""),
             positive=bool(data.get("positive", False)),
-            elements=tuple(data.get("elements", ())), label_kind=data.get("label_kind"),
-            default_unit=data.get("default_unit"), aliases=dict(data.get("aliases", {})),
+            elements=tuple(data.get("elements", ())),
+            label_kind=data.get("label_kind"),
+            default_unit=data.get("default_unit"),
+            aliases=dict(data.get("aliases", {})),
             description=data.get("description", ""),
         )
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
+from functools import partial
 from typing import Any, TypeVar
 from urllib.parse import parse_qs, unquote, urlsplit
 
@@ -61,26 +62,59 @@ T = TypeVar("T")
 SCHEMA_VERSION = 1
 
 _UNIQUE = [
-    ("User", "id"), ("User", "username"), ("User", "email"),
-    ("ObjectInstance", "id"), ("ObjectInstance", "identity_key"),
-    ("Dataset", "name"), ("Category", "name"), ("Material", "name"), ("Property", "name"),
-    ("LabelAlias", "key"), ("Setup", "id"), ("Setup", "key"), ("SetupElement", "id"),
-    ("SetupElement", "key"), ("Algorithm", "id"), ("Algorithm", "key"),
-    ("Measurement", "id"), ("Measurement", "upload_id"), ("SensorOutput", "id"),
-    ("Estimate", "id"), ("File", "sha256"), ("Prior", "key"), ("Belief", "key"),
-    ("GraspProposal", "id"), ("BenchmarkTask", "id"), ("BenchmarkTask", "name"),
-    ("Submission", "id"), ("ApiToken", "token_hash"), ("SchemaVersion", "version"),
+    ("User", "id"),
+    ("User", "username"),
+    ("User", "email"),
+    ("ObjectInstance", "id"),
+    ("ObjectInstance", "identity_key"),
+    ("Dataset", "name"),
+    ("Category", "name"),
+    ("Material", "name"),
+    ("Property", "name"),
+    ("LabelAlias", "key"),
+    ("Setup", "id"),
+    ("Setup", "key"),
+    ("SetupElement", "id"),
+    ("SetupElement", "key"),
+    ("Algorithm", "id"),
+    ("Algorithm", "key"),
+    ("Measurement", "id"),
+    ("Measurement", "upload_id"),
+    ("SensorOutput", "id"),
+    ("Estimate", "id"),
+    ("File", "sha256"),
+    ("Prior", "key"),
+    ("Belief", "key"),
+    ("GraspProposal", "id"),
+    ("BenchmarkTask", "id"),
+    ("BenchmarkTask", "name"),
+    ("Submission", "id"),
+    ("ApiToken", "token_hash"),
+    ("SchemaVersion", "version"),
 ]
 _INDEXES = [
-    ("Measurement", "created"), ("SetupElement", "name"), ("ObjectInstance", "dataset"),
+    ("Measurement", "created"),
+    ("SetupElement", "name"),
+    ("ObjectInstance", "dataset"),
 ]
 _COUNTED = {
-    "users": "User", "objectInstances": "ObjectInstance", "datasets": "Dataset",
-    "categories": "Category", "materials": "Material", "properties": "Property",
-    "setups": "Setup", "setupElements": "SetupElement", "measurements": "Measurement",
-    "sensorOutputs": "SensorOutput", "estimates": "Estimate", "grasps": "Grasp",
-    "files": "File", "algorithms": "Algorithm", "graspProposals": "GraspProposal",
-    "priors": "Prior", "beliefs": "Belief",
+    "users": "User",
+    "objectInstances": "ObjectInstance",
+    "datasets": "Dataset",
+    "categories": "Category",
+    "materials": "Material",
+    "properties": "Property",
+    "setups": "Setup",
+    "setupElements": "SetupElement",
+    "measurements": "Measurement",
+    "sensorOutputs": "SensorOutput",
+    "estimates": "Estimate",
+    "grasps": "Grasp",
+    "files": "File",
+    "algorithms": "Algorithm",
+    "graspProposals": "GraspProposal",
+    "priors": "Prior",
+    "beliefs": "Belief",
 }
 
 
@@ -106,25 +140,38 @@ def _load(text: str | None) -> Any:
 def _file(data: Mapping[str, Any] | None, name: str | None = None) -> FileRecord | None:
     if not data or data.get("sha256") is None:
         return None
-    return FileRecord(data["sha256"], int(data.get("size") or 0), data.get("media_type"),
-                      name if name is not None else data.get("name"))
+    return FileRecord(
+        data["sha256"],
+        int(data.get("size") or 0),
+        data.get("media_type"),
+        name if name is not None else data.get("name"),
+    )
 
 
 def _file_param(record: FileRecord) -> dict[str, Any]:
     return {"sha256": record.sha256, "size": record.size, "media_type": record.media_type}
 
 
-def _object_record(o: Mapping[str, Any], category: str | None,
-                   file: Mapping[str, Any] | None) -> ObjectInstanceRecord:
+def _object_record(
+    o: Mapping[str, Any], category: str | None, file: Mapping[str, Any] | None
+) -> ObjectInstanceRecord:
     return ObjectInstanceRecord(
-        o["id"], o.get("dataset"), o.get("dataset_id"), o.get("maker"), o.get("common_name"),
-        category, _load(o.get("other")), _file(file, o.get("file_name")),
-        parse_time(o["created"]))
+        o["id"],
+        o.get("dataset"),
+        o.get("dataset_id"),
+        o.get("maker"),
+        o.get("common_name"),
+        category,
+        _load(o.get("other")),
+        _file(file, o.get("file_name")),
+        parse_time(o["created"]),
+    )
 
 
 _OBJECT_RETURN = (
     "OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category) OPTIONAL MATCH (o)-[:STORED_IN]->(f:File)"
-    " RETURN o {.*} AS o, c.name AS category, f {.*} AS file")
+    " RETURN o {.*} AS o, c.name AS category, f {.*} AS file"
+)
 
 
 class Neo4jStore(GraphStore):
@@ -136,9 +183,13 @@ class Neo4jStore(GraphStore):
         super().__init__(files)
         uri, auth, self.database = _connection(url)
         self.uri = uri
-        self._driver = GraphDatabase.driver(uri, auth=auth, max_transaction_retry_time=max_retry_time,
-                                            connection_acquisition_timeout=10.0,
-                                            connection_timeout=5.0)
+        self._driver = GraphDatabase.driver(
+            uri,
+            auth=auth,
+            max_transaction_retry_time=max_retry_time,
+            connection_acquisition_timeout=10.0,
+            connection_timeout=5.0,
+        )
         self._known_setups: dict[str, str] = {}
         self._known_algorithms: dict[str, str] = {}
 
@@ -180,45 +231,74 @@ class Neo4jStore(GraphStore):
 
     def setup(self) -> None:
         """Create the constraints and indexes (idempotent) and load the built-in properties."""
-        def schema(tx: ManagedTransaction, statement: str) -> None:
-            self._run(tx, statement)
 
-        for label, prop in _UNIQUE:
-            self._write(lambda tx, lb=label, p=prop: schema(
-                tx, f"CREATE CONSTRAINT {lb.lower()}_{p}_unique IF NOT EXISTS"
-                    f" FOR (n:{lb}) REQUIRE n.{p} IS UNIQUE"))
-        for label, prop in _INDEXES:
-            self._write(lambda tx, lb=label, p=prop: schema(
-                tx, f"CREATE INDEX {lb.lower()}_{p} IF NOT EXISTS FOR (n:{lb}) ON (n.{p})"))
+        statements = [
+            f"CREATE CONSTRAINT {label.lower()}_{prop}_unique IF NOT EXISTS"
+            f" FOR (n:{label}) REQUIRE n.{prop} IS UNIQUE"
+            for label, prop in _UNIQUE
+        ] + [
+            f"CREATE INDEX {label.lower()}_{prop} IF NOT EXISTS FOR (n:{label}) ON (n.{prop})"
+            for label, prop in _INDEXES
+        ]
+        for statement in statements:
+            self._write(partial(self._run, query=statement))
         self._query("CALL db.awaitIndexes(60)")
-        props = [{"name": p.name, "definition": canonical_json(p.to_json())}
-                 for p in builtin_properties()]
-        self._write(lambda tx: self._run(
-            tx, "UNWIND $props AS p MERGE (n:Property {name: p.name})"
+        props = [
+            {"name": p.name, "definition": canonical_json(p.to_json())}
+            for p in builtin_properties()
+        ]
+        self._write(
+            lambda tx: self._run(
+                tx,
+                "UNWIND $props AS p MERGE (n:Property {name: p.name})"
                 " ON CREATE SET n.definition = p.definition"
                 " WITH count(*) AS c MERGE (v:SchemaVersion {version: $version})"
                 " ON CREATE SET v.applied = $now",
-            props=props, version=SCHEMA_VERSION, now=format_time(utc_now())))
+                props=props,
+                version=SCHEMA_VERSION,
+                now=format_time(utc_now()),
+            )
+        )
         self._vocabulary = None
 
     # -- users -----------------------------------------------------------------------------
 
-    def create_user(self, username: str, email: str, organization: str,
-                    password_hash: str | None = None, is_admin: bool = False) -> UserRecord:
+    def create_user(
+        self,
+        username: str,
+        email: str,
+        organization: str,
+        password_hash: str | None = None,
+        is_admin: bool = False,
+    ) -> UserRecord:
         """Create a user; Conflict if the username or the email is taken."""
-        user = UserRecord(new_id(), username, email, organization, is_admin, utc_now(),
-                          password_hash)
+        user = UserRecord(
+            new_id(), username, email, organization, is_admin, utc_now(), password_hash
+        )
 
         def work(tx: ManagedTransaction) -> None:
-            taken = self._run(tx, "MATCH (u:User) WHERE u.username = $u OR u.email = $e"
-                                  " RETURN u.username AS username", u=username, e=email)
+            taken = self._run(
+                tx,
+                "MATCH (u:User) WHERE u.username = $u OR u.email = $e"
+                " RETURN u.username AS username",
+                u=username,
+                e=email,
+            )
             for row in taken:
                 field = "username" if row["username"] == username else "email"
                 raise Conflict(f"{field} {getattr(user, field)!r} is already taken")
-            self._run(tx, "CREATE (u:User {id: $id, username: $u, email: $e, organization: $o,"
-                          " password_hash: $h, is_admin: $a, created: $c})",
-                      id=user.id, u=username, e=email, o=organization, h=password_hash,
-                      a=is_admin, c=format_time(user.created))
+            self._run(
+                tx,
+                "CREATE (u:User {id: $id, username: $u, email: $e, organization: $o,"
+                " password_hash: $h, is_admin: $a, created: $c})",
+                id=user.id,
+                u=username,
+                e=email,
+                o=organization,
+                h=password_hash,
+                a=is_admin,
+                c=format_time(user.created),
+            )
 
         try:
             self._write(work)
@@ -232,8 +312,15 @@ class Neo4jStore(GraphStore):
         if not rows:
             return None
         u = rows[0]["u"]
-        return UserRecord(u["id"], u["username"], u["email"], u["organization"],
-                          bool(u.get("is_admin")), parse_time(u["created"]), u.get("password_hash"))
+        return UserRecord(
+            u["id"],
+            u["username"],
+            u["email"],
+            u["organization"],
+            bool(u.get("is_admin")),
+            parse_time(u["created"]),
+            u.get("password_hash"),
+        )
 
     # -- vocabulary ------------------------------------------------------------------------
 
@@ -244,9 +331,14 @@ class Neo4jStore(GraphStore):
 
     def upsert_property(self, prop: PropertyDef) -> None:
         """Create or replace a property definition."""
-        self._write(lambda tx: self._run(
-            tx, "MERGE (p:Property {name: $name}) SET p.definition = $d",
-            name=prop.name, d=canonical_json(prop.to_json())))
+        self._write(
+            lambda tx: self._run(
+                tx,
+                "MERGE (p:Property {name: $name}) SET p.definition = $d",
+                name=prop.name,
+                d=canonical_json(prop.to_json()),
+            )
+        )
         self._vocabulary = None
 
     def _user_id(self, username: str | None) -> str | None:
@@ -257,25 +349,40 @@ class Neo4jStore(GraphStore):
             raise NotFound(f"no user {username!r}")
         return user.id
 
-    def upsert_category(self, name: str, parents: Sequence[str] = (),
-                        introduced_by: str | None = None) -> None:
+    def upsert_category(
+        self, name: str, parents: Sequence[str] = (), introduced_by: str | None = None
+    ) -> None:
         """Create a category if new and add is-a links to ``parents`` (created if missing)."""
         user_id = self._user_id(introduced_by)
 
         def work(tx: ManagedTransaction) -> None:
             for parent in parents:
                 cycle = parent == name or self._run(
-                    tx, "MATCH (:Category {name: $parent})-[:IS_A*1..]->(:Category {name: $name})"
-                        " RETURN 1 LIMIT 1", parent=parent, name=name)
+                    tx,
+                    "MATCH (:Category {name: $parent})-[:IS_A*1..]->(:Category {name: $name})"
+                    " RETURN 1 LIMIT 1",
+                    parent=parent,
+                    name=name,
+                )
                 if cycle:
-                    raise DocumentError([FieldError(
-                        "parents", f"{name!r} is-a {parent!r} would make a cycle")])
-            self._run(tx, "UNWIND $names AS n MERGE (c:Category {name: n})"
-                          " ON CREATE SET c.introduced_by = $by, c.created = $now",
-                      names=[name, *parents], by=user_id, now=format_time(utc_now()))
-            self._run(tx, "MATCH (c:Category {name: $name}) UNWIND $parents AS p"
-                          " MATCH (q:Category {name: p}) MERGE (c)-[:IS_A]->(q)",
-                      name=name, parents=list(parents))
+                    raise DocumentError(
+                        [FieldError("parents", f"{name!r} is-a {parent!r} would make a cycle")]
+                    )
+            self._run(
+                tx,
+                "UNWIND $names AS n MERGE (c:Category {name: n})"
+                " ON CREATE SET c.introduced_by = $by, c.created = $now",
+                names=[name, *parents],
+                by=user_id,
+                now=format_time(utc_now()),
+            )
+            self._run(
+                tx,
+                "MATCH (c:Category {name: $name}) UNWIND $parents AS p"
+                " MATCH (q:Category {name: p}) MERGE (c)-[:IS_A]->(q)",
+                name=name,
+                parents=list(parents),
+            )
 
         self._write(work)
 
@@ -285,30 +392,47 @@ class Neo4jStore(GraphStore):
             "MATCH (c:Category) OPTIONAL MATCH (u:User {id: c.introduced_by})"
             " RETURN c.name AS name, u.username AS by,"
             " COLLECT { MATCH (c)-[:IS_A]->(p:Category) RETURN p.name ORDER BY p.name } AS parents"
-            " ORDER BY name")
+            " ORDER BY name"
+        )
         return [CategoryRecord(r["name"], tuple(r["parents"]), r["by"]) for r in rows]
 
-    def upsert_material(self, name: str, parent: str | None = None,
-                        introduced_by: str | None = None) -> None:
+    def upsert_material(
+        self, name: str, parent: str | None = None, introduced_by: str | None = None
+    ) -> None:
         """Create a material if new; set its parent when given (the parent is created too)."""
         user_id = self._user_id(introduced_by)
 
         def work(tx: ManagedTransaction) -> None:
             if parent is not None:
                 cycle = parent == name or self._run(
-                    tx, "MATCH (:Material {name: $parent})-[:IS_A*1..]->(:Material {name: $name})"
-                        " RETURN 1 LIMIT 1", parent=parent, name=name)
+                    tx,
+                    "MATCH (:Material {name: $parent})-[:IS_A*1..]->(:Material {name: $name})"
+                    " RETURN 1 LIMIT 1",
+                    parent=parent,
+                    name=name,
+                )
                 if cycle:
-                    raise DocumentError([FieldError(
-                        "parent", f"{name!r} is-a {parent!r} would make a cycle")])
+                    raise DocumentError(
+                        [FieldError("parent", f"{name!r} is-a {parent!r} would make a cycle")]
+                    )
             names = [name] + ([parent] if parent else [])
-            self._run(tx, "UNWIND $names AS n MERGE (m:Material {name: n})"
-                          " ON CREATE SET m.introduced_by = $by, m.created = $now",
-                      names=names, by=user_id, now=format_time(utc_now()))
+            self._run(
+                tx,
+                "UNWIND $names AS n MERGE (m:Material {name: n})"
+                " ON CREATE SET m.introduced_by = $by, m.created = $now",
+                names=names,
+                by=user_id,
+                now=format_time(utc_now()),
+            )
             if parent is not None:
-                self._run(tx, "MATCH (m:Material {name: $name}) OPTIONAL MATCH (m)-[r:IS_A]->()"
-                              " DELETE r WITH DISTINCT m MATCH (p:Material {name: $parent})"
-                              " MERGE (m)-[:IS_A]->(p)", name=name, parent=parent)
+                self._run(
+                    tx,
+                    "MATCH (m:Material {name: $name}) OPTIONAL MATCH (m)-[r:IS_A]->()"
+                    " DELETE r WITH DISTINCT m MATCH (p:Material {name: $parent})"
+                    " MERGE (m)-[:IS_A]->(p)",
+                    name=name,
+                    parent=parent,
+                )
 
         self._write(work)
 
@@ -317,26 +441,37 @@ class Neo4jStore(GraphStore):
         rows = self._query(
             "MATCH (m:Material) OPTIONAL MATCH (m)-[:IS_A]->(p:Material)"
             " OPTIONAL MATCH (u:User {id: m.introduced_by})"
-            " RETURN m.name AS name, p.name AS parent, u.username AS by ORDER BY name")
+            " RETURN m.name AS name, p.name AS parent, u.username AS by ORDER BY name"
+        )
         return [MaterialRecord(r["name"], r["parent"], r["by"]) for r in rows]
 
     def set_label_alias(self, kind: LabelKind, alias: str, target: str) -> None:
         """Map a label onto a category or material name (the target is created if missing)."""
         label = "Category" if kind == "category" else "Material"
-        self._write(lambda tx: self._run(
-            tx, f"MERGE (:{label} {{name: $target}}) MERGE (a:LabelAlias {{key: $key}})"
+        self._write(
+            lambda tx: self._run(
+                tx,
+                f"MERGE (:{label} {{name: $target}}) MERGE (a:LabelAlias {{key: $key}})"
                 " SET a.kind = $kind, a.alias = $alias, a.target = $target",
-            key=canonical_json([kind, alias]), kind=kind, alias=alias, target=target))
+                key=canonical_json([kind, alias]),
+                kind=kind,
+                alias=alias,
+                target=target,
+            )
+        )
 
     def label_aliases(self, kind: LabelKind) -> dict[str, str]:
         """The alias table of one label kind."""
-        rows = self._query("MATCH (a:LabelAlias {kind: $kind}) RETURN a.alias AS a, a.target AS t",
-                           kind=kind)
+        rows = self._query(
+            "MATCH (a:LabelAlias {kind: $kind}) RETURN a.alias AS a, a.target AS t", kind=kind
+        )
         return {r["a"]: r["t"] for r in rows}
 
     # -- writes ----------------------------------------------------------------------------
 
-    def _write_plans(self, uploads: Sequence[PlannedUpload], owner: UserRecord) -> list[WriteResult]:
+    def _write_plans(
+        self, uploads: Sequence[PlannedUpload], owner: UserRecord
+    ) -> list[WriteResult]:
         pending: dict[str, dict[str, str]] = {}
 
         def work(tx: ManagedTransaction) -> list[WriteResult]:
@@ -357,12 +492,22 @@ class Neo4jStore(GraphStore):
         self._known_algorithms.update(pending["algorithms"])
         return results
 
-    def _write_batch(self, tx: ManagedTransaction, uploads: Sequence[PlannedUpload],
-                     owner: UserRecord, pending: dict[str, dict[str, str]]) -> list[WriteResult]:
+    def _write_batch(
+        self,
+        tx: ManagedTransaction,
+        uploads: Sequence[PlannedUpload],
+        owner: UserRecord,
+        pending: dict[str, dict[str, str]],
+    ) -> list[WriteResult]:
         now = format_time(utc_now())
-        existing = {r["u"]: r["id"] for r in self._run(
-            tx, "UNWIND $ids AS u MATCH (m:Measurement {upload_id: u}) RETURN u, m.id AS id",
-            ids=[u.plan.upload_id for u in uploads])}
+        existing = {
+            r["u"]: r["id"]
+            for r in self._run(
+                tx,
+                "UNWIND $ids AS u MATCH (m:Measurement {upload_id: u}) RETURN u, m.id AS id",
+                ids=[u.plan.upload_id for u in uploads],
+            )
+        }
         results: list[WriteResult | None] = []
         todo: list[tuple[int, PlannedUpload, str]] = []
         for i, upload in enumerate(uploads):
@@ -378,27 +523,46 @@ class Neo4jStore(GraphStore):
             return [r for r in results if r is not None]
         files = {f.sha256: _file_param(f) for _, u, _ in todo for f in u.files.values()}
         if files:
-            self._run(tx, "UNWIND $files AS f MERGE (n:File {sha256: f.sha256})"
-                          " ON CREATE SET n.size = f.size, n.media_type = f.media_type,"
-                          " n.created = $now", files=list(files.values()), now=now)
+            self._run(
+                tx,
+                "UNWIND $files AS f MERGE (n:File {sha256: f.sha256})"
+                " ON CREATE SET n.size = f.size, n.media_type = f.media_type,"
+                " n.created = $now",
+                files=list(files.values()),
+                now=now,
+            )
         object_ids, warnings = self._objects_for(tx, todo, owner, now)
         setup_keys = self._setups_for(tx, todo, now, pending["setups"])
         algorithm_ids = self._algorithms_for(tx, todo, pending["algorithms"])
         self._create_measurements(tx, todo, object_ids, setup_keys, algorithm_ids, owner, now)
-        for (i, upload, mid) in todo:
+        for i, upload, mid in todo:
             results[i] = WriteResult(mid, upload.plan.upload_id, True, tuple(warnings[i]))
         return [r for r in results if r is not None]
 
-    def _objects_for(self, tx: ManagedTransaction, todo: Sequence[tuple[int, PlannedUpload, str]],
-                     owner: UserRecord, now: str) -> tuple[dict[int, str], dict[int, list[str]]]:
-        keys = sorted({u.plan.object.identity_key for _, u, _ in todo
-                       if u.plan.object.identity_key is not None})
+    def _objects_for(
+        self,
+        tx: ManagedTransaction,
+        todo: Sequence[tuple[int, PlannedUpload, str]],
+        owner: UserRecord,
+        now: str,
+    ) -> tuple[dict[int, str], dict[int, list[str]]]:
+        keys = sorted(
+            {
+                u.plan.object.identity_key
+                for _, u, _ in todo
+                if u.plan.object.identity_key is not None
+            }
+        )
         ids = sorted({u.plan.object.id for _, u, _ in todo if u.plan.object.id is not None})
         found: dict[str, ObjectInstanceRecord] = {}
         by_key: dict[str, str] = {}
         rows = self._run(
-            tx, "MATCH (o:ObjectInstance) WHERE o.identity_key IN $keys OR o.id IN $ids "
-                + _OBJECT_RETURN, keys=keys, ids=ids)
+            tx,
+            "MATCH (o:ObjectInstance) WHERE o.identity_key IN $keys OR o.id IN $ids "
+            + _OBJECT_RETURN,
+            keys=keys,
+            ids=ids,
+        )
         for r in rows:
             record = _object_record(r["o"], r["category"], r["file"])
             found[record.id] = record
@@ -412,10 +576,11 @@ class Neo4jStore(GraphStore):
             spec = upload.plan.object
             path = f"[{i}].object_instance"
             if spec.id is not None:
-                record = found.get(spec.id)
-                if record is None:
+                by_id = found.get(spec.id)
+                if by_id is None:
                     errors.append(FieldError(f"{path}.id", f"no object instance {spec.id!r}"))
                     continue
+                record = by_id
             else:
                 assert spec.identity_key is not None
                 existing_id = by_key.get(spec.identity_key)
@@ -424,8 +589,16 @@ class Neo4jStore(GraphStore):
                     creates.append(new)
                     by_key[spec.identity_key] = new["props"]["id"]
                     found[new["props"]["id"]] = ObjectInstanceRecord(
-                        new["props"]["id"], spec.dataset, spec.dataset_id, spec.maker,
-                        spec.common_name, spec.category, spec.other, None, parse_time(now))
+                        new["props"]["id"],
+                        spec.dataset,
+                        spec.dataset_id,
+                        spec.maker,
+                        spec.common_name,
+                        spec.category,
+                        spec.other,
+                        None,
+                        parse_time(now),
+                    )
                     object_ids[i] = new["props"]["id"]
                     continue
                 record = found[existing_id]
@@ -440,86 +613,153 @@ class Neo4jStore(GraphStore):
         if creates:
             self._run(tx, _CREATE_OBJECTS, objects=creates, owner=owner.id, now=now)
         if fills:
-            self._run(tx, _FILL_OBJECTS, owner=owner.id, now=now, fills=[
-                {"id": oid, "category": f.get("category"),
-                 "dataset": f.get("dataset"), "dataset_id": f.get("dataset_id"),
-                 "props": {k: (canonical_json(v) if k == "other" else v)
-                           for k, v in f.items() if k != "category"}}
-                for oid, f in fills.items()])
+            self._run(
+                tx,
+                _FILL_OBJECTS,
+                owner=owner.id,
+                now=now,
+                fills=[
+                    {
+                        "id": oid,
+                        "category": f.get("category"),
+                        "dataset": f.get("dataset"),
+                        "dataset_id": f.get("dataset_id"),
+                        "props": {
+                            k: (canonical_json(v) if k == "other" else v)
+                            for k, v in f.items()
+                            if k != "category"
+                        },
+                    }
+                    for oid, f in fills.items()
+                ],
+            )
         return object_ids, warnings
 
     @staticmethod
-    def _object_create_param(spec: ObjectSpec, files: Mapping[str, FileRecord], owner: UserRecord,
-                             mid: str | None, now: str) -> dict[str, Any]:
+    def _object_create_param(
+        spec: ObjectSpec,
+        files: Mapping[str, FileRecord],
+        owner: UserRecord,
+        mid: str | None,
+        now: str,
+    ) -> dict[str, Any]:
         f = files.get(spec.file_key) if spec.file_key else None
         return {
-            "props": {"id": new_id(), "identity_key": spec.identity_key, "dataset": spec.dataset,
-                      "dataset_id": spec.dataset_id, "maker": spec.maker,
-                      "common_name": spec.common_name, "other": _json_or_none(spec.other),
-                      "file_name": spec.file_key, "owner_id": owner.id, "created": now},
-            "dataset": spec.dataset, "dataset_id": spec.dataset_id, "category": spec.category,
-            "file": f.sha256 if f else None, "mid": mid,
+            "props": {
+                "id": new_id(),
+                "identity_key": spec.identity_key,
+                "dataset": spec.dataset,
+                "dataset_id": spec.dataset_id,
+                "maker": spec.maker,
+                "common_name": spec.common_name,
+                "other": _json_or_none(spec.other),
+                "file_name": spec.file_key,
+                "owner_id": owner.id,
+                "created": now,
+            },
+            "dataset": spec.dataset,
+            "dataset_id": spec.dataset_id,
+            "category": spec.category,
+            "file": f.sha256 if f else None,
+            "mid": mid,
         }
 
-    def _setups_for(self, tx: ManagedTransaction, todo: Sequence[tuple[int, PlannedUpload, str]],
-                    now: str, pending: dict[str, str]) -> dict[int, str]:
+    def _setups_for(
+        self,
+        tx: ManagedTransaction,
+        todo: Sequence[tuple[int, PlannedUpload, str]],
+        now: str,
+        pending: dict[str, str],
+    ) -> dict[int, str]:
         elements: dict[str, dict[str, Any]] = {}
         setups: dict[str, list[str]] = {}
         for _, upload, _ in todo:
             setup = upload.plan.setup
             for e in setup.elements:
-                entry = elements.setdefault(e.key, {
-                    "key": e.key, "id": new_id(), "type": e.type, "name": e.name,
-                    "parameters": _json_or_none(e.parameters), "quantities": []})
-                entry["quantities"] += [q for q in e.output_quantities
-                                        if q not in entry["quantities"]]
+                entry = elements.setdefault(
+                    e.key,
+                    {
+                        "key": e.key,
+                        "id": new_id(),
+                        "type": e.type,
+                        "name": e.name,
+                        "parameters": _json_or_none(e.parameters),
+                        "quantities": [],
+                    },
+                )
+                entry["quantities"] += [
+                    q for q in e.output_quantities if q not in entry["quantities"]
+                ]
             if setup.key not in self._known_setups:
                 setups[setup.key] = [e.key for e in setup.elements]
-        needed = [e for e in elements.values() if e["quantities"]] if not setups else list(
-            elements.values())
+        needed = (
+            [e for e in elements.values() if e["quantities"]]
+            if not setups
+            else list(elements.values())
+        )
         if needed:
-            self._run(tx, "UNWIND $elements AS e MERGE (x:SetupElement {key: e.key})"
-                          " ON CREATE SET x.id = e.id, x.type = e.type, x.name = e.name,"
-                          " x.parameters = e.parameters, x.output_quantities = []"
-                          " WITH x, e, [q IN e.quantities WHERE NOT q IN x.output_quantities] AS add"
-                          " SET x.output_quantities = x.output_quantities + add",
-                      elements=needed)
+            self._run(
+                tx,
+                "UNWIND $elements AS e MERGE (x:SetupElement {key: e.key})"
+                " ON CREATE SET x.id = e.id, x.type = e.type, x.name = e.name,"
+                " x.parameters = e.parameters, x.output_quantities = []"
+                " WITH x, e, [q IN e.quantities WHERE NOT q IN x.output_quantities] AS add"
+                " SET x.output_quantities = x.output_quantities + add",
+                elements=needed,
+            )
         if setups:
             rows = self._run(
-                tx, "UNWIND $setups AS s MERGE (st:Setup {key: s.key})"
-                    " ON CREATE SET st.id = s.id, st.created = $now"
-                    " WITH st, s UNWIND s.elements AS ek MATCH (x:SetupElement {key: ek})"
-                    " MERGE (st)-[:HAS]->(x) RETURN DISTINCT s.key AS key, st.id AS id",
+                tx,
+                "UNWIND $setups AS s MERGE (st:Setup {key: s.key})"
+                " ON CREATE SET st.id = s.id, st.created = $now"
+                " WITH st, s UNWIND s.elements AS ek MATCH (x:SetupElement {key: ek})"
+                " MERGE (st)-[:HAS]->(x) RETURN DISTINCT s.key AS key, st.id AS id",
                 setups=[{"key": k, "id": new_id(), "elements": v} for k, v in setups.items()],
-                now=now)
+                now=now,
+            )
             pending.update({r["key"]: r["id"] for r in rows})
         return {i: u.plan.setup.key for i, u, _ in todo}
 
-    def _algorithms_for(self, tx: ManagedTransaction,
-                        todo: Sequence[tuple[int, PlannedUpload, str]],
-                        pending: dict[str, str]) -> dict[str, str]:
+    def _algorithms_for(
+        self,
+        tx: ManagedTransaction,
+        todo: Sequence[tuple[int, PlannedUpload, str]],
+        pending: dict[str, str],
+    ) -> dict[str, str]:
         wanted: dict[str, tuple[str, str | None]] = {}
         for _, upload, _ in todo:
             for est in upload.plan.estimates:
                 if est.algorithm is not None:
                     wanted[canonical_json(list(est.algorithm))] = est.algorithm
         ids = {k: self._known_algorithms[k] for k in wanted if k in self._known_algorithms}
-        missing = [{"key": k, "id": new_id(), "repository": a[0], "version": a[1]}
-                   for k, a in wanted.items() if k not in ids]
+        missing = [
+            {"key": k, "id": new_id(), "repository": a[0], "version": a[1]}
+            for k, a in wanted.items()
+            if k not in ids
+        ]
         if missing:
-            rows = self._run(tx, "UNWIND $algs AS a MERGE (n:Algorithm {key: a.key})"
-                                 " ON CREATE SET n.id = a.id, n.repository = a.repository,"
-                                 " n.version = a.version RETURN a.key AS key, n.id AS id",
-                             algs=missing)
+            rows = self._run(
+                tx,
+                "UNWIND $algs AS a MERGE (n:Algorithm {key: a.key})"
+                " ON CREATE SET n.id = a.id, n.repository = a.repository,"
+                " n.version = a.version RETURN a.key AS key, n.id AS id",
+                algs=missing,
+            )
             found = {r["key"]: r["id"] for r in rows}
             pending.update(found)
             ids.update(found)
         return ids
 
-    def _create_measurements(self, tx: ManagedTransaction,
-                             todo: Sequence[tuple[int, PlannedUpload, str]],
-                             object_ids: Mapping[int, str], setup_keys: Mapping[int, str],
-                             algorithm_ids: Mapping[str, str], owner: UserRecord, now: str) -> None:
+    def _create_measurements(
+        self,
+        tx: ManagedTransaction,
+        todo: Sequence[tuple[int, PlannedUpload, str]],
+        object_ids: Mapping[int, str],
+        setup_keys: Mapping[int, str],
+        algorithm_ids: Mapping[str, str],
+        owner: UserRecord,
+        now: str,
+    ) -> None:
         measurements: list[dict[str, Any]] = []
         outputs: list[dict[str, Any]] = []
         estimates: list[dict[str, Any]] = []
@@ -527,13 +767,18 @@ class Neo4jStore(GraphStore):
         for i, upload, mid in todo:
             plan = upload.plan
             props: dict[str, Any] = {
-                "id": mid, "upload_id": plan.upload_id, "created": now,
+                "id": mid,
+                "upload_id": plan.upload_id,
+                "created": now,
                 "measured_at": format_time(plan.measured_at) if plan.measured_at else None,
-                "ground_truth": plan.ground_truth, "method": plan.method,
+                "ground_truth": plan.ground_truth,
+                "method": plan.method,
                 "image_name": plan.image_key,
             }
-            for kind, pose in (("object_pose", plan.object_pose),
-                               ("gripper_pose", plan.gripper_pose)):
+            for kind, pose in (
+                ("object_pose", plan.object_pose),
+                ("gripper_pose", plan.gripper_pose),
+            ):
                 if pose is not None:
                     props[f"{kind}_translation"] = list(pose.translation)
                     props[f"{kind}_rotation"] = list(pose.rotation)
@@ -541,46 +786,89 @@ class Neo4jStore(GraphStore):
             grasps = []
             if plan.grasp is not None:
                 g = plan.grasp
-                grasps.append({"translation": list(g.translation), "rotation": list(g.rotation),
-                               "grasped": g.grasped, "closing_speed": g.closing_speed,
-                               "max_effort": g.max_effort, "effort_unit": g.effort_unit})
+                grasps.append(
+                    {
+                        "translation": list(g.translation),
+                        "rotation": list(g.rotation),
+                        "grasped": g.grasped,
+                        "closing_speed": g.closing_speed,
+                        "max_effort": g.max_effort,
+                        "effort_unit": g.effort_unit,
+                    }
+                )
             image = upload.files.get(plan.image_key) if plan.image_key else None
-            measurements.append({"props": props, "object_id": object_ids[i],
-                                 "setup_key": setup_keys[i], "grasps": grasps,
-                                 "images": [image.sha256] if image else []})
+            measurements.append(
+                {
+                    "props": props,
+                    "object_id": object_ids[i],
+                    "setup_key": setup_keys[i],
+                    "grasps": grasps,
+                    "images": [image.sha256] if image else [],
+                }
+            )
             for position, out in enumerate(plan.sensor_outputs):
                 f = upload.files.get(out.file_key) if out.file_key else None
-                outputs.append({"mid": mid, "element_key": out.element_key,
-                                "files": [f.sha256] if f else [],
-                                "props": {"id": new_id(), "position": position,
-                                          "quantity": out.quantity, "unit": out.unit,
-                                          "values": list(out.values) if out.values is not None
-                                          else None,
-                                          "has_values": out.values is not None,
-                                          "file_name": out.file_key,
-                                          "parameters": _json_or_none(out.parameters)}})
+                outputs.append(
+                    {
+                        "mid": mid,
+                        "element_key": out.element_key,
+                        "files": [f.sha256] if f else [],
+                        "props": {
+                            "id": new_id(),
+                            "position": position,
+                            "quantity": out.quantity,
+                            "unit": out.unit,
+                            "values": list(out.values) if out.values is not None else None,
+                            "has_values": out.values is not None,
+                            "file_name": out.file_key,
+                            "parameters": _json_or_none(out.parameters),
+                        },
+                    }
+                )
             for position, est in enumerate(plan.estimates):
                 eid = new_id()
                 elements = []
                 for j, el in enumerate(est.elements):
                     f = upload.files.get(el.file_key) if el.file_key else None
-                    elements.append({"files": [f.sha256] if f else [], "props": {
-                        "position": j, "name": el.name, "mean": el.mean, "std": el.std,
-                        "unit": el.unit, "input_unit": el.input_unit,
-                        "other": _json_or_none(el.other), "file_name": el.file_key}})
-                algorithm = (algorithm_ids[canonical_json(list(est.algorithm))]
-                             if est.algorithm else None)
-                estimates.append({"mid": mid, "property": est.property,
-                                  "algorithms": [algorithm] if algorithm else [],
-                                  "elements": elements,
-                                  "props": {"id": eid, "position": position, "kind": est.kind,
-                                            "method": est.method,
-                                            "ground_truth": est.ground_truth,
-                                            "other": _json_or_none(est.other)}})
+                    elements.append(
+                        {
+                            "files": [f.sha256] if f else [],
+                            "props": {
+                                "position": j,
+                                "name": el.name,
+                                "mean": el.mean,
+                                "std": el.std,
+                                "unit": el.unit,
+                                "input_unit": el.input_unit,
+                                "other": _json_or_none(el.other),
+                                "file_name": el.file_key,
+                            },
+                        }
+                    )
+                algorithm = (
+                    algorithm_ids[canonical_json(list(est.algorithm))] if est.algorithm else None
+                )
+                estimates.append(
+                    {
+                        "mid": mid,
+                        "property": est.property,
+                        "algorithms": [algorithm] if algorithm else [],
+                        "elements": elements,
+                        "props": {
+                            "id": eid,
+                            "position": position,
+                            "kind": est.kind,
+                            "method": est.method,
+                            "ground_truth": est.ground_truth,
+                            "other": _json_or_none(est.other),
+                        },
+                    }
+                )
                 if est.label_kind is not None:
                     probabilities[est.label_kind] += [
                         {"eid": eid, "mid": mid, "label": label, "p": p, "position": j}
-                        for j, (label, p) in enumerate(est.probabilities)]
+                        for j, (label, p) in enumerate(est.probabilities)
+                    ]
         self._run(tx, _CREATE_MEASUREMENTS, measurements=measurements, owner=owner.id)
         if outputs:
             self._run(tx, _CREATE_OUTPUTS, outputs=outputs)
@@ -589,44 +877,63 @@ class Neo4jStore(GraphStore):
         for kind, rows in probabilities.items():
             if rows:
                 label = "Category" if kind == "category" else "Material"
-                self._run(tx, _CREATE_PROBABILITIES.format(label=label), rows=rows,
-                          owner=owner.id, now=now)
+                self._run(
+                    tx,
+                    _CREATE_PROBABILITIES.format(label=label),
+                    rows=rows,
+                    owner=owner.id,
+                    now=now,
+                )
 
     def delete_measurement(self, measurement_id: str) -> bool:
         """Delete a measurement with everything it owns; shared nodes stay."""
-        rows = self._write(lambda tx: self._run(
-            tx, "MATCH (m:Measurement {id: $id})"
+        rows = self._write(
+            lambda tx: self._run(
+                tx,
+                "MATCH (m:Measurement {id: $id})"
                 " OPTIONAL MATCH (m)-[:HAS_OUTPUT|PRODUCED|USED]->(x)"
                 " OPTIONAL MATCH (x)-[:HAS_ELEMENT]->(el)"
                 " WITH m, collect(DISTINCT x) + collect(DISTINCT el) AS parts"
                 " FOREACH (p IN parts | DETACH DELETE p) DETACH DELETE m RETURN count(*) AS n",
-            id=measurement_id))
+                id=measurement_id,
+            )
+        )
         return bool(rows) and rows[0]["n"] > 0
 
     # -- objects ---------------------------------------------------------------------------
 
     def get_object_instances(self, ids: Sequence[str]) -> list[ObjectInstanceRecord | None]:
         """Objects by id, in the order asked (None where unknown), in one query."""
-        rows = self._query("MATCH (o:ObjectInstance) WHERE o.id IN $ids " + _OBJECT_RETURN,
-                           ids=list(dict.fromkeys(ids)))
+        rows = self._query(
+            "MATCH (o:ObjectInstance) WHERE o.id IN $ids " + _OBJECT_RETURN,
+            ids=list(dict.fromkeys(ids)),
+        )
         found = {r["o"]["id"]: _object_record(r["o"], r["category"], r["file"]) for r in rows}
         return [found.get(i) for i in ids]
 
-    def find_object_instance(self, *, id: str | None = None, dataset: str | None = None,
-                             dataset_id: str | None = None, maker: str | None = None,
-                             common_name: str | None = None) -> ObjectInstanceRecord | None:
+    def find_object_instance(
+        self,
+        *,
+        id: str | None = None,
+        dataset: str | None = None,
+        dataset_id: str | None = None,
+        maker: str | None = None,
+        common_name: str | None = None,
+    ) -> ObjectInstanceRecord | None:
         """Find an object by id, by (dataset, dataset id) or by (maker, common name)."""
         if id is not None:
             return self.get_object_instances([id])[0]
         key = identity_key(dataset, dataset_id, maker, common_name)
         if key is None:
             return None
-        rows = self._query("MATCH (o:ObjectInstance {identity_key: $key}) " + _OBJECT_RETURN,
-                           key=key)
+        rows = self._query(
+            "MATCH (o:ObjectInstance {identity_key: $key}) " + _OBJECT_RETURN, key=key
+        )
         return _object_record(rows[0]["o"], rows[0]["category"], rows[0]["file"]) if rows else None
 
-    def upsert_object_instance(self, ref: Mapping[str, Any], owner: str
-                               ) -> tuple[ObjectInstanceRecord, bool, list[str]]:
+    def upsert_object_instance(
+        self, ref: Mapping[str, Any], owner: str
+    ) -> tuple[ObjectInstanceRecord, bool, list[str]]:
         """Find or create an object instance from an ``object_instance`` document part."""
         spec = plan_object_instance(ref, self.vocabulary())
         user = self.get_user(owner)
@@ -634,13 +941,17 @@ class Neo4jStore(GraphStore):
             raise NotFound(f"no user {owner!r}")
         from ipalm.graph.normalize import MeasurementPlan, SetupSpec
 
-        plan = MeasurementPlan("", spec, SetupSpec("", ()), (), (), None, None, None, False,
-                               None, None, None)
+        plan = MeasurementPlan(
+            "", spec, SetupSpec("", ()), (), (), None, None, None, False, None, None, None
+        )
         todo = [(0, PlannedUpload(plan, {}), "")]
 
         def work(tx: ManagedTransaction) -> tuple[str, list[str], bool]:
-            before = spec.identity_key is not None and bool(self._run(
-                tx, "MATCH (o:ObjectInstance {identity_key: $k}) RETURN 1", k=spec.identity_key))
+            before = spec.identity_key is not None and bool(
+                self._run(
+                    tx, "MATCH (o:ObjectInstance {identity_key: $k}) RETURN 1", k=spec.identity_key
+                )
+            )
             ids, warnings = self._objects_for(tx, todo, user, format_time(utc_now()))
             return ids[0], [w.removeprefix("[0].") for w in warnings[0]], before
 
@@ -655,23 +966,32 @@ class Neo4jStore(GraphStore):
             raise DocumentError([FieldError("b", "an object is the same as itself already")])
 
         def work(tx: ManagedTransaction) -> None:
-            rows = self._run(tx, "MATCH (o:ObjectInstance) WHERE o.id IN [$a, $b] RETURN o.id AS id",
-                             a=a, b=b)
+            rows = self._run(
+                tx, "MATCH (o:ObjectInstance) WHERE o.id IN [$a, $b] RETURN o.id AS id", a=a, b=b
+            )
             present = {r["id"] for r in rows}
             for oid in (a, b):
                 if oid not in present:
                     raise NotFound(f"no object instance {oid!r}")
             low, high = sorted((a, b))
-            self._run(tx, "MATCH (x:ObjectInstance {id: $low}), (y:ObjectInstance {id: $high})"
-                          " MERGE (x)-[r:SAME_AS]->(y) ON CREATE SET r.created = $now",
-                      low=low, high=high, now=format_time(utc_now()))
+            self._run(
+                tx,
+                "MATCH (x:ObjectInstance {id: $low}), (y:ObjectInstance {id: $high})"
+                " MERGE (x)-[r:SAME_AS]->(y) ON CREATE SET r.created = $now",
+                low=low,
+                high=high,
+                now=format_time(utc_now()),
+            )
 
         self._write(work)
 
     def same_objects(self, object_id: str) -> list[str]:
         """Ids of every instance linked to this one, directly or through others, sorted."""
-        rows = self._query("MATCH (o:ObjectInstance {id: $id})-[:SAME_AS*1..]-(x:ObjectInstance)"
-                           " WHERE x.id <> $id RETURN DISTINCT x.id AS id ORDER BY id", id=object_id)
+        rows = self._query(
+            "MATCH (o:ObjectInstance {id: $id})-[:SAME_AS*1..]-(x:ObjectInstance)"
+            " WHERE x.id <> $id RETURN DISTINCT x.id AS id ORDER BY id",
+            id=object_id,
+        )
         return [r["id"] for r in rows]
 
     # -- reads -----------------------------------------------------------------------------
@@ -683,32 +1003,56 @@ class Neo4jStore(GraphStore):
             return []
         return self._read(lambda tx: self._get_measurements(tx, unique, ids))
 
-    def _get_measurements(self, tx: ManagedTransaction, unique: list[str],
-                          ids: Sequence[str]) -> list[MeasurementRecord | None]:
+    def _get_measurements(
+        self, tx: ManagedTransaction, unique: list[str], ids: Sequence[str]
+    ) -> list[MeasurementRecord | None]:
         base = self._run(tx, _READ_MEASUREMENTS, ids=unique)
         outputs: dict[str, list[SensorOutputRecord]] = defaultdict(list)
         for r in self._run(tx, _READ_OUTPUTS, ids=unique):
             so = r["so"]
-            outputs[r["mid"]].append(SensorOutputRecord(
-                so["id"], r["eid"], r["ename"], so["quantity"], so.get("unit"),
-                tuple(so["values"]) if so.get("has_values") else None,
-                _file(r["file"], so.get("file_name")), _load(so.get("parameters"))))
+            outputs[r["mid"]].append(
+                SensorOutputRecord(
+                    so["id"],
+                    r["eid"],
+                    r["ename"],
+                    so["quantity"],
+                    so.get("unit"),
+                    tuple(so["values"]) if so.get("has_values") else None,
+                    _file(r["file"], so.get("file_name")),
+                    _load(so.get("parameters")),
+                )
+            )
         estimates: dict[str, list[EstimateRecord]] = defaultdict(list)
         for r in self._run(tx, _READ_ESTIMATES, ids=unique):
             x = r["x"]
             elements = sorted(r["elements"], key=lambda e: e["el"]["position"])
             probs = sorted(r["probs"], key=lambda p: p["position"])
             a = r["a"]
-            estimates[r["mid"]].append(EstimateRecord(
-                x["id"], r["mid"], r["property"], x["kind"], x.get("method"),
-                bool(x["ground_truth"]),
-                AlgorithmRecord(a["repository"], a.get("version")) if a else None,
-                tuple(EstimateElementRecord(
-                    e["el"]["name"], e["el"]["mean"], e["el"].get("std"), e["el"]["unit"],
-                    e["el"].get("input_unit"), _load(e["el"].get("other")),
-                    _file(e["file"], e["el"].get("file_name"))) for e in elements),
-                tuple(LabelProbabilityRecord(p["label"], p["kind"], p["p"]) for p in probs),
-                _load(x.get("other"))))
+            estimates[r["mid"]].append(
+                EstimateRecord(
+                    x["id"],
+                    r["mid"],
+                    r["property"],
+                    x["kind"],
+                    x.get("method"),
+                    bool(x["ground_truth"]),
+                    AlgorithmRecord(a["repository"], a.get("version")) if a else None,
+                    tuple(
+                        EstimateElementRecord(
+                            e["el"]["name"],
+                            e["el"]["mean"],
+                            e["el"].get("std"),
+                            e["el"]["unit"],
+                            e["el"].get("input_unit"),
+                            _load(e["el"].get("other")),
+                            _file(e["file"], e["el"].get("file_name")),
+                        )
+                        for e in elements
+                    ),
+                    tuple(LabelProbabilityRecord(p["label"], p["kind"], p["p"]) for p in probs),
+                    _load(x.get("other")),
+                )
+            )
         records: dict[str, MeasurementRecord] = {}
         for r in base:
             m = r["m"]
@@ -716,26 +1060,52 @@ class Neo4jStore(GraphStore):
             g = r["grasp"]
             elements_sorted = sorted(r["elements"], key=lambda e: (e["type"], e["name"], e["id"]))
             records[mid] = MeasurementRecord(
-                id=mid, upload_id=m["upload_id"], created=parse_time(m["created"]),
+                id=mid,
+                upload_id=m["upload_id"],
+                created=parse_time(m["created"]),
                 measured_at=parse_time(m["measured_at"]) if m.get("measured_at") else None,
                 owner=r["owner"],
                 object_instance=_object_record(r["o"], r["category"], r["ofile"]),
-                setup=SetupRecord(r["setup_id"], tuple(
-                    SetupElementRecord(e["id"], e["type"], e["name"], _load(e.get("parameters")),
-                                       tuple(e.get("output_quantities") or ()))
-                    for e in elements_sorted)),
+                setup=SetupRecord(
+                    r["setup_id"],
+                    tuple(
+                        SetupElementRecord(
+                            e["id"],
+                            e["type"],
+                            e["name"],
+                            _load(e.get("parameters")),
+                            tuple(e.get("output_quantities") or ()),
+                        )
+                        for e in elements_sorted
+                    ),
+                ),
                 sensor_outputs=tuple(outputs.get(mid, ())),
                 estimates=tuple(estimates.get(mid, ())),
-                grasp=GraspRecord(_vec3(g["translation"]), _vec4(g["rotation"]), g.get("grasped"),
-                                  g.get("closing_speed"), g.get("max_effort"),
-                                  g.get("effort_unit")) if g else None,
-                object_pose=_pose(m, "object_pose"), gripper_pose=_pose(m, "gripper_pose"),
-                ground_truth=bool(m["ground_truth"]), method=m.get("method"),
-                image=_file(r["image"], m.get("image_name")))
+                grasp=GraspRecord(
+                    _vec3(g["translation"]),
+                    _vec4(g["rotation"]),
+                    g.get("grasped"),
+                    g.get("closing_speed"),
+                    g.get("max_effort"),
+                    g.get("effort_unit"),
+                )
+                if g
+                else None,
+                object_pose=_pose(m, "object_pose"),
+                gripper_pose=_pose(m, "gripper_pose"),
+                ground_truth=bool(m["ground_truth"]),
+                method=m.get("method"),
+                image=_file(r["image"], m.get("image_name")),
+            )
         return [records.get(i) for i in ids]
 
-    def list_measurements(self, where: MeasurementFilter | None = None, first: int = 50,
-                          after: str | None = None, order: SortOrder = "created") -> Page:
+    def list_measurements(
+        self,
+        where: MeasurementFilter | None = None,
+        first: int = 50,
+        after: str | None = None,
+        order: SortOrder = "created",
+    ) -> Page:
         """One page of measurements matching ``where``, by creation time."""
         check_page_size(first)
         where = where or MeasurementFilter()
@@ -745,8 +1115,9 @@ class Neo4jStore(GraphStore):
         if after is not None:
             created, item_id = decode_cursor(after)
             op = "<" if descending else ">"
-            page_clauses.append(f"(m.created {op} $c_created OR (m.created = $c_created"
-                                f" AND m.id {op} $c_id))")
+            page_clauses.append(
+                f"(m.created {op} $c_created OR (m.created = $c_created AND m.id {op} $c_id))"
+            )
             params.update(c_created=created, c_id=item_id)
         match = "MATCH (u:User)-[:UPLOADED]->(m:Measurement)-[:OF]->(o:ObjectInstance)"
         where_all = (" WHERE " + " AND ".join(clauses)) if clauses else ""
@@ -755,13 +1126,19 @@ class Neo4jStore(GraphStore):
 
         def work(tx: ManagedTransaction) -> Page:
             total = self._run(tx, f"{match}{where_all} RETURN count(m) AS n", **params)[0]["n"]
-            rows = self._run(tx, f"{match}{where_page} RETURN m.id AS id, m.created AS created"
-                                 f" ORDER BY m.created {direction}, m.id {direction} LIMIT $lim",
-                             lim=first + 1, **params)
+            rows = self._run(
+                tx,
+                f"{match}{where_page} RETURN m.id AS id, m.created AS created"
+                f" ORDER BY m.created {direction}, m.id {direction} LIMIT $lim",
+                lim=first + 1,
+                **params,
+            )
             has_next = len(rows) > first
             rows = rows[:first]
             ids = [r["id"] for r in rows]
-            items = [x for x in self._get_measurements(tx, ids, ids) if x is not None] if ids else []
+            items = (
+                [x for x in self._get_measurements(tx, ids, ids) if x is not None] if ids else []
+            )
             end = encode_cursor(rows[-1]["created"], rows[-1]["id"]) if rows else None
             return Page(tuple(items), int(total), end, has_next)
 
@@ -777,20 +1154,26 @@ class Neo4jStore(GraphStore):
             clauses.append("o.id = $object")
             params["object"] = where.object_instance
         if where.category is not None:
-            clauses.append("EXISTS { MATCH (o)-[:INSTANCE_OF]->(:Category)-[:IS_A*0..]->"
-                           "(:Category {name: $category}) }")
+            clauses.append(
+                "EXISTS { MATCH (o)-[:INSTANCE_OF]->(:Category)-[:IS_A*0..]->"
+                "(:Category {name: $category}) }"
+            )
             params["category"] = where.category
         if where.property is not None:
             prop = self.vocabulary().resolve(where.property)
             if prop is None:
-                raise DocumentError([FieldError("where.property",
-                                                f"unknown property {where.property!r}")])
-            clauses.append("EXISTS { MATCH (m)-[:PRODUCED]->(:Estimate)-[:OF_PROPERTY]->"
-                           "(:Property {name: $property}) }")
+                raise DocumentError(
+                    [FieldError("where.property", f"unknown property {where.property!r}")]
+                )
+            clauses.append(
+                "EXISTS { MATCH (m)-[:PRODUCED]->(:Estimate)-[:OF_PROPERTY]->"
+                "(:Property {name: $property}) }"
+            )
             params["property"] = prop.name
         if where.setup_element is not None:
-            clauses.append("EXISTS { MATCH (m)-[:ON]->(:Setup)-[:HAS]->"
-                           "(:SetupElement {name: $element}) }")
+            clauses.append(
+                "EXISTS { MATCH (m)-[:ON]->(:Setup)-[:HAS]->(:SetupElement {name: $element}) }"
+            )
             params["element"] = where.setup_element
         if where.owner is not None:
             clauses.append("u.username = $owner")
@@ -819,15 +1202,25 @@ class Neo4jStore(GraphStore):
 
     def content(self) -> list[str]:
         """Every node and relationship as canonical JSON, sorted, independent of internal ids."""
+
         def work(tx: ManagedTransaction) -> list[str]:
-            nodes = {r["eid"]: canonical_json([sorted(r["labels"]), r["props"]])
-                     for r in self._run(tx, "MATCH (n) RETURN elementId(n) AS eid,"
-                                            " labels(n) AS labels, properties(n) AS props")}
+            nodes = {
+                r["eid"]: canonical_json([sorted(r["labels"]), r["props"]])
+                for r in self._run(
+                    tx,
+                    "MATCH (n) RETURN elementId(n) AS eid,"
+                    " labels(n) AS labels, properties(n) AS props",
+                )
+            }
             lines = [f"node {line}" for line in nodes.values()]
-            for r in self._run(tx, "MATCH (a)-[r]->(b) RETURN type(r) AS t, elementId(a) AS a,"
-                                   " elementId(b) AS b, properties(r) AS props"):
-                lines.append("rel " + canonical_json([r["t"], nodes[r["a"]], nodes[r["b"]],
-                                                      r["props"]]))
+            for r in self._run(
+                tx,
+                "MATCH (a)-[r]->(b) RETURN type(r) AS t, elementId(a) AS a,"
+                " elementId(b) AS b, properties(r) AS props",
+            ):
+                lines.append(
+                    "rel " + canonical_json([r["t"], nodes[r["a"]], nodes[r["b"]], r["props"]])
+                )
             return sorted(lines)
 
         return self._read(work)
@@ -841,8 +1234,9 @@ class Neo4jStore(GraphStore):
 
     def _drop(self) -> None:
         with self._driver.session(database=self.database) as session:
-            session.run("MATCH (n) CALL (n) { DETACH DELETE n } IN TRANSACTIONS OF 2000 ROWS"
-                        ).consume()
+            session.run(
+                "MATCH (n) CALL (n) { DETACH DELETE n } IN TRANSACTIONS OF 2000 ROWS"
+            ).consume()
 
 
 def _vec3(values: Sequence[float]) -> tuple[float, float, float]:
@@ -868,16 +1262,19 @@ def _filled(record: ObjectInstanceRecord, fill: Mapping[str, Any]) -> ObjectInst
 
 _CATEGORY_MERGE = (
     "MERGE (c:Category {name: cat}) ON CREATE SET c.introduced_by = $owner,"
-    " c.introduced_in = o.mid, c.created = $now CREATE (n)-[:INSTANCE_OF]->(c)")
+    " c.introduced_in = o.mid, c.created = $now CREATE (n)-[:INSTANCE_OF]->(c)"
+)
 
 _CREATE_OBJECTS = (
     "UNWIND $objects AS o CREATE (n:ObjectInstance) SET n = o.props"
     " FOREACH (ds IN CASE WHEN o.dataset IS NULL THEN [] ELSE [o.dataset] END |"
     "   MERGE (d:Dataset {name: ds}) CREATE (n)-[:IN_DATASET {id: o.dataset_id}]->(d))"
     " FOREACH (cat IN CASE WHEN o.category IS NULL THEN [] ELSE [o.category] END | "
-    + _CATEGORY_MERGE + ")"
+    + _CATEGORY_MERGE
+    + ")"
     " FOREACH (sha IN CASE WHEN o.file IS NULL THEN [] ELSE [o.file] END |"
-    "   MERGE (f:File {sha256: sha}) CREATE (n)-[:STORED_IN]->(f))")
+    "   MERGE (f:File {sha256: sha}) CREATE (n)-[:STORED_IN]->(f))"
+)
 
 _FILL_OBJECTS = (
     "UNWIND $fills AS o MATCH (n:ObjectInstance {id: o.id}) SET n += o.props"
@@ -885,7 +1282,8 @@ _FILL_OBJECTS = (
     "   MERGE (d:Dataset {name: ds}) MERGE (n)-[r:IN_DATASET]->(d) SET r.id = n.dataset_id)"
     " FOREACH (cat IN CASE WHEN o.category IS NULL THEN [] ELSE [o.category] END |"
     "   MERGE (c:Category {name: cat}) ON CREATE SET c.introduced_by = $owner,"
-    "   c.created = $now MERGE (n)-[:INSTANCE_OF]->(c))")
+    "   c.created = $now MERGE (n)-[:INSTANCE_OF]->(c))"
+)
 
 _CREATE_MEASUREMENTS = (
     "MATCH (u:User {id: $owner}) UNWIND $measurements AS m"
@@ -893,13 +1291,15 @@ _CREATE_MEASUREMENTS = (
     " CREATE (x:Measurement) SET x = m.props"
     " CREATE (u)-[:UPLOADED]->(x) CREATE (x)-[:OF]->(o) CREATE (x)-[:ON]->(s)"
     " FOREACH (g IN m.grasps | CREATE (x)-[:USED]->(gn:Grasp) SET gn = g)"
-    " FOREACH (sha IN m.images | MERGE (f:File {sha256: sha}) CREATE (x)-[:IMAGE]->(f))")
+    " FOREACH (sha IN m.images | MERGE (f:File {sha256: sha}) CREATE (x)-[:IMAGE]->(f))"
+)
 
 _CREATE_OUTPUTS = (
     "UNWIND $outputs AS so MATCH (x:Measurement {id: so.mid})"
     " MATCH (e:SetupElement {key: so.element_key})"
     " CREATE (x)-[:HAS_OUTPUT]->(n:SensorOutput)-[:FROM]->(e) SET n = so.props"
-    " FOREACH (sha IN so.files | MERGE (f:File {sha256: sha}) CREATE (n)-[:STORED_IN]->(f))")
+    " FOREACH (sha IN so.files | MERGE (f:File {sha256: sha}) CREATE (n)-[:STORED_IN]->(f))"
+)
 
 _CREATE_ESTIMATES = (
     "UNWIND $estimates AS es MATCH (x:Measurement {id: es.mid})"
@@ -908,13 +1308,15 @@ _CREATE_ESTIMATES = (
     " FOREACH (aid IN es.algorithms | MERGE (a:Algorithm {id: aid}) CREATE (n)-[:BY]->(a))"
     " FOREACH (el IN es.elements | CREATE (n)-[:HAS_ELEMENT]->(en:EstimateElement)"
     "   SET en = el.props"
-    "   FOREACH (sha IN el.files | MERGE (f:File {sha256: sha}) CREATE (en)-[:STORED_IN]->(f)))")
+    "   FOREACH (sha IN el.files | MERGE (f:File {sha256: sha}) CREATE (en)-[:STORED_IN]->(f)))"
+)
 
 _CREATE_PROBABILITIES = (
     "UNWIND $rows AS pr MATCH (n:Estimate {{id: pr.eid}})"
     " MERGE (l:{label} {{name: pr.label}}) ON CREATE SET l.introduced_by = $owner,"
     " l.introduced_in = pr.mid, l.created = $now"
-    " CREATE (n)-[:P {{p: pr.p, position: pr.position}}]->(l)")
+    " CREATE (n)-[:P {{p: pr.p, position: pr.position}}]->(l)"
+)
 
 _READ_MEASUREMENTS = (
     "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})"
@@ -926,20 +1328,24 @@ _READ_MEASUREMENTS = (
     " OPTIONAL MATCH (m)-[:USED]->(g:Grasp)"
     " RETURN m {.*} AS m, u.username AS owner, o {.*} AS o, c.name AS category,"
     " ofile {.*} AS ofile, s.id AS setup_id, img {.*} AS image, g {.*} AS grasp,"
-    " COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements")
+    " COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
+)
 
 _READ_OUTPUTS = (
     "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})-[:HAS_OUTPUT]->(so:SensorOutput)"
     "-[:FROM]->(e:SetupElement) OPTIONAL MATCH (so)-[:STORED_IN]->(f:File)"
     " RETURN mid, so {.*} AS so, e.id AS eid, e.name AS ename, f {.*} AS file"
-    " ORDER BY mid, so.position")
+    " ORDER BY mid, so.position"
+)
 
 _READ_ESTIMATES = (
     "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})-[:PRODUCED]->(x:Estimate)"
     "-[:OF_PROPERTY]->(p:Property) OPTIONAL MATCH (x)-[:BY]->(a:Algorithm)"
     " RETURN mid, x {.*} AS x, p.name AS property, a {.*} AS a,"
     " COLLECT { MATCH (x)-[:HAS_ELEMENT]->(el:EstimateElement)"
-    "   OPTIONAL MATCH (el)-[:STORED_IN]->(f:File) RETURN {el: el {.*}, file: f {.*}} } AS elements,"
+    "   OPTIONAL MATCH (el)-[:STORED_IN]->(f:File)"
+    "   RETURN {el: el {.*}, file: f {.*}} } AS elements,"
     " COLLECT { MATCH (x)-[r:P]->(l) RETURN {label: l.name, p: r.p, position: r.position,"
     "   kind: CASE WHEN l:Category THEN 'category' ELSE 'material' END} } AS probs"
-    " ORDER BY mid, x.position")
+    " ORDER BY mid, x.position"
+)

@@ -146,8 +146,9 @@ def _digest(*parts: str) -> str:
     return hashlib.sha256("\x1f".join(parts).encode("utf-8")).hexdigest()
 
 
-def identity_key(dataset: str | None, dataset_id: str | None,
-                 maker: str | None, common_name: str | None) -> str | None:
+def identity_key(
+    dataset: str | None, dataset_id: str | None, maker: str | None, common_name: str | None
+) -> str | None:
     """The identity rule of DESIGN.md §4: (dataset, dataset id), else (maker, common name)."""
     if dataset is not None and dataset_id is not None:
         return canonical_json(["dataset", dataset, dataset_id])
@@ -167,7 +168,9 @@ def _non_finite_paths(value: Any, path: str) -> Iterable[str]:
             yield from _non_finite_paths(item, f"{path}[{i}]")
 
 
-def _rotation(rotation: d.QuaternionRotation | d.EulerRotation) -> tuple[float, float, float, float]:
+def _rotation(
+    rotation: d.QuaternionRotation | d.EulerRotation,
+) -> tuple[float, float, float, float]:
     if isinstance(rotation, d.QuaternionRotation):
         q = rotation.quaternion
     else:
@@ -219,8 +222,11 @@ class _Planner:
         return ObjectSpec(
             id=ref.id,
             identity_key=identity_key(ref.dataset, ref.dataset_id, ref.maker, ref.common_name),
-            dataset=ref.dataset, dataset_id=ref.dataset_id, maker=ref.maker,
-            common_name=ref.common_name, category=ref.category,
+            dataset=ref.dataset,
+            dataset_id=ref.dataset_id,
+            maker=ref.maker,
+            common_name=ref.common_name,
+            category=ref.category,
             other=self.json_field(ref.other, "object_instance.other"),
             file_key=self.file(ref.file, "object_instance.file"),
         )
@@ -230,19 +236,29 @@ class _Planner:
         seen: dict[str, int] = {}
         for i, element in enumerate(elements):
             if element.name in seen:
-                self.error(f"setup[{i}].name",
-                           f"{element.name!r} is already the name of setup[{seen[element.name]}]")
+                self.error(
+                    f"setup[{i}].name",
+                    f"{element.name!r} is already the name of setup[{seen[element.name]}]",
+                )
                 continue
             seen[element.name] = i
             parameters = self.json_field(element.parameters, f"setup[{i}].parameters")
             key = _digest(element.type, element.name, canonical_json(parameters))
-            specs.append(ElementSpec(key, element.type, element.name, parameters,
-                                     tuple(dict.fromkeys(element.output_quantities))))
+            specs.append(
+                ElementSpec(
+                    key,
+                    element.type,
+                    element.name,
+                    parameters,
+                    tuple(dict.fromkeys(element.output_quantities)),
+                )
+            )
         specs.sort(key=lambda e: e.key)
         return SetupSpec(_digest(*(e.key for e in specs)), tuple(specs))
 
-    def sensor_outputs(self, outputs: Sequence[d.SensorOutput],
-                       setup: SetupSpec) -> tuple[SensorOutputSpec, ...]:
+    def sensor_outputs(
+        self, outputs: Sequence[d.SensorOutput], setup: SetupSpec
+    ) -> tuple[SensorOutputSpec, ...]:
         by_name = {e.name: e for e in setup.elements}
         seen: set[tuple[str, str]] = set()
         specs: list[SensorOutputSpec] = []
@@ -250,25 +266,32 @@ class _Planner:
             path = f"sensor_outputs[{i}]"
             element = by_name.get(out.sensor)
             if element is None:
-                self.error(f"{path}.sensor",
-                           f"{out.sensor!r} is not the name of an element of this setup"
-                           f" (elements: {sorted(by_name)})")
+                self.error(
+                    f"{path}.sensor",
+                    f"{out.sensor!r} is not the name of an element of this setup"
+                    f" (elements: {sorted(by_name)})",
+                )
                 continue
             if (out.sensor, out.quantity) in seen:
-                self.error(f"{path}.quantity",
-                           f"a second output of {out.quantity!r} from {out.sensor!r}")
+                self.error(
+                    f"{path}.quantity", f"a second output of {out.quantity!r} from {out.sensor!r}"
+                )
             seen.add((out.sensor, out.quantity))
             if out.unit is not None:
                 try:
                     check_unit(out.unit)
                 except UnitError as exc:
                     self.error(f"{path}.unit", str(exc))
-            specs.append(SensorOutputSpec(
-                element.key, out.quantity, out.unit,
-                tuple(out.values) if out.values is not None else None,
-                self.file(out.file, f"{path}.file"),
-                self.json_field(out.parameters, f"{path}.parameters"),
-            ))
+            specs.append(
+                SensorOutputSpec(
+                    element.key,
+                    out.quantity,
+                    out.unit,
+                    tuple(out.values) if out.values is not None else None,
+                    self.file(out.file, f"{path}.file"),
+                    self.json_field(out.parameters, f"{path}.parameters"),
+                )
+            )
         return tuple(specs)
 
     def estimate(self, est: d.Estimate, path: str) -> EstimateSpec | None:
@@ -279,25 +302,41 @@ class _Planner:
             return None
         kind = "continuous" if est.elements is not None else "categorical"
         if kind != prop.kind:
-            self.error(path, f"{prop.name} is a {prop.kind} property, but the estimate gives"
-                             f" {'elements' if kind == 'continuous' else 'probabilities'}")
+            self.error(
+                path,
+                f"{prop.name} is a {prop.kind} property, but the estimate gives"
+                f" {'elements' if kind == 'continuous' else 'probabilities'}",
+            )
             return None
         if est.kind is not None and est.kind != prop.kind:
             self.error(f"{path}.kind", f"{prop.name} is {prop.kind}, not {est.kind}")
-        method = est.method if est.method is not None else (
-            est.property if est.property != prop.name else None)
+        method = (
+            est.method
+            if est.method is not None
+            else (est.property if est.property != prop.name else None)
+        )
         algorithm = (est.algorithm.repository, est.algorithm.version) if est.algorithm else None
         other = self.json_field(est.other, f"{path}.other")
         if est.probabilities is not None:
-            return EstimateSpec(prop.name, kind, prop.label_kind, method, est.ground_truth,
-                                algorithm, (), tuple((p.label, p.p) for p in est.probabilities),
-                                other)
+            return EstimateSpec(
+                prop.name,
+                kind,
+                prop.label_kind,
+                method,
+                est.ground_truth,
+                algorithm,
+                (),
+                tuple((p.label, p.p) for p in est.probabilities),
+                other,
+            )
         elements = self.elements(est.elements or [], prop, path)
-        return EstimateSpec(prop.name, kind, None, method, est.ground_truth, algorithm,
-                            elements, (), other)
+        return EstimateSpec(
+            prop.name, kind, None, method, est.ground_truth, algorithm, elements, (), other
+        )
 
-    def elements(self, elements: Sequence[d.EstimateElement], prop: PropertyDef,
-                 path: str) -> tuple[ElementValueSpec, ...]:
+    def elements(
+        self, elements: Sequence[d.EstimateElement], prop: PropertyDef, path: str
+    ) -> tuple[ElementValueSpec, ...]:
         specs: list[ElementValueSpec] = []
         names: set[str] = set()
         allowed = prop.elements or (prop.name,)
@@ -306,13 +345,17 @@ class _Planner:
             name = el.name
             if name is None:
                 if len(allowed) != 1:
-                    self.error(f"{epath}.name", f"{prop.name} has elements {list(allowed)}:"
-                                                " name which one this is")
+                    self.error(
+                        f"{epath}.name",
+                        f"{prop.name} has elements {list(allowed)}: name which one this is",
+                    )
                     continue
                 name = allowed[0]
             elif name not in allowed and not (len(allowed) == 1 and name in prop.aliases):
-                self.error(f"{epath}.name", f"{name!r} is not an element of {prop.name}"
-                                            f" (elements: {list(allowed)})")
+                self.error(
+                    f"{epath}.name",
+                    f"{name!r} is not an element of {prop.name} (elements: {list(allowed)})",
+                )
                 continue
             elif len(allowed) == 1:
                 name = allowed[0]
@@ -330,9 +373,17 @@ class _Planner:
             if not math.isfinite(mean) or (std is not None and not math.isfinite(std)):
                 self.error(f"{epath}.mean", "out of range once converted to the canonical unit")
                 continue
-            specs.append(ElementValueSpec(name, mean, std, prop.unit, el.unit,
-                                          self.json_field(el.other, f"{epath}.other"),
-                                          self.file(el.file, f"{epath}.file")))
+            specs.append(
+                ElementValueSpec(
+                    name,
+                    mean,
+                    std,
+                    prop.unit,
+                    el.unit,
+                    self.json_field(el.other, f"{epath}.other"),
+                    self.file(el.file, f"{epath}.file"),
+                )
+            )
         return tuple(specs)
 
     def _factor(self, unit: str | None, prop: PropertyDef, path: str) -> float | None:
@@ -356,16 +407,23 @@ class _Planner:
             except UnitError as exc:
                 self.error("grasp.effort_unit", str(exc))
         t = grasp.translation
-        return GraspRecord((t[0], t[1], t[2]), _rotation(grasp.rotation), grasp.grasped,
-                           grasp.closing_speed, grasp.max_effort, grasp.effort_unit)
+        return GraspRecord(
+            (t[0], t[1], t[2]),
+            _rotation(grasp.rotation),
+            grasp.grasped,
+            grasp.closing_speed,
+            grasp.max_effort,
+            grasp.effort_unit,
+        )
 
     def check_unreferenced_files(self) -> None:
         for key in sorted(self.supplied_files - self.referenced_files):
             self.error(f"files.{key}", "supplied but not referenced by the document")
 
 
-def plan_measurement(doc: d.MeasurementDocument, vocabulary: Vocabulary,
-                     file_keys: Iterable[str] = ()) -> MeasurementPlan:
+def plan_measurement(
+    doc: d.MeasurementDocument, vocabulary: Vocabulary, file_keys: Iterable[str] = ()
+) -> MeasurementPlan:
     """Check ``doc`` against the vocabulary and the supplied file names; return its write plan.
 
     Raises DocumentError with every problem found.
@@ -382,19 +440,25 @@ def plan_measurement(doc: d.MeasurementDocument, vocabulary: Vocabulary,
         raise DocumentError(planner.errors)
     return MeasurementPlan(
         upload_id=doc.upload_id or f"auto-{uuid.uuid4().hex}",
-        object=obj, setup=setup, sensor_outputs=outputs,
+        object=obj,
+        setup=setup,
+        sensor_outputs=outputs,
         estimates=tuple(e for e in estimates if e is not None),
         grasp=grasp,
         object_pose=_pose(doc.object_pose),
-        gripper_pose=_pose(doc.gripper_pose,
-                           doc.gripper_pose.grasped if doc.gripper_pose else None),
-        ground_truth=doc.ground_truth, method=doc.method, image_key=image_key,
+        gripper_pose=_pose(
+            doc.gripper_pose, doc.gripper_pose.grasped if doc.gripper_pose else None
+        ),
+        ground_truth=doc.ground_truth,
+        method=doc.method,
+        image_key=image_key,
         measured_at=doc.measured_at,
     )
 
 
-def plan_object_instance(ref: Mapping[str, Any] | d.ObjectInstanceRef,
-                         vocabulary: Vocabulary) -> ObjectSpec:
+def plan_object_instance(
+    ref: Mapping[str, Any] | d.ObjectInstanceRef, vocabulary: Vocabulary
+) -> ObjectSpec:
     """Validate an ``object_instance`` part on its own (no files can come with it)."""
     if not isinstance(ref, d.ObjectInstanceRef):
         try:

@@ -13,23 +13,65 @@ import random
 from typing import Any
 
 CATEGORY_LABELS = (
-    "clamp", "cylinder", "toaster", "sodacan", "choppingboard", "pot", "spatula", "scissors",
-    "hammer", "blender", "dice", "lego", "kettle", "bowl", "pen", "mug", "pan", "coffeemaker",
-    "pill", "knife", "can", "fork", "plate", "ball", "drill", "foodbox", "screwdriver", "glass",
-    "spoon", "fruit", "box", "thermos", "wineglass", "bakingtray", "wrench", "bottle",
+    "clamp",
+    "cylinder",
+    "toaster",
+    "sodacan",
+    "choppingboard",
+    "pot",
+    "spatula",
+    "scissors",
+    "hammer",
+    "blender",
+    "dice",
+    "lego",
+    "kettle",
+    "bowl",
+    "pen",
+    "mug",
+    "pan",
+    "coffeemaker",
+    "pill",
+    "knife",
+    "can",
+    "fork",
+    "plate",
+    "ball",
+    "drill",
+    "foodbox",
+    "screwdriver",
+    "glass",
+    "spoon",
+    "fruit",
+    "box",
+    "thermos",
+    "wineglass",
+    "bakingtray",
+    "wrench",
+    "bottle",
 )
 """The 36 classes of the 2022 vision model (``cat-vision``)."""
 
 MATERIAL_LABELS = (
-    "foam", "hard-plastic", "soft-plastic", "ceramic", "metal", "paper", "glass", "wood",
+    "foam",
+    "hard-plastic",
+    "soft-plastic",
+    "ceramic",
+    "metal",
+    "paper",
+    "glass",
+    "wood",
 )
 """The 8 materials of the 2022 sound and vision models."""
 
 LEGACY_SETUP: list[dict[str, Any]] = [
     {"type": "microphone", "name": "rode_videomic_pro", "output_quantities": ["recording"]},
     {"type": "camera", "name": "intel_d435", "output_quantities": ["image"]},
-    {"type": "gripper", "name": "robotiq_2f85",
-     "output_quantities": ["current", "position", "time"]},
+    {
+        "type": "gripper",
+        "name": "robotiq_2f85",
+        "output_quantities": ["current", "position", "time"],
+    },
     {"type": "arm", "name": "kinova_gen3_6dof", "output_quantities": ["joint4_torque"]},
     {"type": "algorithm", "name": "https://gitlab.fel.cvut.cz/body-schema/ipalm/ipalm_control"},
 ]
@@ -37,7 +79,9 @@ LEGACY_SETUP: list[dict[str, Any]] = [
 KINDS = ("cat-vision", "mat-sound", "density", "elasticity")
 
 
-def _distribution(rng: random.Random, labels: tuple[str, ...], nonzero: int) -> list[dict[str, Any]]:
+def _distribution(
+    rng: random.Random, labels: tuple[str, ...], nonzero: int
+) -> list[dict[str, Any]]:
     chosen = rng.sample(range(len(labels)), nonzero)
     weights = [rng.random() + 0.05 for _ in chosen]
     total = sum(weights)
@@ -61,8 +105,9 @@ def _poses(rng: random.Random, grasped: bool) -> dict[str, Any]:
     }
 
 
-def legacy_shaped_document(index: int, object_count: int = 100, seed: int = 0,
-                           kind: str | None = None) -> dict[str, Any]:
+def legacy_shaped_document(
+    index: int, object_count: int = 100, seed: int = 0, kind: str | None = None
+) -> dict[str, Any]:
     """The ``index``-th synthetic document: its object is one of ``object_count`` instances.
 
     ``kind`` picks one of KINDS; by default documents cycle through them.
@@ -72,41 +117,75 @@ def legacy_shaped_document(index: int, object_count: int = 100, seed: int = 0,
     number = index % object_count
     doc: dict[str, Any] = {
         "upload_id": f"sample-{seed}-{index}",
-        "object_instance": {"dataset": "sample", "dataset_id": f"obj_{number:04d}",
-                            "common_name": f"object {number}",
-                            "category": ("mug", "banana", "box", "sponge")[number % 4]},
+        "object_instance": {
+            "dataset": "sample",
+            "dataset_id": f"obj_{number:04d}",
+            "common_name": f"object {number}",
+            "category": ("mug", "banana", "box", "sponge")[number % 4],
+        },
         "setup": LEGACY_SETUP,
         "method": kind,
         **_poses(rng, grasped=kind == "elasticity"),
     }
     if kind == "cat-vision":
-        doc["sensor_outputs"] = [{"sensor": "intel_d435", "quantity": "image", "file": "img_cam1.png"}]
-        doc["estimates"] = [{
-            "property": "cat-vision", "algorithm": {"repository": "https://github.com/hartvjir/detectron2"},
-            "probabilities": _distribution(rng, CATEGORY_LABELS, 2)}]
+        doc["sensor_outputs"] = [
+            {"sensor": "intel_d435", "quantity": "image", "file": "img_cam1.png"}
+        ]
+        doc["estimates"] = [
+            {
+                "property": "cat-vision",
+                "algorithm": {"repository": "https://github.com/hartvjir/detectron2"},
+                "probabilities": _distribution(rng, CATEGORY_LABELS, 2),
+            }
+        ]
     elif kind == "mat-sound":
-        doc["sensor_outputs"] = [{"sensor": "rode_videomic_pro", "quantity": "recording",
-                                  "file": "recording.wav"}]
-        doc["estimates"] = [{"property": "mat-sound",
-                             "probabilities": _distribution(rng, MATERIAL_LABELS, 8)}]
+        doc["sensor_outputs"] = [
+            {"sensor": "rode_videomic_pro", "quantity": "recording", "file": "recording.wav"}
+        ]
+        doc["estimates"] = [
+            {"property": "mat-sound", "probabilities": _distribution(rng, MATERIAL_LABELS, 8)}
+        ]
     elif kind == "density":
-        doc["sensor_outputs"] = [{"sensor": "kinova_gen3_6dof", "quantity": "joint4_torque",
-                                  "unit": "N*m",
-                                  "values": [rng.uniform(57, 84) for _ in range(50)]}]
-        doc["estimates"] = [{"property": "density", "elements": [
-            {"mean": rng.uniform(200, 300), "std": 800.0, "unit": "kg/m^3"}]}]
+        doc["sensor_outputs"] = [
+            {
+                "sensor": "kinova_gen3_6dof",
+                "quantity": "joint4_torque",
+                "unit": "N*m",
+                "values": [rng.uniform(57, 84) for _ in range(50)],
+            }
+        ]
+        doc["estimates"] = [
+            {
+                "property": "density",
+                "elements": [{"mean": rng.uniform(200, 300), "std": 800.0, "unit": "kg/m^3"}],
+            }
+        ]
     else:
         steps = 183
         doc["sensor_outputs"] = [
-            {"sensor": "robotiq_2f85", "quantity": "current",
-             "values": [rng.choice((0.0, 0.05, 0.98)) for _ in range(steps)]},
-            {"sensor": "robotiq_2f85", "quantity": "position",
-             "values": [0.87 + 64.2 * t / (steps - 1) for t in range(steps)]},
-            {"sensor": "robotiq_2f85", "quantity": "time", "unit": "s",
-             "values": [1.0 + (182.0 * t) / (steps - 1) for t in range(steps)]},
+            {
+                "sensor": "robotiq_2f85",
+                "quantity": "current",
+                "values": [rng.choice((0.0, 0.05, 0.98)) for _ in range(steps)],
+            },
+            {
+                "sensor": "robotiq_2f85",
+                "quantity": "position",
+                "values": [0.87 + 64.2 * t / (steps - 1) for t in range(steps)],
+            },
+            {
+                "sensor": "robotiq_2f85",
+                "quantity": "time",
+                "unit": "s",
+                "values": [1.0 + (182.0 * t) / (steps - 1) for t in range(steps)],
+            },
         ]
-        doc["estimates"] = [{"property": "elasticity", "elements": [
-            {"mean": rng.uniform(20e3, 60e3), "std": 4526.0, "unit": "Pa"}]}]
+        doc["estimates"] = [
+            {
+                "property": "elasticity",
+                "elements": [{"mean": rng.uniform(20e3, 60e3), "std": 4526.0, "unit": "Pa"}],
+            }
+        ]
     return doc
 
 

@@ -67,19 +67,54 @@ from ipalm.graph.store import (
 )
 
 _CONTENT_TABLES = (
-    "users", "api_tokens", "properties", "datasets", "categories", "category_is_a", "materials",
-    "label_aliases", "files", "object_instances", "same_object", "setup_elements", "setups",
-    "setup_members", "algorithms", "measurements", "poses", "grasps", "sensor_outputs",
-    "estimates", "estimate_elements", "estimate_probabilities", "priors", "beliefs",
-    "grasp_proposals", "benchmark_tasks", "submissions", "scores",
+    "users",
+    "api_tokens",
+    "properties",
+    "datasets",
+    "categories",
+    "category_is_a",
+    "materials",
+    "label_aliases",
+    "files",
+    "object_instances",
+    "same_object",
+    "setup_elements",
+    "setups",
+    "setup_members",
+    "algorithms",
+    "measurements",
+    "poses",
+    "grasps",
+    "sensor_outputs",
+    "estimates",
+    "estimate_elements",
+    "estimate_probabilities",
+    "priors",
+    "beliefs",
+    "grasp_proposals",
+    "benchmark_tasks",
+    "submissions",
+    "scores",
 )
 _COUNTED = {
-    "users": "users", "objectInstances": "object_instances", "datasets": "datasets",
-    "categories": "categories", "materials": "materials", "properties": "properties",
-    "setups": "setups", "setupElements": "setup_elements", "measurements": "measurements",
-    "sensorOutputs": "sensor_outputs", "estimates": "estimates", "grasps": "grasps",
-    "files": "files", "algorithms": "algorithms", "graspProposals": "grasp_proposals",
-    "priors": "priors", "beliefs": "beliefs", "sameObjectLinks": "same_object",
+    "users": "users",
+    "objectInstances": "object_instances",
+    "datasets": "datasets",
+    "categories": "categories",
+    "materials": "materials",
+    "properties": "properties",
+    "setups": "setups",
+    "setupElements": "setup_elements",
+    "measurements": "measurements",
+    "sensorOutputs": "sensor_outputs",
+    "estimates": "estimates",
+    "grasps": "grasps",
+    "files": "files",
+    "algorithms": "algorithms",
+    "graspProposals": "grasp_proposals",
+    "priors": "priors",
+    "beliefs": "beliefs",
+    "sameObjectLinks": "same_object",
 }
 _MAX_VARIABLES = 900
 
@@ -121,14 +156,15 @@ def _bool_or_none(value: int | None) -> bool | None:
     return None if value is None else bool(value)
 
 
-def _file(sha: str | None, size: int | None, media: str | None,
-          name: str | None) -> FileRecord | None:
+def _file(
+    sha: str | None, size: int | None, media: str | None, name: str | None
+) -> FileRecord | None:
     return None if sha is None else FileRecord(sha, int(size or 0), media, name)
 
 
 def _chunks(items: Sequence[str]) -> Iterator[Sequence[str]]:
     for start in range(0, len(items), _MAX_VARIABLES):
-        yield items[start:start + _MAX_VARIABLES]
+        yield items[start : start + _MAX_VARIABLES]
 
 
 def _marks(n: int) -> str:
@@ -183,14 +219,17 @@ class SQLiteStore(GraphStore):
         if conn is None:
             try:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
-                conn = sqlite3.connect(self.path, timeout=30, isolation_level=None,
-                                       check_same_thread=False)
+                conn = sqlite3.connect(
+                    self.path, timeout=30, isolation_level=None, check_same_thread=False
+                )
                 conn.execute("PRAGMA journal_mode=WAL")
                 conn.execute("PRAGMA synchronous=NORMAL")
                 conn.execute("PRAGMA foreign_keys=ON")
                 conn.execute("PRAGMA busy_timeout=30000")
             except (sqlite3.Error, OSError) as exc:
-                raise StoreUnavailable(f"cannot open the SQLite store at {self.path}: {exc}") from exc
+                raise StoreUnavailable(
+                    f"cannot open the SQLite store at {self.path}: {exc}"
+                ) from exc
             self._local.conn = conn
             with self._lock:
                 self._connections.append(conn)
@@ -243,7 +282,8 @@ class SQLiteStore(GraphStore):
         """The highest migration applied (0 for a new file)."""
         self._conn().execute(
             "CREATE TABLE IF NOT EXISTS schema_version (version INTEGER PRIMARY KEY,"
-            " applied TEXT NOT NULL)")
+            " applied TEXT NOT NULL)"
+        )
         rows = self._q("SELECT coalesce(max(version), 0) FROM schema_version")
         return int(rows[0][0])
 
@@ -253,40 +293,65 @@ class SQLiteStore(GraphStore):
         for version, script in _migrations():
             with self._write() as conn:
                 current = conn.execute(
-                    "SELECT coalesce(max(version), 0) FROM schema_version").fetchone()[0]
+                    "SELECT coalesce(max(version), 0) FROM schema_version"
+                ).fetchone()[0]
                 if version <= current:
                     continue
                 for statement in _statements(script):
                     conn.execute(statement)
-                conn.execute("INSERT INTO schema_version VALUES (?, ?)",
-                             (version, format_time(utc_now())))
+                conn.execute(
+                    "INSERT INTO schema_version VALUES (?, ?)", (version, format_time(utc_now()))
+                )
         with self._write():
-            self._many("INSERT OR IGNORE INTO properties VALUES (?, ?)",
-                       [(p.name, canonical_json(p.to_json())) for p in builtin_properties()])
+            self._many(
+                "INSERT OR IGNORE INTO properties VALUES (?, ?)",
+                [(p.name, canonical_json(p.to_json())) for p in builtin_properties()],
+            )
         self._vocabulary = None
 
     # -- users -----------------------------------------------------------------------------
 
-    def create_user(self, username: str, email: str, organization: str,
-                    password_hash: str | None = None, is_admin: bool = False) -> UserRecord:
+    def create_user(
+        self,
+        username: str,
+        email: str,
+        organization: str,
+        password_hash: str | None = None,
+        is_admin: bool = False,
+    ) -> UserRecord:
         """Create a user; Conflict if the username or the email is taken."""
-        user = UserRecord(new_id(), username, email, organization, is_admin, utc_now(),
-                          password_hash)
+        user = UserRecord(
+            new_id(), username, email, organization, is_admin, utc_now(), password_hash
+        )
         with self._write():
-            taken = self._q("SELECT username, email FROM users WHERE username = ? OR email = ?",
-                            (username, email))
+            taken = self._q(
+                "SELECT username, email FROM users WHERE username = ? OR email = ?",
+                (username, email),
+            )
             for row in taken:
                 field = "username" if row[0] == username else "email"
                 raise Conflict(f"{field} {getattr(user, field)!r} is already taken")
-            self._q("INSERT INTO users VALUES (?, ?, ?, ?, ?, ?, ?)",
-                    (user.id, username, email, organization, password_hash, int(is_admin),
-                     format_time(user.created)))
+            self._q(
+                "INSERT INTO users VALUES (?, ?, ?, ?, ?, ?, ?)",
+                (
+                    user.id,
+                    username,
+                    email,
+                    organization,
+                    password_hash,
+                    int(is_admin),
+                    format_time(user.created),
+                ),
+            )
         return user
 
     def get_user(self, username: str) -> UserRecord | None:
         """The user with this username, if any."""
-        rows = self._q("SELECT id, username, email, organization, is_admin, created,"
-                       " password_hash FROM users WHERE username = ?", (username,))
+        rows = self._q(
+            "SELECT id, username, email, organization, is_admin, created,"
+            " password_hash FROM users WHERE username = ?",
+            (username,),
+        )
         if not rows:
             return None
         r = rows[0]
@@ -302,13 +367,21 @@ class SQLiteStore(GraphStore):
     def upsert_property(self, prop: PropertyDef) -> None:
         """Create or replace a property definition."""
         with self._write():
-            self._q("INSERT INTO properties VALUES (?, ?) ON CONFLICT(name) DO UPDATE"
-                    " SET definition = excluded.definition",
-                    (prop.name, canonical_json(prop.to_json())))
+            self._q(
+                "INSERT INTO properties VALUES (?, ?) ON CONFLICT(name) DO UPDATE"
+                " SET definition = excluded.definition",
+                (prop.name, canonical_json(prop.to_json())),
+            )
         self._vocabulary = None
 
-    def _ensure_names(self, kind: str, names: Sequence[str], introduced_by: str | None,
-                      introduced_in: str | None, now: str) -> None:
+    def _ensure_names(
+        self,
+        kind: str,
+        names: Sequence[str],
+        introduced_by: str | None,
+        introduced_in: str | None,
+        now: str,
+    ) -> None:
         table = {"category": "categories", "material": "materials", "dataset": "datasets"}[kind]
         new = [n for n in dict.fromkeys(names) if (kind, n) not in self._known_names]
         if not new:
@@ -316,13 +389,17 @@ class SQLiteStore(GraphStore):
         if kind == "dataset":
             self._many("INSERT OR IGNORE INTO datasets VALUES (?)", [(n,) for n in new])
         elif kind == "category":
-            self._many(f"INSERT OR IGNORE INTO {table} (name, introduced_by, introduced_in,"
-                       " created) VALUES (?, ?, ?, ?)",
-                       [(n, introduced_by, introduced_in, now) for n in new])
+            self._many(
+                f"INSERT OR IGNORE INTO {table} (name, introduced_by, introduced_in,"
+                " created) VALUES (?, ?, ?, ?)",
+                [(n, introduced_by, introduced_in, now) for n in new],
+            )
         else:
-            self._many(f"INSERT OR IGNORE INTO {table} (name, parent, introduced_by,"
-                       " introduced_in, created) VALUES (?, NULL, ?, ?, ?)",
-                       [(n, introduced_by, introduced_in, now) for n in new])
+            self._many(
+                f"INSERT OR IGNORE INTO {table} (name, parent, introduced_by,"
+                " introduced_in, created) VALUES (?, NULL, ?, ?, ?)",
+                [(n, introduced_by, introduced_in, now) for n in new],
+            )
 
     def _user_id(self, username: str | None) -> str | None:
         if username is None:
@@ -332,8 +409,9 @@ class SQLiteStore(GraphStore):
             raise NotFound(f"no user {username!r}")
         return user.id
 
-    def upsert_category(self, name: str, parents: Sequence[str] = (),
-                        introduced_by: str | None = None) -> None:
+    def upsert_category(
+        self, name: str, parents: Sequence[str] = (), introduced_by: str | None = None
+    ) -> None:
         """Create a category if new and add is-a links to ``parents`` (created if missing)."""
         user_id = self._user_id(introduced_by)
         now = format_time(utc_now())
@@ -341,15 +419,19 @@ class SQLiteStore(GraphStore):
             self._ensure_names("category", [name, *parents], user_id, None, now)
             for parent in parents:
                 if parent == name or self._is_ancestor(name, parent):
-                    raise DocumentError([FieldError(
-                        "parents", f"{name!r} is-a {parent!r} would make a cycle")])
-            self._many("INSERT OR IGNORE INTO category_is_a VALUES (?, ?)",
-                       [(name, p) for p in parents])
+                    raise DocumentError(
+                        [FieldError("parents", f"{name!r} is-a {parent!r} would make a cycle")]
+                    )
+            self._many(
+                "INSERT OR IGNORE INTO category_is_a VALUES (?, ?)", [(name, p) for p in parents]
+            )
 
     def _is_ancestor(self, ancestor: str, name: str) -> bool:
         rows = self._q(
             "WITH RECURSIVE up(n) AS (SELECT ? UNION SELECT parent FROM category_is_a"
-            " JOIN up ON child = up.n) SELECT 1 FROM up WHERE n = ? LIMIT 1", (name, ancestor))
+            " JOIN up ON child = up.n) SELECT 1 FROM up WHERE n = ? LIMIT 1",
+            (name, ancestor),
+        )
         return bool(rows)
 
     def categories(self) -> list[CategoryRecord]:
@@ -357,43 +439,55 @@ class SQLiteStore(GraphStore):
         parents: dict[str, list[str]] = defaultdict(list)
         for child, parent in self._q("SELECT child, parent FROM category_is_a ORDER BY parent"):
             parents[child].append(parent)
-        rows = self._q("SELECT c.name, u.username FROM categories c LEFT JOIN users u"
-                       " ON u.id = c.introduced_by ORDER BY c.name")
+        rows = self._q(
+            "SELECT c.name, u.username FROM categories c LEFT JOIN users u"
+            " ON u.id = c.introduced_by ORDER BY c.name"
+        )
         return [CategoryRecord(r[0], tuple(parents[r[0]]), r[1]) for r in rows]
 
-    def upsert_material(self, name: str, parent: str | None = None,
-                        introduced_by: str | None = None) -> None:
+    def upsert_material(
+        self, name: str, parent: str | None = None, introduced_by: str | None = None
+    ) -> None:
         """Create a material if new; set its parent when given (the parent is created too)."""
         user_id = self._user_id(introduced_by)
         now = format_time(utc_now())
         with self._write():
-            self._ensure_names("material", [name] + ([parent] if parent else []),
-                               user_id, None, now)
+            self._ensure_names(
+                "material", [name] + ([parent] if parent else []), user_id, None, now
+            )
             if parent is not None:
                 if parent == name or self._material_is_ancestor(name, parent):
-                    raise DocumentError([FieldError(
-                        "parent", f"{name!r} is-a {parent!r} would make a cycle")])
+                    raise DocumentError(
+                        [FieldError("parent", f"{name!r} is-a {parent!r} would make a cycle")]
+                    )
                 self._q("UPDATE materials SET parent = ? WHERE name = ?", (parent, name))
 
     def _material_is_ancestor(self, ancestor: str, name: str) -> bool:
         rows = self._q(
             "WITH RECURSIVE up(n) AS (SELECT ? UNION SELECT m.parent FROM materials m"
             " JOIN up ON m.name = up.n WHERE m.parent IS NOT NULL)"
-            " SELECT 1 FROM up WHERE n = ? LIMIT 1", (name, ancestor))
+            " SELECT 1 FROM up WHERE n = ? LIMIT 1",
+            (name, ancestor),
+        )
         return bool(rows)
 
     def materials(self) -> list[MaterialRecord]:
         """Every material, sorted by name."""
-        rows = self._q("SELECT m.name, m.parent, u.username FROM materials m LEFT JOIN users u"
-                       " ON u.id = m.introduced_by ORDER BY m.name")
+        rows = self._q(
+            "SELECT m.name, m.parent, u.username FROM materials m LEFT JOIN users u"
+            " ON u.id = m.introduced_by ORDER BY m.name"
+        )
         return [MaterialRecord(r[0], r[1], r[2]) for r in rows]
 
     def set_label_alias(self, kind: LabelKind, alias: str, target: str) -> None:
         """Map a label onto a category or material name (the target is created if missing)."""
         with self._write():
             self._ensure_names(kind, [target], None, None, format_time(utc_now()))
-            self._q("INSERT INTO label_aliases VALUES (?, ?, ?) ON CONFLICT(kind, alias)"
-                    " DO UPDATE SET target = excluded.target", (kind, alias, target))
+            self._q(
+                "INSERT INTO label_aliases VALUES (?, ?, ?) ON CONFLICT(kind, alias)"
+                " DO UPDATE SET target = excluded.target",
+                (kind, alias, target),
+            )
 
     def label_aliases(self, kind: LabelKind) -> dict[str, str]:
         """The alias table of one label kind."""
@@ -402,7 +496,9 @@ class SQLiteStore(GraphStore):
 
     # -- writes ----------------------------------------------------------------------------
 
-    def _write_plans(self, uploads: Sequence[PlannedUpload], owner: UserRecord) -> list[WriteResult]:
+    def _write_plans(
+        self, uploads: Sequence[PlannedUpload], owner: UserRecord
+    ) -> list[WriteResult]:
         now = format_time(utc_now())
         pending_setups: dict[str, str] = {}
         pending_elements: dict[str, tuple[str, frozenset[str]]] = {}
@@ -412,8 +508,11 @@ class SQLiteStore(GraphStore):
             existing: dict[str, str] = {}
             upload_ids = [u.plan.upload_id for u in uploads]
             for chunk in _chunks(upload_ids):
-                for row in self._q("SELECT upload_id, id FROM measurements WHERE upload_id IN"
-                                   f" ({_marks(len(chunk))})", chunk):
+                for row in self._q(
+                    "SELECT upload_id, id FROM measurements WHERE upload_id IN"
+                    f" ({_marks(len(chunk))})",
+                    chunk,
+                ):
                     existing[row[0]] = row[1]
             rows: dict[str, list[tuple[Any, ...]]] = defaultdict(list)
             results: list[WriteResult] = []
@@ -427,16 +526,37 @@ class SQLiteStore(GraphStore):
                 mid = new_id()
                 existing[plan.upload_id] = mid
                 warnings: list[str] = []
-                object_id = self._object_for(plan.object, owner, now, objects, warnings,
-                                             upload.files, mid, f"[{i}].object_instance", errors)
-                setup_id, element_ids = self._setup_for(plan.setup, now, pending_setups,
-                                                        pending_elements)
-                self._measurement_rows(plan, upload.files, mid, object_id, setup_id,
-                                       element_ids, owner, now, rows, pending_algorithms)
+                object_id = self._object_for(
+                    plan.object,
+                    owner,
+                    now,
+                    objects,
+                    warnings,
+                    upload.files,
+                    mid,
+                    f"[{i}].object_instance",
+                    errors,
+                )
+                setup_id, element_ids = self._setup_for(
+                    plan.setup, now, pending_setups, pending_elements
+                )
+                self._measurement_rows(
+                    plan,
+                    upload.files,
+                    mid,
+                    object_id,
+                    setup_id,
+                    element_ids,
+                    owner,
+                    now,
+                    rows,
+                    pending_algorithms,
+                )
                 for est in plan.estimates:
                     if est.label_kind is not None:
-                        pending_names.update((est.label_kind, label)
-                                             for label, _ in est.probabilities)
+                        pending_names.update(
+                            (est.label_kind, label) for label, _ in est.probabilities
+                        )
                         for label, _ in est.probabilities:
                             rows[est.label_kind].append((label, mid))
                 results.append(WriteResult(mid, plan.upload_id, True, tuple(warnings)))
@@ -449,90 +569,174 @@ class SQLiteStore(GraphStore):
         self._known_names.update(pending_names)
         return results
 
-    def _insert_rows(self, rows: Mapping[str, list[tuple[Any, ...]]], owner: UserRecord,
-                     now: str) -> None:
+    def _insert_rows(
+        self, rows: Mapping[str, list[tuple[Any, ...]]], owner: UserRecord, now: str
+    ) -> None:
         for kind in ("category", "material"):
             first_use: dict[str, str] = {}
             for label, mid in rows.get(kind, []):
                 first_use.setdefault(label, mid)
             new = [label for label in first_use if (kind, label) not in self._known_names]
             table = "categories" if kind == "category" else "materials"
-            self._many(f"INSERT OR IGNORE INTO {table} (name, introduced_by, introduced_in,"
-                       " created) VALUES (?, ?, ?, ?)",
-                       [(label, owner.id, first_use[label], now) for label in new])
+            self._many(
+                f"INSERT OR IGNORE INTO {table} (name, introduced_by, introduced_in,"
+                " created) VALUES (?, ?, ?, ?)",
+                [(label, owner.id, first_use[label], now) for label in new],
+            )
         self._many("INSERT OR IGNORE INTO files VALUES (?, ?, ?, ?)", rows.get("files", []))
-        self._many("INSERT INTO measurements VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                   rows.get("measurements", []))
-        self._many("INSERT INTO poses VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                   rows.get("poses", []))
-        self._many("INSERT INTO grasps VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                   rows.get("grasps", []))
-        self._many("INSERT INTO sensor_outputs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                   rows.get("sensor_outputs", []))
-        self._many("INSERT INTO estimates VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                   rows.get("estimates", []))
-        self._many("INSERT INTO estimate_elements VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                   rows.get("estimate_elements", []))
-        self._many("INSERT INTO estimate_probabilities VALUES (?, ?, ?, ?, ?)",
-                   rows.get("estimate_probabilities", []))
+        self._many(
+            "INSERT INTO measurements VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            rows.get("measurements", []),
+        )
+        self._many("INSERT INTO poses VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", rows.get("poses", []))
+        self._many(
+            "INSERT INTO grasps VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", rows.get("grasps", [])
+        )
+        self._many(
+            "INSERT INTO sensor_outputs VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            rows.get("sensor_outputs", []),
+        )
+        self._many(
+            "INSERT INTO estimates VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)", rows.get("estimates", [])
+        )
+        self._many(
+            "INSERT INTO estimate_elements VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            rows.get("estimate_elements", []),
+        )
+        self._many(
+            "INSERT INTO estimate_probabilities VALUES (?, ?, ?, ?, ?)",
+            rows.get("estimate_probabilities", []),
+        )
 
-    def _measurement_rows(self, plan: MeasurementPlan, files: Mapping[str, FileRecord],
-                          mid: str, object_id: str, setup_id: str, element_ids: Mapping[str, str],
-                          owner: UserRecord, now: str, rows: dict[str, list[tuple[Any, ...]]],
-                          pending_algorithms: dict[str, str]) -> None:
+    def _measurement_rows(
+        self,
+        plan: MeasurementPlan,
+        files: Mapping[str, FileRecord],
+        mid: str,
+        object_id: str,
+        setup_id: str,
+        element_ids: Mapping[str, str],
+        owner: UserRecord,
+        now: str,
+        rows: dict[str, list[tuple[Any, ...]]],
+        pending_algorithms: dict[str, str],
+    ) -> None:
         for record in files.values():
             rows["files"].append((record.sha256, record.size, record.media_type, now))
         image = files.get(plan.image_key) if plan.image_key else None
-        rows["measurements"].append((
-            mid, plan.upload_id, object_id, setup_id, owner.id, now,
-            format_time(plan.measured_at) if plan.measured_at else None, int(plan.ground_truth),
-            plan.method, image.sha256 if image else None, plan.image_key))
+        rows["measurements"].append(
+            (
+                mid,
+                plan.upload_id,
+                object_id,
+                setup_id,
+                owner.id,
+                now,
+                format_time(plan.measured_at) if plan.measured_at else None,
+                int(plan.ground_truth),
+                plan.method,
+                image.sha256 if image else None,
+                plan.image_key,
+            )
+        )
         for kind, pose in (("object", plan.object_pose), ("gripper", plan.gripper_pose)):
             if pose is not None:
-                rows["poses"].append((mid, kind, *pose.translation, *pose.rotation,
-                                      None if pose.grasped is None else int(pose.grasped)))
+                rows["poses"].append(
+                    (
+                        mid,
+                        kind,
+                        *pose.translation,
+                        *pose.rotation,
+                        None if pose.grasped is None else int(pose.grasped),
+                    )
+                )
         if plan.grasp is not None:
             g = plan.grasp
-            rows["grasps"].append((mid, *g.translation, *g.rotation,
-                                   None if g.grasped is None else int(g.grasped),
-                                   g.closing_speed, g.max_effort, g.effort_unit))
+            rows["grasps"].append(
+                (
+                    mid,
+                    *g.translation,
+                    *g.rotation,
+                    None if g.grasped is None else int(g.grasped),
+                    g.closing_speed,
+                    g.max_effort,
+                    g.effort_unit,
+                )
+            )
         for position, out in enumerate(plan.sensor_outputs):
             f = files.get(out.file_key) if out.file_key else None
-            rows["sensor_outputs"].append((
-                new_id(), mid, position, element_ids[out.element_key], out.quantity, out.unit,
-                len(out.values) if out.values is not None else None,
-                _samples_to_blob(out.values) if out.values is not None else None,
-                f.sha256 if f else None, out.file_key, _json_or_none(out.parameters)))
+            rows["sensor_outputs"].append(
+                (
+                    new_id(),
+                    mid,
+                    position,
+                    element_ids[out.element_key],
+                    out.quantity,
+                    out.unit,
+                    len(out.values) if out.values is not None else None,
+                    _samples_to_blob(out.values) if out.values is not None else None,
+                    f.sha256 if f else None,
+                    out.file_key,
+                    _json_or_none(out.parameters),
+                )
+            )
         for position, est in enumerate(plan.estimates):
             eid = new_id()
-            algorithm_id = (self._algorithm_for(est.algorithm, pending_algorithms)
-                            if est.algorithm else None)
-            rows["estimates"].append((eid, mid, position, est.property, est.kind, est.method,
-                                      int(est.ground_truth), algorithm_id,
-                                      _json_or_none(est.other)))
+            algorithm_id = (
+                self._algorithm_for(est.algorithm, pending_algorithms) if est.algorithm else None
+            )
+            rows["estimates"].append(
+                (
+                    eid,
+                    mid,
+                    position,
+                    est.property,
+                    est.kind,
+                    est.method,
+                    int(est.ground_truth),
+                    algorithm_id,
+                    _json_or_none(est.other),
+                )
+            )
             for j, el in enumerate(est.elements):
                 f = files.get(el.file_key) if el.file_key else None
-                rows["estimate_elements"].append((
-                    eid, j, el.name, el.mean, el.std, el.unit, el.input_unit,
-                    _json_or_none(el.other), f.sha256 if f else None, el.file_key))
+                rows["estimate_elements"].append(
+                    (
+                        eid,
+                        j,
+                        el.name,
+                        el.mean,
+                        el.std,
+                        el.unit,
+                        el.input_unit,
+                        _json_or_none(el.other),
+                        f.sha256 if f else None,
+                        el.file_key,
+                    )
+                )
             for j, (label, p) in enumerate(est.probabilities):
                 rows["estimate_probabilities"].append((eid, j, est.label_kind, label, p))
 
-    def _algorithm_for(self, algorithm: tuple[str, str | None],
-                       pending: dict[str, str]) -> str:
+    def _algorithm_for(self, algorithm: tuple[str, str | None], pending: dict[str, str]) -> str:
         key = canonical_json(list(algorithm))
         known = self._known_algorithms.get(key) or pending.get(key)
         if known:
             return known
-        self._q("INSERT OR IGNORE INTO algorithms VALUES (?, ?, ?, ?)",
-                (new_id(), key, algorithm[0], algorithm[1]))
+        self._q(
+            "INSERT OR IGNORE INTO algorithms VALUES (?, ?, ?, ?)",
+            (new_id(), key, algorithm[0], algorithm[1]),
+        )
         algorithm_id = str(self._q("SELECT id FROM algorithms WHERE key = ?", (key,))[0][0])
         pending[key] = algorithm_id
         return algorithm_id
 
-    def _setup_for(self, setup: SetupSpec, now: str, pending_setups: dict[str, str],
-                   pending_elements: dict[str, tuple[str, frozenset[str]]]
-                   ) -> tuple[str, dict[str, str]]:
+    def _setup_for(
+        self,
+        setup: SetupSpec,
+        now: str,
+        pending_setups: dict[str, str],
+        pending_elements: dict[str, tuple[str, frozenset[str]]],
+    ) -> tuple[str, dict[str, str]]:
         element_ids: dict[str, str] = {}
         for element in setup.elements:
             known = self._known_elements.get(element.key) or pending_elements.get(element.key)
@@ -540,31 +744,51 @@ class SQLiteStore(GraphStore):
             if known is not None and quantities <= known[1]:
                 element_ids[element.key] = known[0]
                 continue
-            self._q("INSERT OR IGNORE INTO setup_elements VALUES (?, ?, ?, ?, ?, '[]')",
-                    (new_id(), element.key, element.type, element.name,
-                     _json_or_none(element.parameters)))
-            row = self._q("SELECT id, output_quantities FROM setup_elements WHERE key = ?",
-                          (element.key,))[0]
+            self._q(
+                "INSERT OR IGNORE INTO setup_elements VALUES (?, ?, ?, ?, ?, '[]')",
+                (
+                    new_id(),
+                    element.key,
+                    element.type,
+                    element.name,
+                    _json_or_none(element.parameters),
+                ),
+            )
+            row = self._q(
+                "SELECT id, output_quantities FROM setup_elements WHERE key = ?", (element.key,)
+            )[0]
             stored = json.loads(row[1])
             merged = stored + [q for q in element.output_quantities if q not in stored]
             if merged != stored:
-                self._q("UPDATE setup_elements SET output_quantities = ? WHERE id = ?",
-                        (canonical_json(merged), row[0]))
+                self._q(
+                    "UPDATE setup_elements SET output_quantities = ? WHERE id = ?",
+                    (canonical_json(merged), row[0]),
+                )
             element_ids[element.key] = row[0]
             pending_elements[element.key] = (row[0], frozenset(merged))
         setup_id = self._known_setups.get(setup.key) or pending_setups.get(setup.key)
         if setup_id is None:
             self._q("INSERT OR IGNORE INTO setups VALUES (?, ?, ?)", (new_id(), setup.key, now))
             setup_id = str(self._q("SELECT id FROM setups WHERE key = ?", (setup.key,))[0][0])
-            self._many("INSERT OR IGNORE INTO setup_members VALUES (?, ?)",
-                       [(setup_id, eid) for eid in element_ids.values()])
+            self._many(
+                "INSERT OR IGNORE INTO setup_members VALUES (?, ?)",
+                [(setup_id, eid) for eid in element_ids.values()],
+            )
             pending_setups[setup.key] = setup_id
         return setup_id, element_ids
 
-    def _object_for(self, spec: ObjectSpec, owner: UserRecord, now: str,
-                    batch: dict[str, str], warnings: list[str],
-                    files: Mapping[str, FileRecord], measurement_id: str | None,
-                    path: str, errors: list[FieldError]) -> str:
+    def _object_for(
+        self,
+        spec: ObjectSpec,
+        owner: UserRecord,
+        now: str,
+        batch: dict[str, str],
+        warnings: list[str],
+        files: Mapping[str, FileRecord],
+        measurement_id: str | None,
+        path: str,
+        errors: list[FieldError],
+    ) -> str:
         """Find or create the object of ``spec`` inside the current write transaction."""
         if spec.id is not None:
             found = self.get_object_instances([spec.id])[0]
@@ -580,8 +804,9 @@ class SQLiteStore(GraphStore):
                 assert rec is not None
                 existing = rec
             else:
-                rows = self._q("SELECT id FROM object_instances WHERE identity_key = ?",
-                               (spec.identity_key,))
+                rows = self._q(
+                    "SELECT id FROM object_instances WHERE identity_key = ?", (spec.identity_key,)
+                )
                 if not rows:
                     return self._create_object(spec, owner, now, batch, files, measurement_id)
                 rec = self.get_object_instances([rows[0][0]])[0]
@@ -597,15 +822,23 @@ class SQLiteStore(GraphStore):
             if "other" in fill:
                 fill["other"] = canonical_json(fill["other"])
             assignments = ", ".join(f"{name} = ?" for name in fill)
-            self._q(f"UPDATE object_instances SET {assignments} WHERE id = ?",
-                    (*fill.values(), existing.id))
+            self._q(
+                f"UPDATE object_instances SET {assignments} WHERE id = ?",
+                (*fill.values(), existing.id),
+            )
         if spec.identity_key is not None:
             batch[spec.identity_key] = existing.id
         return existing.id
 
-    def _create_object(self, spec: ObjectSpec, owner: UserRecord, now: str,
-                       batch: dict[str, str], files: Mapping[str, FileRecord],
-                       measurement_id: str | None) -> str:
+    def _create_object(
+        self,
+        spec: ObjectSpec,
+        owner: UserRecord,
+        now: str,
+        batch: dict[str, str],
+        files: Mapping[str, FileRecord],
+        measurement_id: str | None,
+    ) -> str:
         object_id = new_id()
         if spec.dataset:
             self._ensure_names("dataset", [spec.dataset], None, None, now)
@@ -613,12 +846,27 @@ class SQLiteStore(GraphStore):
             self._ensure_names("category", [spec.category], owner.id, measurement_id, now)
         f = files.get(spec.file_key) if spec.file_key else None
         if f is not None:
-            self._q("INSERT OR IGNORE INTO files VALUES (?, ?, ?, ?)",
-                    (f.sha256, f.size, f.media_type, now))
-        self._q("INSERT INTO object_instances VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (object_id, spec.identity_key, spec.dataset, spec.dataset_id, spec.maker,
-                 spec.common_name, spec.category, _json_or_none(spec.other),
-                 f.sha256 if f else None, spec.file_key, owner.id, now))
+            self._q(
+                "INSERT OR IGNORE INTO files VALUES (?, ?, ?, ?)",
+                (f.sha256, f.size, f.media_type, now),
+            )
+        self._q(
+            "INSERT INTO object_instances VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                object_id,
+                spec.identity_key,
+                spec.dataset,
+                spec.dataset_id,
+                spec.maker,
+                spec.common_name,
+                spec.category,
+                _json_or_none(spec.other),
+                f.sha256 if f else None,
+                spec.file_key,
+                owner.id,
+                now,
+            ),
+        )
         assert spec.identity_key is not None
         batch[spec.identity_key] = object_id
         return object_id
@@ -635,26 +883,41 @@ class SQLiteStore(GraphStore):
     _OBJECT_SELECT = (
         "SELECT o.id, o.dataset, o.dataset_id, o.maker, o.common_name, o.category, o.other,"
         " o.file_sha, f.size, f.media_type, o.file_name, o.created FROM object_instances o"
-        " LEFT JOIN files f ON f.sha256 = o.file_sha")
+        " LEFT JOIN files f ON f.sha256 = o.file_sha"
+    )
 
     @staticmethod
     def _object_record(r: Sequence[Any]) -> ObjectInstanceRecord:
-        return ObjectInstanceRecord(r[0], r[1], r[2], r[3], r[4], r[5], _load(r[6]),
-                                    _file(r[7], r[8], r[9], r[10]), parse_time(r[11]))
+        return ObjectInstanceRecord(
+            r[0],
+            r[1],
+            r[2],
+            r[3],
+            r[4],
+            r[5],
+            _load(r[6]),
+            _file(r[7], r[8], r[9], r[10]),
+            parse_time(r[11]),
+        )
 
     def get_object_instances(self, ids: Sequence[str]) -> list[ObjectInstanceRecord | None]:
         """Objects by id, in the order asked (None where unknown)."""
         found: dict[str, ObjectInstanceRecord] = {}
         unique = list(dict.fromkeys(ids))
         for chunk in _chunks(unique):
-            for r in self._q(f"{self._OBJECT_SELECT} WHERE o.id IN ({_marks(len(chunk))})",
-                             chunk):
+            for r in self._q(f"{self._OBJECT_SELECT} WHERE o.id IN ({_marks(len(chunk))})", chunk):
                 found[r[0]] = self._object_record(r)
         return [found.get(i) for i in ids]
 
-    def find_object_instance(self, *, id: str | None = None, dataset: str | None = None,
-                             dataset_id: str | None = None, maker: str | None = None,
-                             common_name: str | None = None) -> ObjectInstanceRecord | None:
+    def find_object_instance(
+        self,
+        *,
+        id: str | None = None,
+        dataset: str | None = None,
+        dataset_id: str | None = None,
+        maker: str | None = None,
+        common_name: str | None = None,
+    ) -> ObjectInstanceRecord | None:
         """Find an object by id, by (dataset, dataset id) or by (maker, common name)."""
         if id is not None:
             return self.get_object_instances([id])[0]
@@ -664,8 +927,9 @@ class SQLiteStore(GraphStore):
         rows = self._q(f"{self._OBJECT_SELECT} WHERE o.identity_key = ?", (key,))
         return self._object_record(rows[0]) if rows else None
 
-    def upsert_object_instance(self, ref: Mapping[str, Any], owner: str
-                               ) -> tuple[ObjectInstanceRecord, bool, list[str]]:
+    def upsert_object_instance(
+        self, ref: Mapping[str, Any], owner: str
+    ) -> tuple[ObjectInstanceRecord, bool, list[str]]:
         """Find or create an object instance from an ``object_instance`` document part."""
         spec = plan_object_instance(ref, self.vocabulary())
         user = self.get_user(owner)
@@ -675,10 +939,22 @@ class SQLiteStore(GraphStore):
         errors: list[FieldError] = []
         batch: dict[str, str] = {}
         with self._write():
-            before = spec.identity_key is not None and bool(self._q(
-                "SELECT 1 FROM object_instances WHERE identity_key = ?", (spec.identity_key,)))
-            object_id = self._object_for(spec, user, format_time(utc_now()), batch, warnings,
-                                         {}, None, "object_instance", errors)
+            before = spec.identity_key is not None and bool(
+                self._q(
+                    "SELECT 1 FROM object_instances WHERE identity_key = ?", (spec.identity_key,)
+                )
+            )
+            object_id = self._object_for(
+                spec,
+                user,
+                format_time(utc_now()),
+                batch,
+                warnings,
+                {},
+                None,
+                "object_instance",
+                errors,
+            )
             if errors:
                 raise DocumentError(errors)
         record = self.get_object_instances([object_id])[0]
@@ -695,8 +971,10 @@ class SQLiteStore(GraphStore):
                 if record is None:
                     raise NotFound(f"no object instance {a if name == 'a' else b!r}")
             low, high = sorted((a, b))
-            self._q("INSERT OR IGNORE INTO same_object VALUES (?, ?, ?)",
-                    (low, high, format_time(utc_now())))
+            self._q(
+                "INSERT OR IGNORE INTO same_object VALUES (?, ?, ?)",
+                (low, high, format_time(utc_now())),
+            )
 
     def same_objects(self, object_id: str) -> list[str]:
         """Ids of every instance linked to this one, directly or through others, sorted."""
@@ -704,7 +982,9 @@ class SQLiteStore(GraphStore):
             "WITH RECURSIVE edges(x, y) AS (SELECT a, b FROM same_object UNION ALL"
             " SELECT b, a FROM same_object), reach(n) AS (SELECT ? UNION"
             " SELECT y FROM edges JOIN reach ON x = reach.n) SELECT n FROM reach WHERE n != ?"
-            " ORDER BY n", (object_id, object_id))
+            " ORDER BY n",
+            (object_id, object_id),
+        )
         return [r[0] for r in rows]
 
     # -- reads -----------------------------------------------------------------------------
@@ -719,12 +999,15 @@ class SQLiteStore(GraphStore):
             "SELECT m.id, m.upload_id, m.created, m.measured_at, u.username, m.object_id,"
             " m.setup_id, m.ground_truth, m.method, m.image_sha, f.size, f.media_type,"
             f" m.image_name FROM measurements m JOIN users u ON u.id = m.owner_id"
-            f" LEFT JOIN files f ON f.sha256 = m.image_sha WHERE m.id IN ({marks})", unique)
+            f" LEFT JOIN files f ON f.sha256 = m.image_sha WHERE m.id IN ({marks})",
+            unique,
+        )
         if not base:
             return [None] * len(ids)
         mids = [r[0] for r in base]
-        objects = dict(zip([r[5] for r in base], self.get_object_instances([r[5] for r in base]),
-                           strict=True))
+        objects = dict(
+            zip([r[5] for r in base], self.get_object_instances([r[5] for r in base]), strict=True)
+        )
         setups = self._setups(list({r[6] for r in base}))
         poses, grasps = self._poses(mids)
         outputs = self._sensor_outputs(mids)
@@ -735,14 +1018,22 @@ class SQLiteStore(GraphStore):
             assert obj is not None
             mid = r[0]
             records[mid] = MeasurementRecord(
-                id=mid, upload_id=r[1], created=parse_time(r[2]),
-                measured_at=parse_time(r[3]) if r[3] else None, owner=r[4],
-                object_instance=obj, setup=setups[r[6]],
+                id=mid,
+                upload_id=r[1],
+                created=parse_time(r[2]),
+                measured_at=parse_time(r[3]) if r[3] else None,
+                owner=r[4],
+                object_instance=obj,
+                setup=setups[r[6]],
                 sensor_outputs=tuple(outputs.get(mid, ())),
-                estimates=tuple(estimates.get(mid, ())), grasp=grasps.get(mid),
+                estimates=tuple(estimates.get(mid, ())),
+                grasp=grasps.get(mid),
                 object_pose=poses.get((mid, "object")),
                 gripper_pose=poses.get((mid, "gripper")),
-                ground_truth=bool(r[7]), method=r[8], image=_file(r[9], r[10], r[11], r[12]))
+                ground_truth=bool(r[7]),
+                method=r[8],
+                image=_file(r[9], r[10], r[11], r[12]),
+            )
         return [records.get(i) for i in ids]
 
     def _setups(self, setup_ids: Sequence[str]) -> dict[str, SetupRecord]:
@@ -751,23 +1042,33 @@ class SQLiteStore(GraphStore):
             "SELECT sm.setup_id, e.id, e.type, e.name, e.parameters, e.output_quantities"
             " FROM setup_members sm JOIN setup_elements e ON e.id = sm.element_id"
             f" WHERE sm.setup_id IN ({_marks(len(setup_ids))}) ORDER BY e.type, e.name, e.id",
-            setup_ids)
+            setup_ids,
+        )
         for r in rows:
-            elements[r[0]].append(SetupElementRecord(r[1], r[2], r[3], _load(r[4]),
-                                                     tuple(json.loads(r[5]))))
+            elements[r[0]].append(
+                SetupElementRecord(r[1], r[2], r[3], _load(r[4]), tuple(json.loads(r[5])))
+            )
         return {sid: SetupRecord(sid, tuple(elements[sid])) for sid in setup_ids}
 
-    def _poses(self, mids: Sequence[str]) -> tuple[dict[tuple[str, str], PoseRecord],
-                                                    dict[str, GraspRecord]]:
+    def _poses(
+        self, mids: Sequence[str]
+    ) -> tuple[dict[tuple[str, str], PoseRecord], dict[str, GraspRecord]]:
         marks = _marks(len(mids))
         poses = {
-            (r[0], r[1]): PoseRecord((r[2], r[3], r[4]), (r[5], r[6], r[7], r[8]),
-                                     _bool_or_none(r[9]))
+            (r[0], r[1]): PoseRecord(
+                (r[2], r[3], r[4]), (r[5], r[6], r[7], r[8]), _bool_or_none(r[9])
+            )
             for r in self._q(f"SELECT * FROM poses WHERE measurement_id IN ({marks})", mids)
         }
         grasps = {
-            r[0]: GraspRecord((r[1], r[2], r[3]), (r[4], r[5], r[6], r[7]), _bool_or_none(r[8]),
-                              r[9], r[10], r[11])
+            r[0]: GraspRecord(
+                (r[1], r[2], r[3]),
+                (r[4], r[5], r[6], r[7]),
+                _bool_or_none(r[8]),
+                r[9],
+                r[10],
+                r[11],
+            )
             for r in self._q(f"SELECT * FROM grasps WHERE measurement_id IN ({marks})", mids)
         }
         return poses, grasps
@@ -779,51 +1080,87 @@ class SQLiteStore(GraphStore):
             " s.file_sha, f.size, f.media_type, s.file_name, s.parameters FROM sensor_outputs s"
             " JOIN setup_elements e ON e.id = s.element_id LEFT JOIN files f"
             f" ON f.sha256 = s.file_sha WHERE s.measurement_id IN ({_marks(len(mids))})"
-            " ORDER BY s.measurement_id, s.position", mids)
+            " ORDER BY s.measurement_id, s.position",
+            mids,
+        )
         for r in rows:
-            out[r[0]].append(SensorOutputRecord(
-                r[1], r[2], r[3], r[4], r[5], _blob_to_samples(r[6]) if r[6] is not None else None,
-                _file(r[7], r[8], r[9], r[10]), _load(r[11])))
+            out[r[0]].append(
+                SensorOutputRecord(
+                    r[1],
+                    r[2],
+                    r[3],
+                    r[4],
+                    r[5],
+                    _blob_to_samples(r[6]) if r[6] is not None else None,
+                    _file(r[7], r[8], r[9], r[10]),
+                    _load(r[11]),
+                )
+            )
         return out
 
     def _estimates(self, mids: Sequence[str]) -> dict[str, list[EstimateRecord]]:
         marks = _marks(len(mids))
         elements: dict[str, list[EstimateElementRecord]] = defaultdict(list)
         for r in self._q(
-                "SELECT el.estimate_id, el.name, el.mean, el.std, el.unit, el.input_unit,"
-                " el.other, el.file_sha, f.size, f.media_type, el.file_name"
-                " FROM estimate_elements el JOIN estimates e ON e.id = el.estimate_id"
-                " LEFT JOIN files f ON f.sha256 = el.file_sha"
-                f" WHERE e.measurement_id IN ({marks}) ORDER BY el.estimate_id, el.position",
-                mids):
-            elements[r[0]].append(EstimateElementRecord(
-                r[1], r[2], r[3], r[4], r[5], _load(r[6]), _file(r[7], r[8], r[9], r[10])))
+            "SELECT el.estimate_id, el.name, el.mean, el.std, el.unit, el.input_unit,"
+            " el.other, el.file_sha, f.size, f.media_type, el.file_name"
+            " FROM estimate_elements el JOIN estimates e ON e.id = el.estimate_id"
+            " LEFT JOIN files f ON f.sha256 = el.file_sha"
+            f" WHERE e.measurement_id IN ({marks}) ORDER BY el.estimate_id, el.position",
+            mids,
+        ):
+            elements[r[0]].append(
+                EstimateElementRecord(
+                    r[1], r[2], r[3], r[4], r[5], _load(r[6]), _file(r[7], r[8], r[9], r[10])
+                )
+            )
         probabilities: dict[str, list[LabelProbabilityRecord]] = defaultdict(list)
         for r in self._q(
-                "SELECT p.estimate_id, p.label, p.label_kind, p.p FROM estimate_probabilities p"
-                f" JOIN estimates e ON e.id = p.estimate_id WHERE e.measurement_id IN ({marks})"
-                " ORDER BY p.estimate_id, p.position", mids):
+            "SELECT p.estimate_id, p.label, p.label_kind, p.p FROM estimate_probabilities p"
+            f" JOIN estimates e ON e.id = p.estimate_id WHERE e.measurement_id IN ({marks})"
+            " ORDER BY p.estimate_id, p.position",
+            mids,
+        ):
             probabilities[r[0]].append(LabelProbabilityRecord(r[1], r[2], r[3]))
         out: dict[str, list[EstimateRecord]] = defaultdict(list)
         for r in self._q(
-                "SELECT e.measurement_id, e.id, e.property, e.kind, e.method, e.ground_truth,"
-                " a.repository, a.version, e.other FROM estimates e LEFT JOIN algorithms a"
-                f" ON a.id = e.algorithm_id WHERE e.measurement_id IN ({marks})"
-                " ORDER BY e.measurement_id, e.position", mids):
-            out[r[0]].append(EstimateRecord(
-                r[1], r[0], r[2], r[3], r[4], bool(r[5]),
-                AlgorithmRecord(r[6], r[7]) if r[6] is not None else None,
-                tuple(elements.get(r[1], ())), tuple(probabilities.get(r[1], ())), _load(r[8])))
+            "SELECT e.measurement_id, e.id, e.property, e.kind, e.method, e.ground_truth,"
+            " a.repository, a.version, e.other FROM estimates e LEFT JOIN algorithms a"
+            f" ON a.id = e.algorithm_id WHERE e.measurement_id IN ({marks})"
+            " ORDER BY e.measurement_id, e.position",
+            mids,
+        ):
+            out[r[0]].append(
+                EstimateRecord(
+                    r[1],
+                    r[0],
+                    r[2],
+                    r[3],
+                    r[4],
+                    bool(r[5]),
+                    AlgorithmRecord(r[6], r[7]) if r[6] is not None else None,
+                    tuple(elements.get(r[1], ())),
+                    tuple(probabilities.get(r[1], ())),
+                    _load(r[8]),
+                )
+            )
         return out
 
-    def list_measurements(self, where: MeasurementFilter | None = None, first: int = 50,
-                          after: str | None = None, order: SortOrder = "created") -> Page:
+    def list_measurements(
+        self,
+        where: MeasurementFilter | None = None,
+        first: int = 50,
+        after: str | None = None,
+        order: SortOrder = "created",
+    ) -> Page:
         """One page of measurements matching ``where``, by creation time."""
         check_page_size(first)
         where = where or MeasurementFilter()
         clauses, params = self._filter_sql(where)
-        joins = (" FROM measurements m JOIN object_instances o ON o.id = m.object_id"
-                 " JOIN users u ON u.id = m.owner_id")
+        joins = (
+            " FROM measurements m JOIN object_instances o ON o.id = m.object_id"
+            " JOIN users u ON u.id = m.owner_id"
+        )
         where_sql = (" WHERE " + " AND ".join(clauses)) if clauses else ""
         total = int(self._q(f"SELECT count(*){joins}{where_sql}", params)[0][0])
         descending = order == "-created"
@@ -834,9 +1171,11 @@ class SQLiteStore(GraphStore):
             page_params += [created, item_id]
         page_where = (" WHERE " + " AND ".join(page_clauses)) if page_clauses else ""
         direction = "DESC" if descending else "ASC"
-        rows = self._q(f"SELECT m.id, m.created{joins}{page_where}"
-                       f" ORDER BY m.created {direction}, m.id {direction} LIMIT ?",
-                       [*page_params, first + 1])
+        rows = self._q(
+            f"SELECT m.id, m.created{joins}{page_where}"
+            f" ORDER BY m.created {direction}, m.id {direction} LIMIT ?",
+            [*page_params, first + 1],
+        )
         has_next = len(rows) > first
         rows = rows[:first]
         items = [r for r in self.get_measurements([r[0] for r in rows]) if r is not None]
@@ -855,16 +1194,21 @@ class SQLiteStore(GraphStore):
         if where.category is not None:
             clauses.append(
                 "o.category IN (WITH RECURSIVE sub(n) AS (SELECT ? UNION SELECT child FROM"
-                " category_is_a JOIN sub ON parent = sub.n) SELECT n FROM sub)")
+                " category_is_a JOIN sub ON parent = sub.n) SELECT n FROM sub)"
+            )
             params.append(where.category)
         if where.property is not None:
-            clauses.append("EXISTS (SELECT 1 FROM estimates e WHERE e.measurement_id = m.id"
-                           " AND e.property = ?)")
+            clauses.append(
+                "EXISTS (SELECT 1 FROM estimates e WHERE e.measurement_id = m.id"
+                " AND e.property = ?)"
+            )
             params.append(self._property_name(where.property))
         if where.setup_element is not None:
-            clauses.append("EXISTS (SELECT 1 FROM setup_members sm JOIN setup_elements se"
-                           " ON se.id = sm.element_id WHERE sm.setup_id = m.setup_id"
-                           " AND se.name = ?)")
+            clauses.append(
+                "EXISTS (SELECT 1 FROM setup_members sm JOIN setup_elements se"
+                " ON se.id = sm.element_id WHERE sm.setup_id = m.setup_id"
+                " AND se.name = ?)"
+            )
             params.append(where.setup_element)
         if where.owner is not None:
             clauses.append("u.username = ?")
@@ -890,8 +1234,9 @@ class SQLiteStore(GraphStore):
 
     def counts(self) -> dict[str, int]:
         """How many rows of each kind are stored."""
-        sql = " UNION ALL ".join(f"SELECT '{name}', count(*) FROM {table}"
-                                 for name, table in _COUNTED.items())
+        sql = " UNION ALL ".join(
+            f"SELECT '{name}', count(*) FROM {table}" for name, table in _COUNTED.items()
+        )
         return {r[0]: int(r[1]) for r in self._q(sql)}
 
     def content(self) -> list[str]:
@@ -902,4 +1247,3 @@ class SQLiteStore(GraphStore):
                 values = [v.hex() if isinstance(v, bytes) else v for v in row]
                 lines.append(canonical_json([table, values]))
         return sorted(lines)
-

@@ -105,8 +105,9 @@ class PlannedUpload:
     files: Mapping[str, FileRecord]
 
 
-def object_fill_and_warnings(existing: ObjectInstanceRecord, spec: ObjectSpec,
-                             path: str = "object_instance") -> tuple[dict[str, Any], list[str]]:
+def object_fill_and_warnings(
+    existing: ObjectInstanceRecord, spec: ObjectSpec, path: str = "object_instance"
+) -> tuple[dict[str, Any], list[str]]:
     """Which empty fields of a stored object the upload fills, and which differ (kept as stored).
 
     Identity fields are equal by construction; the rest (maker, common name, category, other)
@@ -122,8 +123,10 @@ def object_fill_and_warnings(existing: ObjectInstanceRecord, spec: ObjectSpec,
         if stored is None:
             fill[name] = given
         else:
-            warnings.append(f"{path}.{name}: {given!r} differs from the stored {stored!r};"
-                            " the stored value is kept")
+            warnings.append(
+                f"{path}.{name}: {given!r} differs from the stored {stored!r};"
+                " the stored value is kept"
+            )
     return fill, warnings
 
 
@@ -166,8 +169,14 @@ class GraphStore(ABC):
     # -- users -----------------------------------------------------------------------------
 
     @abstractmethod
-    def create_user(self, username: str, email: str, organization: str,
-                    password_hash: str | None = None, is_admin: bool = False) -> UserRecord:
+    def create_user(
+        self,
+        username: str,
+        email: str,
+        organization: str,
+        password_hash: str | None = None,
+        is_admin: bool = False,
+    ) -> UserRecord:
         """Create a user; Conflict if the username or the email is taken."""
 
     @abstractmethod
@@ -185,8 +194,9 @@ class GraphStore(ABC):
         """Create or replace a property definition."""
 
     @abstractmethod
-    def upsert_category(self, name: str, parents: Sequence[str] = (),
-                        introduced_by: str | None = None) -> None:
+    def upsert_category(
+        self, name: str, parents: Sequence[str] = (), introduced_by: str | None = None
+    ) -> None:
         """Create a category if new and add is-a links to ``parents`` (created if missing)."""
 
     @abstractmethod
@@ -194,8 +204,9 @@ class GraphStore(ABC):
         """Every category, sorted by name."""
 
     @abstractmethod
-    def upsert_material(self, name: str, parent: str | None = None,
-                        introduced_by: str | None = None) -> None:
+    def upsert_material(
+        self, name: str, parent: str | None = None, introduced_by: str | None = None
+    ) -> None:
         """Create a material if new; set its parent when given (the parent is created too)."""
 
     @abstractmethod
@@ -218,9 +229,13 @@ class GraphStore(ABC):
 
     # -- writes ----------------------------------------------------------------------------
 
-    def write_measurement(self, document: Mapping[str, Any] | MeasurementDocument, owner: str,
-                          files: Mapping[str, bytes] | None = None,
-                          media_types: Mapping[str, str] | None = None) -> WriteResult:
+    def write_measurement(
+        self,
+        document: Mapping[str, Any] | MeasurementDocument,
+        owner: str,
+        files: Mapping[str, bytes] | None = None,
+        media_types: Mapping[str, str] | None = None,
+    ) -> WriteResult:
         """Write one document with its files atomically; idempotent by upload id.
 
         Raises DocumentError (every problem with its field path), NotFound for an unknown
@@ -229,8 +244,7 @@ class GraphStore(ABC):
         item = UploadItem(document, files or {}, media_types or {})
         try:
             result = self.write_measurements([item], owner)[0]
-            return replace(result, warnings=tuple(w.removeprefix("[0].")
-                                                  for w in result.warnings))
+            return replace(result, warnings=tuple(w.removeprefix("[0].") for w in result.warnings))
         except DocumentError as exc:
             raise DocumentError(
                 FieldError(e.path.removeprefix("[0]").lstrip("."), e.message) for e in exc.errors
@@ -260,8 +274,10 @@ class GraphStore(ABC):
         for i, item in enumerate(items):
             for key, data in item.files.items():
                 if len(data) > self.files.max_bytes:
-                    raise PayloadTooLarge(f"[{i}].files.{key}: the file has {len(data)} bytes,"
-                                          f" more than the limit of {self.files.max_bytes}")
+                    raise PayloadTooLarge(
+                        f"[{i}].files.{key}: the file has {len(data)} bytes,"
+                        f" more than the limit of {self.files.max_bytes}"
+                    )
         created_blobs: list[str] = []
         try:
             uploads = []
@@ -281,7 +297,9 @@ class GraphStore(ABC):
             raise
 
     @abstractmethod
-    def _write_plans(self, uploads: Sequence[PlannedUpload], owner: UserRecord) -> list[WriteResult]:
+    def _write_plans(
+        self, uploads: Sequence[PlannedUpload], owner: UserRecord
+    ) -> list[WriteResult]:
         """Write planned documents in one transaction (the backend's half of a write).
 
         Raises DocumentError for problems only the store can see (an unknown object id).
@@ -297,17 +315,24 @@ class GraphStore(ABC):
     # -- objects ---------------------------------------------------------------------------
 
     @abstractmethod
-    def find_object_instance(self, *, id: str | None = None, dataset: str | None = None,
-                             dataset_id: str | None = None, maker: str | None = None,
-                             common_name: str | None = None) -> ObjectInstanceRecord | None:
+    def find_object_instance(
+        self,
+        *,
+        id: str | None = None,
+        dataset: str | None = None,
+        dataset_id: str | None = None,
+        maker: str | None = None,
+        common_name: str | None = None,
+    ) -> ObjectInstanceRecord | None:
         """Find an object by id, by (dataset, dataset id) or by (maker, common name).
 
         Fields left empty never match anything (no loose equality of empty fields).
         """
 
     @abstractmethod
-    def upsert_object_instance(self, ref: Mapping[str, Any], owner: str
-                               ) -> tuple[ObjectInstanceRecord, bool, list[str]]:
+    def upsert_object_instance(
+        self, ref: Mapping[str, Any], owner: str
+    ) -> tuple[ObjectInstanceRecord, bool, list[str]]:
         """Find or create an object instance from an ``object_instance`` document part.
 
         Returns the record, whether it was created, and warnings for values kept as stored.
@@ -339,8 +364,13 @@ class GraphStore(ABC):
         """
 
     @abstractmethod
-    def list_measurements(self, where: MeasurementFilter | None = None, first: int = 50,
-                          after: str | None = None, order: SortOrder = "created") -> Page:
+    def list_measurements(
+        self,
+        where: MeasurementFilter | None = None,
+        first: int = 50,
+        after: str | None = None,
+        order: SortOrder = "created",
+    ) -> Page:
         """One page of measurements matching ``where``, sorted by creation time.
 
         ``first`` is capped at MAX_PAGE_SIZE; ``after`` is the ``end_cursor`` of the previous page.
@@ -373,13 +403,21 @@ class GraphStore(ABC):
 def check_page_size(first: int) -> int:
     """Validate a page size: 0 < first <= MAX_PAGE_SIZE; DocumentError otherwise."""
     if not isinstance(first, int) or isinstance(first, bool) or not 0 < first <= MAX_PAGE_SIZE:
-        raise DocumentError([FieldError(
-            "first", f"must be an integer between 1 and {MAX_PAGE_SIZE}, got {first!r}")])
+        raise DocumentError(
+            [
+                FieldError(
+                    "first", f"must be an integer between 1 and {MAX_PAGE_SIZE}, got {first!r}"
+                )
+            ]
+        )
     return first
 
 
-def open_store(url: str | None = None, files_dir: str | None = None,
-               max_file_bytes: int = DEFAULT_MAX_FILE_BYTES) -> GraphStore:
+def open_store(
+    url: str | None = None,
+    files_dir: str | None = None,
+    max_file_bytes: int = DEFAULT_MAX_FILE_BYTES,
+) -> GraphStore:
     """Open the store named by ``url`` (default: ``$IPALM_STORE``, else a local SQLite file).
 
     ``sqlite:///relative/path.db``, ``sqlite:////absolute/path.db``, ``neo4j://user:pw@host:7687``
@@ -387,8 +425,9 @@ def open_store(url: str | None = None, files_dir: str | None = None,
     touched: call ``setup()``.
     """
     url = url or os.environ.get("IPALM_STORE") or DEFAULT_STORE_URL
-    files = FileStore(files_dir or os.environ.get("IPALM_FILES") or DEFAULT_FILES_DIR,
-                      max_file_bytes)
+    files = FileStore(
+        files_dir or os.environ.get("IPALM_FILES") or DEFAULT_FILES_DIR, max_file_bytes
+    )
     scheme = url.split("://", 1)[0].lower() if "://" in url else ""
     if scheme == "sqlite":
         from ipalm.graph.sqlite_store import SQLiteStore

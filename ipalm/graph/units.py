@@ -6,14 +6,14 @@ from functools import lru_cache
 
 import pint
 
-_registry = pint.UnitRegistry(autoconvert_offset_to_baseunit=False)
+_registry: pint.UnitRegistry[float] = pint.UnitRegistry(autoconvert_offset_to_baseunit=False)
 
 
 class UnitError(ValueError):
     """A unit string that pint cannot parse, or one of the wrong dimension."""
 
 
-def registry() -> pint.UnitRegistry:
+def registry() -> pint.UnitRegistry[float]:
     """The process-wide pint registry ipalm parses every unit string with."""
     return _registry
 
@@ -23,8 +23,14 @@ def parse_unit(text: str) -> pint.Unit:
     """Parse ``text`` as a unit; the empty string is dimensionless. Raises UnitError."""
     try:
         unit = _registry.Unit(text) if text.strip() else _registry.dimensionless
-    except (pint.errors.UndefinedUnitError, pint.errors.DefinitionSyntaxError, ValueError,
-            TypeError, AttributeError, AssertionError) as exc:
+    except (
+        pint.errors.UndefinedUnitError,
+        pint.errors.DefinitionSyntaxError,
+        ValueError,
+        TypeError,
+        AttributeError,
+        AssertionError,
+    ) as exc:
         raise UnitError(f"unknown unit {text!r}") from exc
     return unit
 

@@ -1,1 +1,1 @@
-"""The GraphQL API and the HTTP app (strawberry on Starlette): built in the GraphQL-service issue."""
+"""The GraphQL API and the HTTP app (strawberry on Starlette): the GraphQL-service issue."""
