@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import (
     AfterValidator,
+    AllowInfNan,
     BaseModel,
     ConfigDict,
     Discriminator,
@@ -32,6 +33,7 @@ from pydantic import (
 )
 
 from ipalm.graph.errors import DocumentError, FieldError
+from ipalm.graph.rotations import check_order
 
 MAX_SERIES_LENGTH = 1_000_000
 """Most samples one inline sensor series may hold; longer series belong in a file."""
@@ -43,13 +45,7 @@ QUATERNION_TOLERANCE = 1e-3
 """How far from 1 a rotation quaternion's norm may be."""
 
 
-def _finite(value: float) -> float:
-    if not math.isfinite(value):
-        raise ValueError("must be a finite number (NaN and infinity are not stored)")
-    return float(value)
-
-
-Number = Annotated[StrictFloat, AfterValidator(_finite)]
+Number = Annotated[StrictFloat, AllowInfNan(False)]
 """A finite JSON number (an int or a float, never a string, a bool, NaN or infinity)."""
 
 
@@ -134,7 +130,7 @@ class EulerRotation(Document):
 
     euler: Vector3
     unit: AngleUnit
-    order: Annotated[str, StringConstraints(pattern=r"^([xyz]{3}|[XYZ]{3})$", strict=True)] = "xyz"
+    order: Annotated[str, StringConstraints(strict=True), AfterValidator(check_order)] = "xyz"
 
 
 def _rotation_kind(value: Any) -> str | None:

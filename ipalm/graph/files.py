@@ -8,11 +8,12 @@ path component that comes from outside is a hex digest, checked before use.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import os
 import re
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -90,6 +91,47 @@ class FileStore:
         finally:
             tmp.unlink(missing_ok=True)
 
+    def put_many(self, contents: Sequence[bytes]) -> list[StoredBlob]:
+        """Store several contents with two file-system syncs in all instead of two per file.
+
+        The temporary files are written, synced together (``syncfs``), renamed into place and
+        the directory entries synced together, which keeps each blob atomic and durable at a
+        fraction of the cost of one fsync per file. Where ``syncfs`` is missing, each file
+        and directory is fsynced instead.
+        """
+        if len(contents) == 1:
+            return [self.put(contents[0])]
+        for data in contents:
+            if len(data) > self.max_bytes:
+                raise PayloadTooLarge(f"file is larger than the limit of {self.max_bytes} bytes")
+        results: list[StoredBlob | None] = [None] * len(contents)
+        pending: dict[str, tuple[Path, int]] = {}
+        self.root.mkdir(parents=True, exist_ok=True)
+        try:
+            for index, data in enumerate(contents):
+                sha = hashlib.sha256(data).hexdigest()
+                if sha in pending or self.path_for(sha).is_file():
+                    results[index] = StoredBlob(sha, len(data), created=False)
+                    continue
+                fd, tmp_name = tempfile.mkstemp(prefix=".incoming-", dir=self.root)
+                with os.fdopen(fd, "wb") as out:
+                    out.write(data)
+                pending[sha] = (Path(tmp_name), len(data))
+                results[index] = StoredBlob(sha, len(data), created=True)
+            if pending:
+                _sync_all(self.root, [tmp for tmp, _ in pending.values()])
+                parents = set()
+                for sha, (tmp, _) in pending.items():
+                    target = self.path_for(sha)
+                    target.parent.mkdir(parents=True, exist_ok=True)
+                    os.replace(tmp, target)
+                    parents.add(target.parent)
+                _sync_all(self.root, sorted(parents | {p.parent for p in parents}))
+        finally:
+            for tmp, _ in pending.values():
+                tmp.unlink(missing_ok=True)
+        return [r for r in results if r is not None]
+
     def open(self, sha256: str) -> BinaryIO:
         """Open a stored blob for reading. Raises FileNotFoundError if it is not stored."""
         return self.path_for(sha256).open("rb")
@@ -125,3 +167,28 @@ def _fsync_dir(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def _syncfs(root: Path) -> bool:
+    """Flush the whole file system holding ``root`` (Linux ``syncfs``); False if unavailable."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        syncfs = libc.syncfs
+    except (OSError, AttributeError):
+        return False
+    fd = os.open(root, os.O_RDONLY)
+    try:
+        return bool(syncfs(fd) == 0)
+    finally:
+        os.close(fd)
+
+
+def _sync_all(root: Path, paths: Sequence[Path]) -> None:
+    if _syncfs(root):
+        return
+    for path in paths:
+        if path.is_dir():
+            _fsync_dir(path)
+        else:
+            with path.open("rb+") as f:
+                os.fsync(f.fileno())

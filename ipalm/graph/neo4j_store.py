@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
 from functools import partial
 from typing import Any, TypeVar
 from urllib.parse import parse_qs, unquote, urlsplit
@@ -174,6 +175,20 @@ _OBJECT_RETURN = (
 )
 
 
+@dataclass
+class _Pending:
+    """Cache entries learnt inside a write transaction, kept only once it commits."""
+
+    setups: dict[str, str] = field(default_factory=dict)
+    algorithms: dict[str, str] = field(default_factory=dict)
+    elements: dict[str, frozenset[str]] = field(default_factory=dict)
+
+    def clear(self) -> None:
+        self.setups.clear()
+        self.algorithms.clear()
+        self.elements.clear()
+
+
 class Neo4jStore(GraphStore):
     """The graph in a Neo4j database."""
 
@@ -189,9 +204,12 @@ class Neo4jStore(GraphStore):
             max_transaction_retry_time=max_retry_time,
             connection_acquisition_timeout=10.0,
             connection_timeout=5.0,
+            notifications_min_severity="OFF",
         )
+        # Facts never deleted once committed, cached to spare queries on hot writes.
         self._known_setups: dict[str, str] = {}
         self._known_algorithms: dict[str, str] = {}
+        self._known_elements: dict[str, frozenset[str]] = {}
 
     # -- plumbing --------------------------------------------------------------------------
 
@@ -472,11 +490,10 @@ class Neo4jStore(GraphStore):
     def _write_plans(
         self, uploads: Sequence[PlannedUpload], owner: UserRecord
     ) -> list[WriteResult]:
-        pending: dict[str, dict[str, str]] = {}
+        pending = _Pending()
 
         def work(tx: ManagedTransaction) -> list[WriteResult]:
-            pending.clear()
-            pending.update(setups={}, algorithms={})
+            pending.clear()  # a retried transaction starts afresh
             return self._write_batch(tx, uploads, owner, pending)
 
         for attempt in range(3):
@@ -488,8 +505,9 @@ class Neo4jStore(GraphStore):
                 # first; running again finds it instead of creating it.
                 if attempt == 2:
                     raise
-        self._known_setups.update(pending["setups"])
-        self._known_algorithms.update(pending["algorithms"])
+        self._known_setups.update(pending.setups)
+        self._known_algorithms.update(pending.algorithms)
+        self._known_elements.update(pending.elements)
         return results
 
     def _write_batch(
@@ -497,17 +515,18 @@ class Neo4jStore(GraphStore):
         tx: ManagedTransaction,
         uploads: Sequence[PlannedUpload],
         owner: UserRecord,
-        pending: dict[str, dict[str, str]],
+        pending: _Pending,
     ) -> list[WriteResult]:
         now = format_time(utc_now())
-        existing = {
-            r["u"]: r["id"]
-            for r in self._run(
-                tx,
-                "UNWIND $ids AS u MATCH (m:Measurement {upload_id: u}) RETURN u, m.id AS id",
-                ids=[u.plan.upload_id for u in uploads],
-            )
-        }
+        specs = [u.plan.object for u in uploads]
+        lookup = self._run(
+            tx,
+            _LOOKUP,
+            uploads=[u.plan.upload_id for u in uploads],
+            keys=sorted({s.identity_key for s in specs if s.identity_key is not None}),
+            ids=sorted({s.id for s in specs if s.id is not None}),
+        )[0]
+        existing = {row["u"]: row["id"] for row in lookup["existing"]}
         results: list[WriteResult | None] = []
         todo: list[tuple[int, PlannedUpload, str]] = []
         for i, upload in enumerate(uploads):
@@ -521,19 +540,9 @@ class Neo4jStore(GraphStore):
                 results.append(None)
         if not todo:
             return [r for r in results if r is not None]
-        files = {f.sha256: _file_param(f) for _, u, _ in todo for f in u.files.values()}
-        if files:
-            self._run(
-                tx,
-                "UNWIND $files AS f MERGE (n:File {sha256: f.sha256})"
-                " ON CREATE SET n.size = f.size, n.media_type = f.media_type,"
-                " n.created = $now",
-                files=list(files.values()),
-                now=now,
-            )
-        object_ids, warnings = self._objects_for(tx, todo, owner, now)
-        setup_keys = self._setups_for(tx, todo, now, pending["setups"])
-        algorithm_ids = self._algorithms_for(tx, todo, pending["algorithms"])
+        object_ids, warnings = self._objects_for(tx, todo, owner, now, lookup["objects"])
+        setup_keys = self._setups_for(tx, todo, now, pending.setups, pending.elements)
+        algorithm_ids = self._algorithms_for(tx, todo, pending.algorithms)
         self._create_measurements(tx, todo, object_ids, setup_keys, algorithm_ids, owner, now)
         for i, upload, mid in todo:
             results[i] = WriteResult(mid, upload.plan.upload_id, True, tuple(warnings[i]))
@@ -545,24 +554,20 @@ class Neo4jStore(GraphStore):
         todo: Sequence[tuple[int, PlannedUpload, str]],
         owner: UserRecord,
         now: str,
+        rows: list[Mapping[str, Any]] | None = None,
     ) -> tuple[dict[int, str], dict[int, list[str]]]:
-        keys = sorted(
-            {
-                u.plan.object.identity_key
-                for _, u, _ in todo
-                if u.plan.object.identity_key is not None
-            }
-        )
-        ids = sorted({u.plan.object.id for _, u, _ in todo if u.plan.object.id is not None})
+        """Find or create the objects of ``todo``; ``rows`` are the stored ones, if looked up."""
+        if rows is None:
+            specs = [u.plan.object for _, u, _ in todo]
+            rows = self._run(
+                tx,
+                _LOOKUP,
+                uploads=[],
+                keys=sorted({s.identity_key for s in specs if s.identity_key is not None}),
+                ids=sorted({s.id for s in specs if s.id is not None}),
+            )[0]["objects"]
         found: dict[str, ObjectInstanceRecord] = {}
         by_key: dict[str, str] = {}
-        rows = self._run(
-            tx,
-            "MATCH (o:ObjectInstance) WHERE o.identity_key IN $keys OR o.id IN $ids "
-            + _OBJECT_RETURN,
-            keys=keys,
-            ids=ids,
-        )
         for r in rows:
             record = _object_record(r["o"], r["category"], r["file"])
             found[record.id] = record
@@ -660,7 +665,7 @@ class Neo4jStore(GraphStore):
             "dataset": spec.dataset,
             "dataset_id": spec.dataset_id,
             "category": spec.category,
-            "file": f.sha256 if f else None,
+            "file": _file_param(f) if f else None,
             "mid": mid,
         }
 
@@ -670,6 +675,7 @@ class Neo4jStore(GraphStore):
         todo: Sequence[tuple[int, PlannedUpload, str]],
         now: str,
         pending: dict[str, str],
+        pending_elements: dict[str, frozenset[str]],
     ) -> dict[int, str]:
         elements: dict[str, dict[str, Any]] = {}
         setups: dict[str, list[str]] = {}
@@ -692,11 +698,13 @@ class Neo4jStore(GraphStore):
                 ]
             if setup.key not in self._known_setups:
                 setups[setup.key] = [e.key for e in setup.elements]
-        needed = (
-            [e for e in elements.values() if e["quantities"]]
-            if not setups
-            else list(elements.values())
-        )
+        # Elements already stored with all these output quantities need no query.
+        needed = [
+            e
+            for e in elements.values()
+            if e["key"] not in self._known_elements
+            or not set(e["quantities"]) <= self._known_elements[e["key"]]
+        ]
         if needed:
             self._run(
                 tx,
@@ -707,6 +715,7 @@ class Neo4jStore(GraphStore):
                 " SET x.output_quantities = x.output_quantities + add",
                 elements=needed,
             )
+            pending_elements.update({e["key"]: frozenset(e["quantities"]) for e in needed})
         if setups:
             rows = self._run(
                 tx,
@@ -760,79 +769,88 @@ class Neo4jStore(GraphStore):
         owner: UserRecord,
         now: str,
     ) -> None:
-        measurements: list[dict[str, Any]] = []
-        outputs: list[dict[str, Any]] = []
-        estimates: list[dict[str, Any]] = []
-        probabilities: dict[str, list[dict[str, Any]]] = {"category": [], "material": []}
-        for i, upload, mid in todo:
-            plan = upload.plan
-            props: dict[str, Any] = {
-                "id": mid,
-                "upload_id": plan.upload_id,
-                "created": now,
-                "measured_at": format_time(plan.measured_at) if plan.measured_at else None,
-                "ground_truth": plan.ground_truth,
-                "method": plan.method,
-                "image_name": plan.image_key,
-            }
-            for kind, pose in (
-                ("object_pose", plan.object_pose),
-                ("gripper_pose", plan.gripper_pose),
-            ):
-                if pose is not None:
-                    props[f"{kind}_translation"] = list(pose.translation)
-                    props[f"{kind}_rotation"] = list(pose.rotation)
-                    props[f"{kind}_grasped"] = pose.grasped
-            grasps = []
-            if plan.grasp is not None:
-                g = plan.grasp
-                grasps.append(
-                    {
-                        "translation": list(g.translation),
-                        "rotation": list(g.rotation),
-                        "grasped": g.grasped,
-                        "closing_speed": g.closing_speed,
-                        "max_effort": g.max_effort,
-                        "effort_unit": g.effort_unit,
-                    }
-                )
-            image = upload.files.get(plan.image_key) if plan.image_key else None
-            measurements.append(
+        """Create the measurements with all their parts in one query."""
+        measurements = [
+            self._measurement_param(upload, mid, object_ids[i], setup_keys[i], algorithm_ids)
+            for i, upload, mid in todo
+        ]
+        self._run(tx, _CREATE_MEASUREMENTS, measurements=measurements, owner=owner.id, now=now)
+
+    @staticmethod
+    def _measurement_param(
+        upload: PlannedUpload,
+        mid: str,
+        object_id: str,
+        setup_key: str,
+        algorithm_ids: Mapping[str, str],
+    ) -> dict[str, Any]:
+        plan = upload.plan
+
+        def files(key: str | None) -> list[dict[str, Any]]:
+            record = upload.files.get(key) if key else None
+            return [_file_param(record)] if record else []
+
+        props: dict[str, Any] = {
+            "id": mid,
+            "upload_id": plan.upload_id,
+            "measured_at": format_time(plan.measured_at) if plan.measured_at else None,
+            "ground_truth": plan.ground_truth,
+            "method": plan.method,
+            "image_name": plan.image_key,
+        }
+        for kind, pose in (("object_pose", plan.object_pose), ("gripper_pose", plan.gripper_pose)):
+            if pose is not None:
+                props[f"{kind}_translation"] = list(pose.translation)
+                props[f"{kind}_rotation"] = list(pose.rotation)
+                props[f"{kind}_grasped"] = pose.grasped
+        grasps = []
+        if plan.grasp is not None:
+            g = plan.grasp
+            grasps.append(
                 {
-                    "props": props,
-                    "object_id": object_ids[i],
-                    "setup_key": setup_keys[i],
-                    "grasps": grasps,
-                    "images": [image.sha256] if image else [],
+                    "translation": list(g.translation),
+                    "rotation": list(g.rotation),
+                    "grasped": g.grasped,
+                    "closing_speed": g.closing_speed,
+                    "max_effort": g.max_effort,
+                    "effort_unit": g.effort_unit,
                 }
             )
-            for position, out in enumerate(plan.sensor_outputs):
-                f = upload.files.get(out.file_key) if out.file_key else None
-                outputs.append(
-                    {
-                        "mid": mid,
-                        "element_key": out.element_key,
-                        "files": [f.sha256] if f else [],
-                        "props": {
-                            "id": new_id(),
-                            "position": position,
-                            "quantity": out.quantity,
-                            "unit": out.unit,
-                            "values": list(out.values) if out.values is not None else None,
-                            "has_values": out.values is not None,
-                            "file_name": out.file_key,
-                            "parameters": _json_or_none(out.parameters),
-                        },
-                    }
-                )
-            for position, est in enumerate(plan.estimates):
-                eid = new_id()
-                elements = []
-                for j, el in enumerate(est.elements):
-                    f = upload.files.get(el.file_key) if el.file_key else None
-                    elements.append(
+        outputs = [
+            {
+                "element_key": out.element_key,
+                "files": files(out.file_key),
+                "props": {
+                    "id": new_id(),
+                    "position": position,
+                    "quantity": out.quantity,
+                    "unit": out.unit,
+                    "values": list(out.values) if out.values is not None else None,
+                    "has_values": out.values is not None,
+                    "file_name": out.file_key,
+                    "parameters": _json_or_none(out.parameters),
+                },
+            }
+            for position, out in enumerate(plan.sensor_outputs)
+        ]
+        estimates = []
+        for position, est in enumerate(plan.estimates):
+            labels = [
+                {"label": label, "p": p, "position": j}
+                for j, (label, p) in enumerate(est.probabilities)
+            ]
+            algorithm = (
+                algorithm_ids[canonical_json(list(est.algorithm))] if est.algorithm else None
+            )
+            estimates.append(
+                {
+                    "property": est.property,
+                    "algorithms": [algorithm] if algorithm else [],
+                    "categories": labels if est.label_kind == "category" else [],
+                    "materials": labels if est.label_kind == "material" else [],
+                    "elements": [
                         {
-                            "files": [f.sha256] if f else [],
+                            "files": files(el.file_key),
                             "props": {
                                 "position": j,
                                 "name": el.name,
@@ -844,46 +862,27 @@ class Neo4jStore(GraphStore):
                                 "file_name": el.file_key,
                             },
                         }
-                    )
-                algorithm = (
-                    algorithm_ids[canonical_json(list(est.algorithm))] if est.algorithm else None
-                )
-                estimates.append(
-                    {
-                        "mid": mid,
-                        "property": est.property,
-                        "algorithms": [algorithm] if algorithm else [],
-                        "elements": elements,
-                        "props": {
-                            "id": eid,
-                            "position": position,
-                            "kind": est.kind,
-                            "method": est.method,
-                            "ground_truth": est.ground_truth,
-                            "other": _json_or_none(est.other),
-                        },
-                    }
-                )
-                if est.label_kind is not None:
-                    probabilities[est.label_kind] += [
-                        {"eid": eid, "mid": mid, "label": label, "p": p, "position": j}
-                        for j, (label, p) in enumerate(est.probabilities)
-                    ]
-        self._run(tx, _CREATE_MEASUREMENTS, measurements=measurements, owner=owner.id)
-        if outputs:
-            self._run(tx, _CREATE_OUTPUTS, outputs=outputs)
-        if estimates:
-            self._run(tx, _CREATE_ESTIMATES, estimates=estimates)
-        for kind, rows in probabilities.items():
-            if rows:
-                label = "Category" if kind == "category" else "Material"
-                self._run(
-                    tx,
-                    _CREATE_PROBABILITIES.format(label=label),
-                    rows=rows,
-                    owner=owner.id,
-                    now=now,
-                )
+                        for j, el in enumerate(est.elements)
+                    ],
+                    "props": {
+                        "id": new_id(),
+                        "position": position,
+                        "kind": est.kind,
+                        "method": est.method,
+                        "ground_truth": est.ground_truth,
+                        "other": _json_or_none(est.other),
+                    },
+                }
+            )
+        return {
+            "props": props,
+            "object_id": object_id,
+            "setup_key": setup_key,
+            "grasps": grasps,
+            "images": files(plan.image_key),
+            "outputs": outputs,
+            "estimates": estimates,
+        }
 
     def delete_measurement(self, measurement_id: str) -> bool:
         """Delete a measurement with everything it owns; shared nodes stay."""
@@ -1119,7 +1118,13 @@ class Neo4jStore(GraphStore):
                 f"(m.created {op} $c_created OR (m.created = $c_created AND m.id {op} $c_id))"
             )
             params.update(c_created=created, c_id=item_id)
-        match = "MATCH (u:User)-[:UPLOADED]->(m:Measurement)-[:OF]->(o:ObjectInstance)"
+        # Only the patterns a filter needs: an unfiltered count is then answered from the
+        # count store, and an unfiltered page walks the index on Measurement.created.
+        match = "MATCH (m:Measurement)"
+        if where.owner is not None:
+            match += " MATCH (u:User)-[:UPLOADED]->(m)"
+        if any(v is not None for v in (where.dataset, where.object_instance, where.category)):
+            match += " MATCH (m)-[:OF]->(o:ObjectInstance)"
         where_all = (" WHERE " + " AND ".join(clauses)) if clauses else ""
         where_page = (" WHERE " + " AND ".join(page_clauses)) if page_clauses else ""
         direction = "DESC" if descending else "ASC"
@@ -1230,6 +1235,7 @@ class Neo4jStore(GraphStore):
         self._drop()
         self._known_setups.clear()
         self._known_algorithms.clear()
+        self._known_elements.clear()
         self._vocabulary = None
 
     def _drop(self) -> None:
@@ -1260,6 +1266,22 @@ def _filled(record: ObjectInstanceRecord, fill: Mapping[str, Any]) -> ObjectInst
     return replace(record, **fill)
 
 
+_FILE_MERGE = (
+    "MERGE (f:File {{sha256: {v}.sha256}}) ON CREATE SET f.size = {v}.size,"
+    " f.media_type = {v}.media_type, f.created = $now"
+)
+
+_LOOKUP = (
+    "CALL () { UNWIND $uploads AS u MATCH (m:Measurement {upload_id: u})"
+    " RETURN collect({u: u, id: m.id}) AS existing }"
+    " CALL () {"
+    "  CALL () { UNWIND $keys AS k MATCH (o:ObjectInstance {identity_key: k}) RETURN o"
+    "   UNION UNWIND $ids AS i MATCH (o:ObjectInstance {id: i}) RETURN o }"
+    "  OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category) OPTIONAL MATCH (o)-[:STORED_IN]->(f:File)"
+    "  RETURN collect({o: o {.*}, category: c.name, file: f {.*}}) AS objects }"
+    " RETURN existing, objects"
+)
+
 _CATEGORY_MERGE = (
     "MERGE (c:Category {name: cat}) ON CREATE SET c.introduced_by = $owner,"
     " c.introduced_in = o.mid, c.created = $now CREATE (n)-[:INSTANCE_OF]->(c)"
@@ -1272,8 +1294,9 @@ _CREATE_OBJECTS = (
     " FOREACH (cat IN CASE WHEN o.category IS NULL THEN [] ELSE [o.category] END | "
     + _CATEGORY_MERGE
     + ")"
-    " FOREACH (sha IN CASE WHEN o.file IS NULL THEN [] ELSE [o.file] END |"
-    "   MERGE (f:File {sha256: sha}) CREATE (n)-[:STORED_IN]->(f))"
+    " FOREACH (of IN CASE WHEN o.file IS NULL THEN [] ELSE [o.file] END | "
+    + _FILE_MERGE.format(v="of")
+    + " CREATE (n)-[:STORED_IN]->(f))"
 )
 
 _FILL_OBJECTS = (
@@ -1285,37 +1308,36 @@ _FILL_OBJECTS = (
     "   c.created = $now MERGE (n)-[:INSTANCE_OF]->(c))"
 )
 
+_LABEL_MERGE = (
+    " CALL (n, es, x) {{ UNWIND es.{field} AS pr MERGE (l:{label} {{name: pr.label}})"
+    " ON CREATE SET l.introduced_by = $owner, l.introduced_in = x.id, l.created = $now"
+    " CREATE (n)-[:P {{p: pr.p, position: pr.position}}]->(l) }}"
+)
+
 _CREATE_MEASUREMENTS = (
     "MATCH (u:User {id: $owner}) UNWIND $measurements AS m"
     " MATCH (o:ObjectInstance {id: m.object_id}) MATCH (s:Setup {key: m.setup_key})"
-    " CREATE (x:Measurement) SET x = m.props"
+    " CREATE (x:Measurement) SET x = m.props, x.created = $now"
     " CREATE (u)-[:UPLOADED]->(x) CREATE (x)-[:OF]->(o) CREATE (x)-[:ON]->(s)"
     " FOREACH (g IN m.grasps | CREATE (x)-[:USED]->(gn:Grasp) SET gn = g)"
-    " FOREACH (sha IN m.images | MERGE (f:File {sha256: sha}) CREATE (x)-[:IMAGE]->(f))"
-)
-
-_CREATE_OUTPUTS = (
-    "UNWIND $outputs AS so MATCH (x:Measurement {id: so.mid})"
-    " MATCH (e:SetupElement {key: so.element_key})"
-    " CREATE (x)-[:HAS_OUTPUT]->(n:SensorOutput)-[:FROM]->(e) SET n = so.props"
-    " FOREACH (sha IN so.files | MERGE (f:File {sha256: sha}) CREATE (n)-[:STORED_IN]->(f))"
-)
-
-_CREATE_ESTIMATES = (
-    "UNWIND $estimates AS es MATCH (x:Measurement {id: es.mid})"
-    " MATCH (p:Property {name: es.property})"
-    " CREATE (x)-[:PRODUCED]->(n:Estimate)-[:OF_PROPERTY]->(p) SET n = es.props"
-    " FOREACH (aid IN es.algorithms | MERGE (a:Algorithm {id: aid}) CREATE (n)-[:BY]->(a))"
-    " FOREACH (el IN es.elements | CREATE (n)-[:HAS_ELEMENT]->(en:EstimateElement)"
-    "   SET en = el.props"
-    "   FOREACH (sha IN el.files | MERGE (f:File {sha256: sha}) CREATE (en)-[:STORED_IN]->(f)))"
-)
-
-_CREATE_PROBABILITIES = (
-    "UNWIND $rows AS pr MATCH (n:Estimate {{id: pr.eid}})"
-    " MERGE (l:{label} {{name: pr.label}}) ON CREATE SET l.introduced_by = $owner,"
-    " l.introduced_in = pr.mid, l.created = $now"
-    " CREATE (n)-[:P {{p: pr.p, position: pr.position}}]->(l)"
+    " FOREACH (img IN m.images | " + _FILE_MERGE.format(v="img") + " CREATE (x)-[:IMAGE]->(f))"
+    " WITH x, m"
+    " CALL (x, m) { UNWIND m.outputs AS so MATCH (e:SetupElement {key: so.element_key})"
+    "   CREATE (x)-[:HAS_OUTPUT]->(n:SensorOutput)-[:FROM]->(e) SET n = so.props"
+    "   FOREACH (sf IN so.files | " + _FILE_MERGE.format(v="sf") + " CREATE (n)-[:STORED_IN]->(f))"
+    " }"
+    " CALL (x, m) { UNWIND m.estimates AS es MATCH (p:Property {name: es.property})"
+    "   CREATE (x)-[:PRODUCED]->(n:Estimate)-[:OF_PROPERTY]->(p) SET n = es.props"
+    "   FOREACH (aid IN es.algorithms | MERGE (a:Algorithm {id: aid}) CREATE (n)-[:BY]->(a))"
+    "   FOREACH (el IN es.elements | CREATE (n)-[:HAS_ELEMENT]->(en:EstimateElement)"
+    "     SET en = el.props"
+    "     FOREACH (ef IN el.files | "
+    + _FILE_MERGE.format(v="ef")
+    + " CREATE (en)-[:STORED_IN]->(f)))"
+    + " WITH n, es, x"
+    + _LABEL_MERGE.format(field="categories", label="Category")
+    + _LABEL_MERGE.format(field="materials", label="Material")
+    + " }"
 )
 
 _READ_MEASUREMENTS = (

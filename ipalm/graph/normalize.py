@@ -19,11 +19,11 @@ from datetime import datetime
 from typing import Any
 
 from pydantic import ValidationError
-from scipy.spatial.transform import Rotation as ScipyRotation
 
 from ipalm.graph import documents as d
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.graph.model import GraspRecord, JsonObject, LabelKind, PoseRecord, PropertyDef
+from ipalm.graph.rotations import from_euler
 from ipalm.graph.units import UnitError, check_unit, conversion_factor
 
 
@@ -139,6 +139,8 @@ class MeasurementPlan:
 
 def canonical_json(value: Any) -> str:
     """JSON with sorted keys and no spaces: equal values give equal strings."""
+    if value is None:
+        return "null"
     return json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
 
 
@@ -171,11 +173,12 @@ def _non_finite_paths(value: Any, path: str) -> Iterable[str]:
 def _rotation(
     rotation: d.QuaternionRotation | d.EulerRotation,
 ) -> tuple[float, float, float, float]:
+    q: Sequence[float]
     if isinstance(rotation, d.QuaternionRotation):
         q = rotation.quaternion
     else:
         degrees = rotation.unit.startswith("deg")
-        q = ScipyRotation.from_euler(rotation.order, rotation.euler, degrees=degrees).as_quat()
+        q = from_euler(rotation.order, rotation.euler, degrees=degrees)
     norm = math.sqrt(sum(float(c) * float(c) for c in q))
     x, y, z, w = (float(c) / norm for c in q)
     # q and -q are the same rotation; store the one with w >= 0 so that equal rotations are

@@ -15,6 +15,7 @@ import threading
 from array import array
 from collections import defaultdict
 from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -516,7 +517,9 @@ class SQLiteStore(GraphStore):
                     existing[row[0]] = row[1]
             rows: dict[str, list[tuple[Any, ...]]] = defaultdict(list)
             results: list[WriteResult] = []
-            objects: dict[str, str] = {}
+            objects = self._prefetch_objects(
+                [u.plan.object for u in uploads if u.plan.upload_id not in existing]
+            )
             errors: list[FieldError] = []
             for i, upload in enumerate(uploads):
                 plan = upload.plan
@@ -777,41 +780,48 @@ class SQLiteStore(GraphStore):
             pending_setups[setup.key] = setup_id
         return setup_id, element_ids
 
+    def _prefetch_objects(self, specs: Sequence[ObjectSpec]) -> dict[str, ObjectInstanceRecord]:
+        """The stored objects the specs name, keyed by identity key and by id, in one query."""
+        keys = sorted({s.identity_key for s in specs if s.identity_key is not None})
+        ids = sorted({s.id for s in specs if s.id is not None})
+        known: dict[str, ObjectInstanceRecord] = {}
+        for column, values in (("identity_key", keys), ("id", ids)):
+            for chunk in _chunks(values):
+                for r in self._q(
+                    f"{self._OBJECT_SELECT_KEYED} WHERE o.{column} IN ({_marks(len(chunk))})",
+                    chunk,
+                ):
+                    record = self._object_record(r[1:])
+                    known[r[0]] = known[record.id] = record
+        return known
+
     def _object_for(
         self,
         spec: ObjectSpec,
         owner: UserRecord,
         now: str,
-        batch: dict[str, str],
+        known: dict[str, ObjectInstanceRecord],
         warnings: list[str],
         files: Mapping[str, FileRecord],
         measurement_id: str | None,
         path: str,
         errors: list[FieldError],
     ) -> str:
-        """Find or create the object of ``spec`` inside the current write transaction."""
-        if spec.id is not None:
-            found = self.get_object_instances([spec.id])[0]
-            if found is None:
+        """Find or create the object of ``spec`` inside the current write transaction.
+
+        ``known`` holds the objects already read or written in this transaction (see
+        ``_prefetch_objects``), keyed by identity key and by id; it is kept up to date.
+        """
+        key = spec.id if spec.id is not None else spec.identity_key
+        assert key is not None
+        existing = known.get(key)
+        if existing is None:
+            if spec.id is not None:
                 errors.append(FieldError(f"{path}.id", f"no object instance {spec.id!r}"))
                 return ""
-            existing = found
-        else:
-            assert spec.identity_key is not None
-            if spec.identity_key in batch:
-                existing_id = batch[spec.identity_key]
-                rec = self.get_object_instances([existing_id])[0]
-                assert rec is not None
-                existing = rec
-            else:
-                rows = self._q(
-                    "SELECT id FROM object_instances WHERE identity_key = ?", (spec.identity_key,)
-                )
-                if not rows:
-                    return self._create_object(spec, owner, now, batch, files, measurement_id)
-                rec = self.get_object_instances([rows[0][0]])[0]
-                assert rec is not None
-                existing = rec
+            record = self._create_object(spec, owner, now, files, measurement_id)
+            known[key] = known[record.id] = record
+            return record.id
         fill, new_warnings = object_fill_and_warnings(existing, spec, path)
         warnings.extend(new_warnings)
         if fill:
@@ -819,15 +829,17 @@ class SQLiteStore(GraphStore):
                 self._ensure_names("category", [fill["category"]], owner.id, measurement_id, now)
             if "dataset" in fill:
                 self._ensure_names("dataset", [fill["dataset"]], None, None, now)
-            if "other" in fill:
-                fill["other"] = canonical_json(fill["other"])
+            values = [canonical_json(v) if k == "other" else v for k, v in fill.items()]
             assignments = ", ".join(f"{name} = ?" for name in fill)
             self._q(
                 f"UPDATE object_instances SET {assignments} WHERE id = ?",
-                (*fill.values(), existing.id),
+                (*values, existing.id),
             )
-        if spec.identity_key is not None:
-            batch[spec.identity_key] = existing.id
+            filled = replace(existing, **fill)
+            known[existing.id] = filled
+            for other_key, record in list(known.items()):
+                if record.id == existing.id:
+                    known[other_key] = filled
         return existing.id
 
     def _create_object(
@@ -835,10 +847,9 @@ class SQLiteStore(GraphStore):
         spec: ObjectSpec,
         owner: UserRecord,
         now: str,
-        batch: dict[str, str],
         files: Mapping[str, FileRecord],
         measurement_id: str | None,
-    ) -> str:
+    ) -> ObjectInstanceRecord:
         object_id = new_id()
         if spec.dataset:
             self._ensure_names("dataset", [spec.dataset], None, None, now)
@@ -867,9 +878,17 @@ class SQLiteStore(GraphStore):
                 now,
             ),
         )
-        assert spec.identity_key is not None
-        batch[spec.identity_key] = object_id
-        return object_id
+        return ObjectInstanceRecord(
+            object_id,
+            spec.dataset,
+            spec.dataset_id,
+            spec.maker,
+            spec.common_name,
+            spec.category,
+            spec.other,
+            f,
+            parse_time(now),
+        )
 
     def delete_measurement(self, measurement_id: str) -> bool:
         """Delete a measurement with everything it owns (cascading foreign keys)."""
@@ -880,6 +899,11 @@ class SQLiteStore(GraphStore):
 
     # -- objects ---------------------------------------------------------------------------
 
+    _OBJECT_SELECT_KEYED = (
+        "SELECT o.identity_key, o.id, o.dataset, o.dataset_id, o.maker, o.common_name,"
+        " o.category, o.other, o.file_sha, f.size, f.media_type, o.file_name, o.created"
+        " FROM object_instances o LEFT JOIN files f ON f.sha256 = o.file_sha"
+    )
     _OBJECT_SELECT = (
         "SELECT o.id, o.dataset, o.dataset_id, o.maker, o.common_name, o.category, o.other,"
         " o.file_sha, f.size, f.media_type, o.file_name, o.created FROM object_instances o"
@@ -937,18 +961,14 @@ class SQLiteStore(GraphStore):
             raise NotFound(f"no user {owner!r}")
         warnings: list[str] = []
         errors: list[FieldError] = []
-        batch: dict[str, str] = {}
         with self._write():
-            before = spec.identity_key is not None and bool(
-                self._q(
-                    "SELECT 1 FROM object_instances WHERE identity_key = ?", (spec.identity_key,)
-                )
-            )
+            known = self._prefetch_objects([spec])
+            before = spec.identity_key in known
             object_id = self._object_for(
                 spec,
                 user,
                 format_time(utc_now()),
-                batch,
+                known,
                 warnings,
                 {},
                 None,

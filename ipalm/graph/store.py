@@ -64,7 +64,10 @@ def format_time(value: datetime) -> str:
 
 def parse_time(text: str) -> datetime:
     """The inverse of ``format_time``."""
-    return datetime.strptime(text, "%Y-%m-%dT%H:%M:%S.%fZ").replace(tzinfo=UTC)
+    value = datetime.fromisoformat(text)
+    if value.tzinfo is None:
+        raise ValueError(f"not a UTC time: {text!r}")
+    return value
 
 
 def encode_cursor(created: str, item_id: str) -> str:
@@ -278,23 +281,29 @@ class GraphStore(ABC):
                         f"[{i}].files.{key}: the file has {len(data)} bytes,"
                         f" more than the limit of {self.files.max_bytes}"
                     )
-        created_blobs: list[str] = []
-        try:
-            uploads = []
-            for plan, item in zip(plans, items, strict=True):
-                records: dict[str, FileRecord] = {}
-                for key, data in item.files.items():
-                    blob = self.files.put(data)
-                    if blob.created:
-                        created_blobs.append(blob.sha256)
-                    media = item.media_types.get(key) or mimetypes.guess_type(key)[0]
-                    records[key] = FileRecord(blob.sha256, blob.size, media, key)
-                uploads.append(PlannedUpload(plan, records))
-            return self._write_plans(uploads, user)
-        except BaseException:
-            for sha in created_blobs:
-                self.files.delete(sha)
-            raise
+        wanted = sorted({p.object.id for p in plans if p.object.id is not None})
+        if wanted:
+            found = {r.id for r in self.get_object_instances(wanted) if r is not None}
+            missing = [
+                FieldError(f"[{i}].object_instance.id", f"no object instance {p.object.id!r}")
+                for i, p in enumerate(plans)
+                if p.object.id is not None and p.object.id not in found
+            ]
+            if missing:
+                raise DocumentError(missing)
+        # Blobs are written before the transaction. Should it fail, they stay unreferenced:
+        # invisible, harmless (content-addressed) and left for garbage collection, never
+        # deleted here, since a concurrent upload may be referring to the same content.
+        contents = [
+            (i, key, data) for i, item in enumerate(items) for key, data in item.files.items()
+        ]
+        blobs = self.files.put_many([data for _, _, data in contents])
+        records: list[dict[str, FileRecord]] = [{} for _ in items]
+        for (i, key, _), blob in zip(contents, blobs, strict=True):
+            media = items[i].media_types.get(key) or mimetypes.guess_type(key)[0]
+            records[i][key] = FileRecord(blob.sha256, blob.size, media, key)
+        uploads = [PlannedUpload(plan, recs) for plan, recs in zip(plans, records, strict=True)]
+        return self._write_plans(uploads, user)
 
     @abstractmethod
     def _write_plans(
@@ -385,9 +394,9 @@ class GraphStore(ABC):
         """Every stored fact as a canonical JSON line, sorted: what ``digest`` hashes."""
 
     def digest(self) -> str:
-        """A SHA-256 over all stored content and the file store's blobs.
+        """A SHA-256 over all stored content (files by their content address and size).
 
-        Equal digests mean byte-for-byte equal content, whatever order it was written in.
+        Equal digests mean equal content, whatever order it was written in.
         """
         import hashlib
 
@@ -395,8 +404,6 @@ class GraphStore(ABC):
         for line in self.content():
             h.update(line.encode("utf-8"))
             h.update(b"\n")
-        for sha in self.files:
-            h.update(f"blob {sha}\n".encode())
         return h.hexdigest()
 
 
