@@ -59,3 +59,10 @@ def store(request: pytest.FixtureRequest, tmp_path: Path) -> GraphStore:
     s = make_store(request.param, tmp_path, request)
     s.create_user("alice", "alice@example.org", "CTU")
     return s
+
+
+def pytest_report_header(config: pytest.Config) -> str:
+    """Say in one line which Neo4j the contract tests run against, or why they are skipped."""
+    if NEO4J_URI:
+        return f"neo4j: {NEO4J_URI} (mandatory: a server that does not answer fails the run)"
+    return f"neo4j: skipped, {NEO4J_SKIP}"

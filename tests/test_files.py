@@ -21,7 +21,9 @@ def test_put_addresses_by_sha256_and_dedupes(tmp_path: Path) -> None:
     assert store.read(first.sha256) == b"hello"
     assert list(store) == [first.sha256]
     assert store.path_for(first.sha256).relative_to(tmp_path).parts[:2] == (
-        first.sha256[:2], first.sha256[2:4])
+        first.sha256[:2],
+        first.sha256[2:4],
+    )
 
 
 def test_put_many_stores_each_content_once(tmp_path: Path) -> None:
@@ -45,8 +47,10 @@ def test_no_temporary_files_are_left_behind(tmp_path: Path) -> None:
     assert len(list(store)) == 2
 
 
-@pytest.mark.parametrize("name", ["../../etc/passwd", "..\\..\\x", "C:\\Users\\x", "", "ab" * 40,
-                                  "A" * 64, "0" * 63 + "/"])
+@pytest.mark.parametrize(
+    "name",
+    ["../../etc/passwd", "..\\..\\x", "C:\\Users\\x", "", "ab" * 40, "A" * 64, "0" * 63 + "/"],
+)
 def test_only_hex_digests_are_paths(tmp_path: Path, name: str) -> None:
     store = FileStore(tmp_path)
     assert not is_sha256(name)

@@ -32,7 +32,8 @@ def test_foreign_keys_are_enforced(tmp_path: Path) -> None:
     with pytest.raises(sqlite3.IntegrityError):
         store._conn().execute(
             "INSERT INTO measurements VALUES ('m', 'u', 'no-object', 'no-setup', 'no-user',"
-            " '2026-01-01T00:00:00.000000Z', NULL, 0, NULL, NULL, NULL)")
+            " '2026-01-01T00:00:00.000000Z', NULL, 0, NULL, NULL, NULL)"
+        )
 
 
 def test_store_urls() -> None:
