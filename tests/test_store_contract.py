@@ -12,7 +12,7 @@ import pytest
 
 from ipalm.graph.errors import Conflict, DocumentError, NotFound, PayloadTooLarge
 from ipalm.graph.files import FileStore
-from ipalm.graph.model import MeasurementFilter
+from ipalm.graph.model import MeasurementFilter, ObjectFilter
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.graph.store import MAX_PAGE_SIZE, GraphStore, UploadItem, utc_now
 
@@ -569,3 +569,87 @@ def test_concurrent_writes_of_one_upload_id_store_it_once(store: GraphStore) -> 
     assert sum(r.created for r in results) == 1
     assert len({r.measurement_id for r in results}) == 1
     assert store.counts()["measurements"] == 1
+
+
+# -- accounts, listings and ownership ------------------------------------------------------
+
+
+def test_tokens_identify_active_users_until_revoked(store: GraphStore) -> None:
+    token = store.create_token("alice", "a" * 64, name="laptop")
+    assert token.username == "alice" and token.revoked is None
+    user = store.user_for_token("a" * 64)
+    assert user is not None and user.username == "alice" and user.active
+    assert store.user_for_token("b" * 64) is None
+    store.set_user_active("alice", False)
+    assert store.user_for_token("a" * 64) is None
+    store.set_user_active("alice", True)
+    assert store.user_for_token("a" * 64) is not None
+    assert store.revoke_token("a" * 64)
+    assert not store.revoke_token("a" * 64)
+    assert store.user_for_token("a" * 64) is None
+    (listed,) = store.tokens("alice")
+    assert listed.name == "laptop" and listed.revoked is not None
+    with pytest.raises(NotFound):
+        store.create_token("nobody", "c" * 64)
+    with pytest.raises(NotFound):
+        store.set_user_active("nobody", False)
+    assert [u.username if u else None for u in store.get_users(["alice", "x", "alice"])] == [
+        "alice",
+        None,
+        "alice",
+    ]
+
+
+def test_only_the_owner_fills_an_objects_empty_fields(store: GraphStore) -> None:
+    store.create_user("bob", "bob@example.org", "TUD")
+    mine, _, _ = store.upsert_object_instance({"maker": "CTU", "common_name": "sponge"}, "alice")
+    assert mine.owner == "alice"
+    _, _, warnings = store.upsert_object_instance(
+        {"maker": "CTU", "common_name": "sponge", "category": "sponge"}, "bob"
+    )
+    assert warnings == [
+        "object_instance.category: 'sponge' is not stored; only the object's"
+        " owner (alice) may change it"
+    ]
+    found = store.find_object_instance(maker="CTU", common_name="sponge")
+    assert found is not None and found.category is None
+    filled, _, warnings = store.upsert_object_instance(
+        {"maker": "CTU", "common_name": "sponge", "category": "sponge"}, "alice"
+    )
+    assert warnings == [] and filled.category == "sponge"
+
+
+def test_object_listing_filters_and_pages(store: GraphStore) -> None:
+    _load_samples(store, 8, object_count=8)
+    store.upsert_object_instance({"maker": "Spontex", "common_name": "Yellow Sponge"}, "alice")
+    store.upsert_category("mug", parents=["drinkware"])
+
+    def names(**kw: Any) -> list[str | None]:
+        return [o.common_name for o in store.list_object_instances(ObjectFilter(**kw)).items]
+
+    assert store.list_object_instances().total_count == 9
+    assert names(search="yellow") == ["Yellow Sponge"]
+    assert names(search="SPONTEX") == ["Yellow Sponge"]
+    assert len(names(dataset="sample")) == 8
+    assert names(category="drinkware") == ["object 0", "object 4"]
+    assert names(has_measurements=False) == ["Yellow Sponge"]
+    assert len(names(has_measurements=True)) == 8
+    first = store.list_object_instances(first=4)
+    second = store.list_object_instances(first=4, after=first.end_cursor)
+    third = store.list_object_instances(first=4, after=second.end_cursor)
+    seen = [o.id for page in (first, second, third) for o in page.items]
+    assert len(seen) == len(set(seen)) == 9 and not third.has_next_page
+
+
+def test_setups_are_listed_with_their_elements(store: GraphStore) -> None:
+    _load_samples(store, 2)
+    store.write_measurement(full_document(), "alice", FULL_FILES)
+    page = store.list_setups()
+    assert page.total_count == 2
+    assert sorted(len(s.elements) for s in page.items) == [3, 5]
+    ids = [s.id for s in page.items]
+    assert [s.id if s else None for s in store.get_setups([ids[1], "nope", ids[0]])] == [
+        ids[1],
+        None,
+        ids[0],
+    ]

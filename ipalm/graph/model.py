@@ -11,8 +11,9 @@ import json
 from dataclasses import dataclass, field
 from datetime import datetime
 from importlib import resources
-from typing import Any, Literal
+from typing import Any, Generic, Literal, TypeVar
 
+T = TypeVar("T")
 PropertyKind = Literal["continuous", "categorical"]
 LabelKind = Literal["category", "material"]
 JsonObject = dict[str, Any]
@@ -83,6 +84,18 @@ class UserRecord:
     is_admin: bool
     created: datetime
     password_hash: str | None = None
+    active: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class TokenRecord:
+    """An API token's metadata; the token itself is shown once and stored only as a hash."""
+
+    id: str
+    username: str
+    name: str | None
+    created: datetime
+    revoked: datetime | None
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,6 +121,7 @@ class ObjectInstanceRecord:
     other: JsonObject | None
     file: FileRecord | None
     created: datetime
+    owner: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -274,10 +288,24 @@ SortOrder = Literal["created", "-created"]
 
 
 @dataclass(frozen=True, slots=True)
-class Page:
+class ObjectFilter:
+    """Filters of an object listing; None means no constraint.
+
+    ``category`` includes the categories below it; ``search`` matches a substring of the
+    dataset, dataset id, maker or common name, ignoring case.
+    """
+
+    dataset: str | None = None
+    category: str | None = None
+    search: str | None = None
+    has_measurements: bool | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Page(Generic[T]):
     """One page of a keyset-paginated listing."""
 
-    items: tuple[MeasurementRecord, ...]
+    items: tuple[T, ...]
     total_count: int
     end_cursor: str | None
     has_next_page: bool

@@ -33,6 +33,7 @@ from ipalm.graph.model import (
     MaterialRecord,
     MeasurementFilter,
     MeasurementRecord,
+    ObjectFilter,
     ObjectInstanceRecord,
     Page,
     PoseRecord,
@@ -41,6 +42,7 @@ from ipalm.graph.model import (
     SetupElementRecord,
     SetupRecord,
     SortOrder,
+    TokenRecord,
     UserRecord,
     WriteResult,
     builtin_properties,
@@ -154,7 +156,10 @@ def _file_param(record: FileRecord) -> dict[str, Any]:
 
 
 def _object_record(
-    o: Mapping[str, Any], category: str | None, file: Mapping[str, Any] | None
+    o: Mapping[str, Any],
+    category: str | None,
+    file: Mapping[str, Any] | None,
+    owner: str | None = None,
 ) -> ObjectInstanceRecord:
     return ObjectInstanceRecord(
         o["id"],
@@ -166,12 +171,49 @@ def _object_record(
         _load(o.get("other")),
         _file(file, o.get("file_name")),
         parse_time(o["created"]),
+        owner,
     )
 
 
+def _user_record(u: Mapping[str, Any]) -> UserRecord:
+    return UserRecord(
+        u["id"],
+        u["username"],
+        u["email"],
+        u["organization"],
+        bool(u.get("is_admin")),
+        parse_time(u["created"]),
+        u.get("password_hash"),
+        bool(u.get("active", True)),
+    )
+
+
+def _setup_record(setup_id: str, elements: Sequence[Mapping[str, Any]]) -> SetupRecord:
+    ordered = sorted(elements, key=lambda e: (e["type"], e["name"], e["id"]))
+    return SetupRecord(
+        setup_id,
+        tuple(
+            SetupElementRecord(
+                e["id"],
+                e["type"],
+                e["name"],
+                _load(e.get("parameters")),
+                tuple(e.get("output_quantities") or ()),
+            )
+            for e in ordered
+        ),
+    )
+
+
+_READ_SETUPS = (
+    "UNWIND $ids AS i MATCH (s:Setup {id: i})"
+    " RETURN s.id AS id, COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
+)
+
 _OBJECT_RETURN = (
     "OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category) OPTIONAL MATCH (o)-[:STORED_IN]->(f:File)"
-    " RETURN o {.*} AS o, c.name AS category, f {.*} AS file"
+    " OPTIONAL MATCH (ou:User {id: o.owner_id})"
+    " RETURN o {.*} AS o, c.name AS category, f {.*} AS file, ou.username AS owner"
 )
 
 
@@ -308,7 +350,7 @@ class Neo4jStore(GraphStore):
             self._run(
                 tx,
                 "CREATE (u:User {id: $id, username: $u, email: $e, organization: $o,"
-                " password_hash: $h, is_admin: $a, created: $c})",
+                " password_hash: $h, is_admin: $a, created: $c, active: true})",
                 id=user.id,
                 u=username,
                 e=email,
@@ -326,19 +368,88 @@ class Neo4jStore(GraphStore):
 
     def get_user(self, username: str) -> UserRecord | None:
         """The user with this username, if any."""
-        rows = self._query("MATCH (u:User {username: $u}) RETURN u {.*} AS u", u=username)
-        if not rows:
-            return None
-        u = rows[0]["u"]
-        return UserRecord(
-            u["id"],
-            u["username"],
-            u["email"],
-            u["organization"],
-            bool(u.get("is_admin")),
-            parse_time(u["created"]),
-            u.get("password_hash"),
+        return self.get_users([username])[0]
+
+    def get_users(self, usernames: Sequence[str]) -> list[UserRecord | None]:
+        """Users by username, in the order asked (None where unknown), in one query."""
+        rows = self._query(
+            "UNWIND $names AS n MATCH (u:User {username: n}) RETURN u {.*} AS u",
+            names=list(dict.fromkeys(usernames)),
         )
+        found = {r["u"]["username"]: _user_record(r["u"]) for r in rows}
+        return [found.get(u) for u in usernames]
+
+    def set_user_active(self, username: str, active: bool) -> None:
+        """Activate or deactivate an account; a deactivated account's tokens stop working."""
+        rows = self._write(
+            lambda tx: self._run(
+                tx,
+                "MATCH (u:User {username: $u}) SET u.active = $a RETURN u.id AS id",
+                u=username,
+                a=active,
+            )
+        )
+        if not rows:
+            raise NotFound(f"no user {username!r}")
+
+    def create_token(self, username: str, token_hash: str, name: str | None = None) -> TokenRecord:
+        """Store a new token's hash for a user."""
+        record = TokenRecord(new_id(), username, name, utc_now(), None)
+        rows = self._write(
+            lambda tx: self._run(
+                tx,
+                "MATCH (u:User {username: $u}) CREATE (u)-[:HAS_TOKEN]->(:ApiToken {id: $id,"
+                " token_hash: $h, name: $name, created: $c}) RETURN u.id AS id",
+                u=username,
+                id=record.id,
+                h=token_hash,
+                name=name,
+                c=format_time(record.created),
+            )
+        )
+        if not rows:
+            raise NotFound(f"no user {username!r}")
+        return record
+
+    def user_for_token(self, token_hash: str) -> UserRecord | None:
+        """The active user owning this unrevoked token, if any."""
+        rows = self._query(
+            "MATCH (u:User)-[:HAS_TOKEN]->(t:ApiToken {token_hash: $h})"
+            " WHERE t.revoked IS NULL AND u.active RETURN u {.*} AS u",
+            h=token_hash,
+        )
+        return _user_record(rows[0]["u"]) if rows else None
+
+    def revoke_token(self, token_hash: str) -> bool:
+        """Revoke a token; False if no unrevoked token has this hash."""
+        rows = self._write(
+            lambda tx: self._run(
+                tx,
+                "MATCH (t:ApiToken {token_hash: $h}) WHERE t.revoked IS NULL"
+                " SET t.revoked = $now RETURN t.id AS id",
+                h=token_hash,
+                now=format_time(utc_now()),
+            )
+        )
+        return bool(rows)
+
+    def tokens(self, username: str) -> list[TokenRecord]:
+        """The tokens of a user, newest first."""
+        rows = self._query(
+            "MATCH (:User {username: $u})-[:HAS_TOKEN]->(t:ApiToken) RETURN t {.*} AS t"
+            " ORDER BY t.created DESC",
+            u=username,
+        )
+        return [
+            TokenRecord(
+                r["t"]["id"],
+                username,
+                r["t"].get("name"),
+                parse_time(r["t"]["created"]),
+                parse_time(r["t"]["revoked"]) if r["t"].get("revoked") else None,
+            )
+            for r in rows
+        ]
 
     # -- vocabulary ------------------------------------------------------------------------
 
@@ -569,7 +680,7 @@ class Neo4jStore(GraphStore):
         found: dict[str, ObjectInstanceRecord] = {}
         by_key: dict[str, str] = {}
         for r in rows:
-            record = _object_record(r["o"], r["category"], r["file"])
+            record = _object_record(r["o"], r["category"], r["file"], r["owner"])
             found[record.id] = record
             by_key[r["o"]["identity_key"]] = record.id
         errors: list[FieldError] = []
@@ -603,11 +714,12 @@ class Neo4jStore(GraphStore):
                         spec.other,
                         None,
                         parse_time(now),
+                        owner.username,
                     )
                     object_ids[i] = new["props"]["id"]
                     continue
                 record = found[existing_id]
-            fill, new_warnings = object_fill_and_warnings(record, spec, path)
+            fill, new_warnings = object_fill_and_warnings(record, spec, owner, path)
             warnings[i].extend(new_warnings)
             if fill:
                 fills.setdefault(record.id, {}).update(fill)
@@ -907,7 +1019,9 @@ class Neo4jStore(GraphStore):
             "MATCH (o:ObjectInstance) WHERE o.id IN $ids " + _OBJECT_RETURN,
             ids=list(dict.fromkeys(ids)),
         )
-        found = {r["o"]["id"]: _object_record(r["o"], r["category"], r["file"]) for r in rows}
+        found = {
+            r["o"]["id"]: _object_record(r["o"], r["category"], r["file"], r["owner"]) for r in rows
+        }
         return [found.get(i) for i in ids]
 
     def find_object_instance(
@@ -928,7 +1042,10 @@ class Neo4jStore(GraphStore):
         rows = self._query(
             "MATCH (o:ObjectInstance {identity_key: $key}) " + _OBJECT_RETURN, key=key
         )
-        return _object_record(rows[0]["o"], rows[0]["category"], rows[0]["file"]) if rows else None
+        if not rows:
+            return None
+        r = rows[0]
+        return _object_record(r["o"], r["category"], r["file"], r["owner"])
 
     def upsert_object_instance(
         self, ref: Mapping[str, Any], owner: str
@@ -992,6 +1109,108 @@ class Neo4jStore(GraphStore):
             id=object_id,
         )
         return [r["id"] for r in rows]
+
+    def list_object_instances(
+        self, where: ObjectFilter | None = None, first: int = 50, after: str | None = None
+    ) -> Page[ObjectInstanceRecord]:
+        """One page of object instances matching ``where``, by creation time."""
+        check_page_size(first)
+        where = where or ObjectFilter()
+        clauses: list[str] = []
+        params: dict[str, Any] = {}
+        if where.dataset is not None:
+            clauses.append("o.dataset = $dataset")
+            params["dataset"] = where.dataset
+        if where.category is not None:
+            clauses.append(
+                "EXISTS { MATCH (o)-[:INSTANCE_OF]->(:Category)-[:IS_A*0..]->"
+                "(:Category {name: $category}) }"
+            )
+            params["category"] = where.category
+        if where.search:
+            clauses.append(
+                "toLower(coalesce(o.dataset, '') + ' ' + coalesce(o.dataset_id, '') + ' ' +"
+                " coalesce(o.maker, '') + ' ' + coalesce(o.common_name, '')) CONTAINS $search"
+            )
+            params["search"] = where.search.lower()
+        if where.has_measurements is not None:
+            clauses.append(
+                ("" if where.has_measurements else "NOT ")
+                + "EXISTS { MATCH (:Measurement)-[:OF]->(o) }"
+            )
+
+        def work(tx: ManagedTransaction) -> Page[ObjectInstanceRecord]:
+            ids, total, end, has_next = self._keyset_page(
+                tx, "MATCH (o:ObjectInstance)", "o", clauses, params, first, after
+            )
+            rows = self._run(
+                tx, "UNWIND $ids AS i MATCH (o:ObjectInstance {id: i}) " + _OBJECT_RETURN, ids=ids
+            )
+            found = {
+                r["o"]["id"]: _object_record(r["o"], r["category"], r["file"], r["owner"])
+                for r in rows
+            }
+            return Page(tuple(found[i] for i in ids if i in found), total, end, has_next)
+
+        return self._read(work)
+
+    def _keyset_page(
+        self,
+        tx: ManagedTransaction,
+        match: str,
+        alias: str,
+        clauses: list[str],
+        params: dict[str, Any],
+        first: int,
+        after: str | None,
+        descending: bool = False,
+    ) -> tuple[list[str], int, str | None, bool]:
+        """Ids of one page ordered by (created, id), the total count, the end cursor, more?"""
+        params = dict(params)
+        page_clauses = list(clauses)
+        if after is not None:
+            created, item_id = decode_cursor(after)
+            op = "<" if descending else ">"
+            page_clauses.append(
+                f"({alias}.created {op} $c_created OR ({alias}.created = $c_created"
+                f" AND {alias}.id {op} $c_id))"
+            )
+            params.update(c_created=created, c_id=item_id)
+        where_all = (" WHERE " + " AND ".join(clauses)) if clauses else ""
+        where_page = (" WHERE " + " AND ".join(page_clauses)) if page_clauses else ""
+        direction = "DESC" if descending else "ASC"
+        total = self._run(tx, f"{match}{where_all} RETURN count({alias}) AS n", **params)[0]["n"]
+        rows = self._run(
+            tx,
+            f"{match}{where_page} RETURN {alias}.id AS id, {alias}.created AS created"
+            f" ORDER BY {alias}.created {direction}, {alias}.id {direction} LIMIT $lim",
+            lim=first + 1,
+            **params,
+        )
+        has_next = len(rows) > first
+        rows = rows[:first]
+        end = encode_cursor(rows[-1]["created"], rows[-1]["id"]) if rows else None
+        return [r["id"] for r in rows], int(total), end, has_next
+
+    def get_setups(self, ids: Sequence[str]) -> list[SetupRecord | None]:
+        """Setups by id with their elements, in the order asked (None where unknown)."""
+        rows = self._query(_READ_SETUPS, ids=list(dict.fromkeys(ids)))
+        found = {r["id"]: _setup_record(r["id"], r["elements"]) for r in rows}
+        return [found.get(i) for i in ids]
+
+    def list_setups(self, first: int = 50, after: str | None = None) -> Page[SetupRecord]:
+        """One page of setups, by creation time."""
+        check_page_size(first)
+
+        def work(tx: ManagedTransaction) -> Page[SetupRecord]:
+            ids, total, end, has_next = self._keyset_page(
+                tx, "MATCH (s:Setup)", "s", [], {}, first, after
+            )
+            rows = self._run(tx, _READ_SETUPS, ids=ids)
+            found = {r["id"]: _setup_record(r["id"], r["elements"]) for r in rows}
+            return Page(tuple(found[i] for i in ids), total, end, has_next)
+
+        return self._read(work)
 
     # -- reads -----------------------------------------------------------------------------
 
@@ -1057,27 +1276,14 @@ class Neo4jStore(GraphStore):
             m = r["m"]
             mid = m["id"]
             g = r["grasp"]
-            elements_sorted = sorted(r["elements"], key=lambda e: (e["type"], e["name"], e["id"]))
             records[mid] = MeasurementRecord(
                 id=mid,
                 upload_id=m["upload_id"],
                 created=parse_time(m["created"]),
                 measured_at=parse_time(m["measured_at"]) if m.get("measured_at") else None,
                 owner=r["owner"],
-                object_instance=_object_record(r["o"], r["category"], r["ofile"]),
-                setup=SetupRecord(
-                    r["setup_id"],
-                    tuple(
-                        SetupElementRecord(
-                            e["id"],
-                            e["type"],
-                            e["name"],
-                            _load(e.get("parameters")),
-                            tuple(e.get("output_quantities") or ()),
-                        )
-                        for e in elements_sorted
-                    ),
-                ),
+                object_instance=_object_record(r["o"], r["category"], r["ofile"], r["oowner"]),
+                setup=_setup_record(r["setup_id"], r["elements"]),
                 sensor_outputs=tuple(outputs.get(mid, ())),
                 estimates=tuple(estimates.get(mid, ())),
                 grasp=GraspRecord(
@@ -1104,20 +1310,11 @@ class Neo4jStore(GraphStore):
         first: int = 50,
         after: str | None = None,
         order: SortOrder = "created",
-    ) -> Page:
+    ) -> Page[MeasurementRecord]:
         """One page of measurements matching ``where``, by creation time."""
         check_page_size(first)
         where = where or MeasurementFilter()
         clauses, params = self._filter_cypher(where)
-        descending = order == "-created"
-        page_clauses = list(clauses)
-        if after is not None:
-            created, item_id = decode_cursor(after)
-            op = "<" if descending else ">"
-            page_clauses.append(
-                f"(m.created {op} $c_created OR (m.created = $c_created AND m.id {op} $c_id))"
-            )
-            params.update(c_created=created, c_id=item_id)
         # Only the patterns a filter needs: an unfiltered count is then answered from the
         # count store, and an unfiltered page walks the index on Measurement.created.
         match = "MATCH (m:Measurement)"
@@ -1125,27 +1322,13 @@ class Neo4jStore(GraphStore):
             match += " MATCH (u:User)-[:UPLOADED]->(m)"
         if any(v is not None for v in (where.dataset, where.object_instance, where.category)):
             match += " MATCH (m)-[:OF]->(o:ObjectInstance)"
-        where_all = (" WHERE " + " AND ".join(clauses)) if clauses else ""
-        where_page = (" WHERE " + " AND ".join(page_clauses)) if page_clauses else ""
-        direction = "DESC" if descending else "ASC"
 
-        def work(tx: ManagedTransaction) -> Page:
-            total = self._run(tx, f"{match}{where_all} RETURN count(m) AS n", **params)[0]["n"]
-            rows = self._run(
-                tx,
-                f"{match}{where_page} RETURN m.id AS id, m.created AS created"
-                f" ORDER BY m.created {direction}, m.id {direction} LIMIT $lim",
-                lim=first + 1,
-                **params,
+        def work(tx: ManagedTransaction) -> Page[MeasurementRecord]:
+            ids, total, end, has_next = self._keyset_page(
+                tx, match, "m", clauses, params, first, after, descending=order == "-created"
             )
-            has_next = len(rows) > first
-            rows = rows[:first]
-            ids = [r["id"] for r in rows]
-            items = (
-                [x for x in self._get_measurements(tx, ids, ids) if x is not None] if ids else []
-            )
-            end = encode_cursor(rows[-1]["created"], rows[-1]["id"]) if rows else None
-            return Page(tuple(items), int(total), end, has_next)
+            items = self._get_measurements(tx, ids, ids) if ids else []
+            return Page(tuple(x for x in items if x is not None), total, end, has_next)
 
         return self._read(work)
 
@@ -1278,7 +1461,9 @@ _LOOKUP = (
     "  CALL () { UNWIND $keys AS k MATCH (o:ObjectInstance {identity_key: k}) RETURN o"
     "   UNION UNWIND $ids AS i MATCH (o:ObjectInstance {id: i}) RETURN o }"
     "  OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category) OPTIONAL MATCH (o)-[:STORED_IN]->(f:File)"
-    "  RETURN collect({o: o {.*}, category: c.name, file: f {.*}}) AS objects }"
+    "  OPTIONAL MATCH (ou:User {id: o.owner_id})"
+    "  RETURN collect({o: o {.*}, category: c.name, file: f {.*}, owner: ou.username})"
+    "  AS objects }"
     " RETURN existing, objects"
 )
 
@@ -1346,9 +1531,11 @@ _READ_MEASUREMENTS = (
     " MATCH (m)-[:ON]->(s:Setup)"
     " OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category)"
     " OPTIONAL MATCH (o)-[:STORED_IN]->(ofile:File)"
+    " OPTIONAL MATCH (ou:User {id: o.owner_id})"
     " OPTIONAL MATCH (m)-[:IMAGE]->(img:File)"
     " OPTIONAL MATCH (m)-[:USED]->(g:Grasp)"
     " RETURN m {.*} AS m, u.username AS owner, o {.*} AS o, c.name AS category,"
+    " ou.username AS oowner,"
     " ofile {.*} AS ofile, s.id AS setup_id, img {.*} AS image, g {.*} AS grasp,"
     " COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
 )

@@ -34,6 +34,7 @@ from ipalm.graph.model import (
     MaterialRecord,
     MeasurementFilter,
     MeasurementRecord,
+    ObjectFilter,
     ObjectInstanceRecord,
     Page,
     PoseRecord,
@@ -42,6 +43,7 @@ from ipalm.graph.model import (
     SetupElementRecord,
     SetupRecord,
     SortOrder,
+    TokenRecord,
     UserRecord,
     WriteResult,
     builtin_properties,
@@ -333,7 +335,7 @@ class SQLiteStore(GraphStore):
                 field = "username" if row[0] == username else "email"
                 raise Conflict(f"{field} {getattr(user, field)!r} is already taken")
             self._q(
-                "INSERT INTO users VALUES (?, ?, ?, ?, ?, ?, ?)",
+                "INSERT INTO users VALUES (?, ?, ?, ?, ?, ?, ?, 1)",
                 (
                     user.id,
                     username,
@@ -348,15 +350,83 @@ class SQLiteStore(GraphStore):
 
     def get_user(self, username: str) -> UserRecord | None:
         """The user with this username, if any."""
+        return self.get_users([username])[0]
+
+    _USER_SELECT = (
+        "SELECT id, username, email, organization, is_admin, created, password_hash, active"
+        " FROM users"
+    )
+
+    @staticmethod
+    def _user_record(r: Sequence[Any]) -> UserRecord:
+        return UserRecord(r[0], r[1], r[2], r[3], bool(r[4]), parse_time(r[5]), r[6], bool(r[7]))
+
+    def get_users(self, usernames: Sequence[str]) -> list[UserRecord | None]:
+        """Users by username, in the order asked (None where unknown), in one query."""
+        found: dict[str, UserRecord] = {}
+        for chunk in _chunks(list(dict.fromkeys(usernames))):
+            for r in self._q(
+                f"{self._USER_SELECT} WHERE username IN ({_marks(len(chunk))})", chunk
+            ):
+                found[r[1]] = self._user_record(r)
+        return [found.get(u) for u in usernames]
+
+    def set_user_active(self, username: str, active: bool) -> None:
+        """Activate or deactivate an account; a deactivated account's tokens stop working."""
+        with self._write() as conn:
+            self.round_trips += 1
+            if (
+                conn.execute(
+                    "UPDATE users SET active = ? WHERE username = ?", (int(active), username)
+                ).rowcount
+                == 0
+            ):
+                raise NotFound(f"no user {username!r}")
+
+    def create_token(self, username: str, token_hash: str, name: str | None = None) -> TokenRecord:
+        """Store a new token's hash for a user."""
+        user = self.get_user(username)
+        if user is None:
+            raise NotFound(f"no user {username!r}")
+        record = TokenRecord(new_id(), username, name, utc_now(), None)
+        with self._write():
+            self._q(
+                "INSERT INTO api_tokens VALUES (?, ?, ?, ?, ?, NULL)",
+                (record.id, user.id, token_hash, name, format_time(record.created)),
+            )
+        return record
+
+    def user_for_token(self, token_hash: str) -> UserRecord | None:
+        """The active user owning this unrevoked token, if any."""
         rows = self._q(
-            "SELECT id, username, email, organization, is_admin, created,"
-            " password_hash FROM users WHERE username = ?",
+            "SELECT u.id, u.username, u.email, u.organization, u.is_admin, u.created,"
+            " u.password_hash, u.active FROM api_tokens t JOIN users u ON u.id = t.user_id"
+            " WHERE t.token_hash = ? AND t.revoked IS NULL AND u.active = 1",
+            (token_hash,),
+        )
+        return self._user_record(rows[0]) if rows else None
+
+    def revoke_token(self, token_hash: str) -> bool:
+        """Revoke a token; False if no unrevoked token has this hash."""
+        with self._write() as conn:
+            self.round_trips += 1
+            cursor = conn.execute(
+                "UPDATE api_tokens SET revoked = ? WHERE token_hash = ? AND revoked IS NULL",
+                (format_time(utc_now()), token_hash),
+            )
+            return cursor.rowcount > 0
+
+    def tokens(self, username: str) -> list[TokenRecord]:
+        """The tokens of a user, newest first."""
+        rows = self._q(
+            "SELECT t.id, u.username, t.name, t.created, t.revoked FROM api_tokens t"
+            " JOIN users u ON u.id = t.user_id WHERE u.username = ? ORDER BY t.created DESC",
             (username,),
         )
-        if not rows:
-            return None
-        r = rows[0]
-        return UserRecord(r[0], r[1], r[2], r[3], bool(r[4]), parse_time(r[5]), r[6])
+        return [
+            TokenRecord(r[0], r[1], r[2], parse_time(r[3]), parse_time(r[4]) if r[4] else None)
+            for r in rows
+        ]
 
     # -- vocabulary ------------------------------------------------------------------------
 
@@ -822,7 +892,7 @@ class SQLiteStore(GraphStore):
             record = self._create_object(spec, owner, now, files, measurement_id)
             known[key] = known[record.id] = record
             return record.id
-        fill, new_warnings = object_fill_and_warnings(existing, spec, path)
+        fill, new_warnings = object_fill_and_warnings(existing, spec, owner, path)
         warnings.extend(new_warnings)
         if fill:
             if "category" in fill:
@@ -888,6 +958,7 @@ class SQLiteStore(GraphStore):
             spec.other,
             f,
             parse_time(now),
+            owner.username,
         )
 
     def delete_measurement(self, measurement_id: str) -> bool:
@@ -899,16 +970,14 @@ class SQLiteStore(GraphStore):
 
     # -- objects ---------------------------------------------------------------------------
 
-    _OBJECT_SELECT_KEYED = (
-        "SELECT o.identity_key, o.id, o.dataset, o.dataset_id, o.maker, o.common_name,"
-        " o.category, o.other, o.file_sha, f.size, f.media_type, o.file_name, o.created"
+    _OBJECT_COLUMNS = (
+        " o.id, o.dataset, o.dataset_id, o.maker, o.common_name, o.category, o.other,"
+        " o.file_sha, f.size, f.media_type, o.file_name, o.created, ou.username"
         " FROM object_instances o LEFT JOIN files f ON f.sha256 = o.file_sha"
+        " LEFT JOIN users ou ON ou.id = o.owner_id"
     )
-    _OBJECT_SELECT = (
-        "SELECT o.id, o.dataset, o.dataset_id, o.maker, o.common_name, o.category, o.other,"
-        " o.file_sha, f.size, f.media_type, o.file_name, o.created FROM object_instances o"
-        " LEFT JOIN files f ON f.sha256 = o.file_sha"
-    )
+    _OBJECT_SELECT_KEYED = "SELECT o.identity_key," + _OBJECT_COLUMNS
+    _OBJECT_SELECT = "SELECT" + _OBJECT_COLUMNS
 
     @staticmethod
     def _object_record(r: Sequence[Any]) -> ObjectInstanceRecord:
@@ -922,6 +991,7 @@ class SQLiteStore(GraphStore):
             _load(r[6]),
             _file(r[7], r[8], r[9], r[10]),
             parse_time(r[11]),
+            r[12],
         )
 
     def get_object_instances(self, ids: Sequence[str]) -> list[ObjectInstanceRecord | None]:
@@ -1006,6 +1076,90 @@ class SQLiteStore(GraphStore):
             (object_id, object_id),
         )
         return [r[0] for r in rows]
+
+    def list_object_instances(
+        self, where: ObjectFilter | None = None, first: int = 50, after: str | None = None
+    ) -> Page[ObjectInstanceRecord]:
+        """One page of object instances matching ``where``, by creation time."""
+        check_page_size(first)
+        where = where or ObjectFilter()
+        clauses: list[str] = []
+        params: list[Any] = []
+        if where.dataset is not None:
+            clauses.append("o.dataset = ?")
+            params.append(where.dataset)
+        if where.category is not None:
+            clauses.append(
+                "o.category IN (WITH RECURSIVE sub(n) AS (SELECT ? UNION SELECT child FROM"
+                " category_is_a JOIN sub ON parent = sub.n) SELECT n FROM sub)"
+            )
+            params.append(where.category)
+        if where.search:
+            clauses.append(
+                "instr(lower(coalesce(o.dataset, '') || ' ' || coalesce(o.dataset_id, '') || ' '"
+                " || coalesce(o.maker, '') || ' ' || coalesce(o.common_name, '')), ?) > 0"
+            )
+            params.append(where.search.lower())
+        if where.has_measurements is not None:
+            clauses.append(
+                ("" if where.has_measurements else "NOT ")
+                + "EXISTS (SELECT 1 FROM measurements m WHERE m.object_id = o.id)"
+            )
+        rows, total, end, has_next = self._keyset_page(
+            "object_instances o", "o", clauses, params, first, after
+        )
+        items = [r for r in self.get_object_instances(rows) if r is not None]
+        return Page(tuple(items), total, end, has_next)
+
+    def _keyset_page(
+        self,
+        table: str,
+        alias: str,
+        clauses: list[str],
+        params: list[Any],
+        first: int,
+        after: str | None,
+        descending: bool = False,
+    ) -> tuple[list[str], int, str | None, bool]:
+        """Ids of one page ordered by (created, id), the total count, the end cursor, more?"""
+        where_sql = (" WHERE " + " AND ".join(clauses)) if clauses else ""
+        total = int(self._q(f"SELECT count(*) FROM {table}{where_sql}", params)[0][0])
+        page_clauses, page_params = list(clauses), list(params)
+        if after is not None:
+            created, item_id = decode_cursor(after)
+            page_clauses.append(
+                f"({alias}.created, {alias}.id) {'<' if descending else '>'} (?, ?)"
+            )
+            page_params += [created, item_id]
+        page_where = (" WHERE " + " AND ".join(page_clauses)) if page_clauses else ""
+        direction = "DESC" if descending else "ASC"
+        rows = self._q(
+            f"SELECT {alias}.id, {alias}.created FROM {table}{page_where}"
+            f" ORDER BY {alias}.created {direction}, {alias}.id {direction} LIMIT ?",
+            [*page_params, first + 1],
+        )
+        has_next = len(rows) > first
+        rows = rows[:first]
+        end = encode_cursor(rows[-1][1], rows[-1][0]) if rows else None
+        return [r[0] for r in rows], total, end, has_next
+
+    def get_setups(self, ids: Sequence[str]) -> list[SetupRecord | None]:
+        """Setups by id with their elements, in the order asked (None where unknown)."""
+        unique = list(dict.fromkeys(ids))
+        known = {
+            r[0]
+            for chunk in _chunks(unique)
+            for r in self._q(f"SELECT id FROM setups WHERE id IN ({_marks(len(chunk))})", chunk)
+        }
+        setups = self._setups([i for i in unique if i in known]) if known else {}
+        return [setups.get(i) for i in ids]
+
+    def list_setups(self, first: int = 50, after: str | None = None) -> Page[SetupRecord]:
+        """One page of setups, by creation time."""
+        check_page_size(first)
+        ids, total, end, has_next = self._keyset_page("setups s", "s", [], [], first, after)
+        setups = self._setups(ids) if ids else {}
+        return Page(tuple(setups[i] for i in ids), total, end, has_next)
 
     # -- reads -----------------------------------------------------------------------------
 
@@ -1172,34 +1326,19 @@ class SQLiteStore(GraphStore):
         first: int = 50,
         after: str | None = None,
         order: SortOrder = "created",
-    ) -> Page:
+    ) -> Page[MeasurementRecord]:
         """One page of measurements matching ``where``, by creation time."""
         check_page_size(first)
         where = where or MeasurementFilter()
         clauses, params = self._filter_sql(where)
-        joins = (
-            " FROM measurements m JOIN object_instances o ON o.id = m.object_id"
+        table = (
+            "measurements m JOIN object_instances o ON o.id = m.object_id"
             " JOIN users u ON u.id = m.owner_id"
         )
-        where_sql = (" WHERE " + " AND ".join(clauses)) if clauses else ""
-        total = int(self._q(f"SELECT count(*){joins}{where_sql}", params)[0][0])
-        descending = order == "-created"
-        page_clauses, page_params = list(clauses), list(params)
-        if after is not None:
-            created, item_id = decode_cursor(after)
-            page_clauses.append(f"(m.created, m.id) {'<' if descending else '>'} (?, ?)")
-            page_params += [created, item_id]
-        page_where = (" WHERE " + " AND ".join(page_clauses)) if page_clauses else ""
-        direction = "DESC" if descending else "ASC"
-        rows = self._q(
-            f"SELECT m.id, m.created{joins}{page_where}"
-            f" ORDER BY m.created {direction}, m.id {direction} LIMIT ?",
-            [*page_params, first + 1],
+        ids, total, end, has_next = self._keyset_page(
+            table, "m", clauses, params, first, after, descending=order == "-created"
         )
-        has_next = len(rows) > first
-        rows = rows[:first]
-        items = [r for r in self.get_measurements([r[0] for r in rows]) if r is not None]
-        end = encode_cursor(rows[-1][1], rows[-1][0]) if rows else None
+        items = [r for r in self.get_measurements(ids) if r is not None]
         return Page(tuple(items), total, end, has_next)
 
     def _filter_sql(self, where: MeasurementFilter) -> tuple[list[str], list[Any]]:

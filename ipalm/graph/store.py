@@ -30,10 +30,13 @@ from ipalm.graph.model import (
     MaterialRecord,
     MeasurementFilter,
     MeasurementRecord,
+    ObjectFilter,
     ObjectInstanceRecord,
     Page,
     PropertyDef,
+    SetupRecord,
     SortOrder,
+    TokenRecord,
     UserRecord,
     WriteResult,
     builtin_properties,
@@ -109,13 +112,18 @@ class PlannedUpload:
 
 
 def object_fill_and_warnings(
-    existing: ObjectInstanceRecord, spec: ObjectSpec, path: str = "object_instance"
+    existing: ObjectInstanceRecord,
+    spec: ObjectSpec,
+    writer: UserRecord,
+    path: str = "object_instance",
 ) -> tuple[dict[str, Any], list[str]]:
-    """Which empty fields of a stored object the upload fills, and which differ (kept as stored).
+    """Which empty fields of a stored object an upload fills, and which it leaves (with a warning).
 
-    Identity fields are equal by construction; the rest (maker, common name, category, other)
-    fill a stored empty value, and a differing value is kept as stored with a warning.
+    Identity fields are equal by construction. The object's owner (or an admin) fills empty
+    fields; values that differ from stored ones are kept as stored, and so is everything when
+    someone else writes: each case is named in a warning.
     """
+    may_change = writer.is_admin or existing.owner == writer.username
     fill: dict[str, Any] = {}
     warnings: list[str] = []
     for name in ("dataset", "dataset_id", "maker", "common_name", "category", "other"):
@@ -123,8 +131,13 @@ def object_fill_and_warnings(
         stored = getattr(existing, name)
         if given is None or given == stored:
             continue
-        if stored is None:
+        if stored is None and may_change:
             fill[name] = given
+        elif stored is None:
+            warnings.append(
+                f"{path}.{name}: {given!r} is not stored; only the object's owner"
+                f" ({existing.owner}) may change it"
+            )
         else:
             warnings.append(
                 f"{path}.{name}: {given!r} differs from the stored {stored!r};"
@@ -185,6 +198,31 @@ class GraphStore(ABC):
     @abstractmethod
     def get_user(self, username: str) -> UserRecord | None:
         """The user with this username, if any."""
+
+    @abstractmethod
+    def get_users(self, usernames: Sequence[str]) -> list[UserRecord | None]:
+        """Users by username, in the order asked (None where unknown), in one round trip."""
+
+    @abstractmethod
+    def set_user_active(self, username: str, active: bool) -> None:
+        """Activate or deactivate an account (NotFound if none); a deactivated account's
+        tokens stop working at once."""
+
+    @abstractmethod
+    def create_token(self, username: str, token_hash: str, name: str | None = None) -> TokenRecord:
+        """Record a new API token by its hash (the token itself is never stored)."""
+
+    @abstractmethod
+    def user_for_token(self, token_hash: str) -> UserRecord | None:
+        """The active user owning this unrevoked token, if any (one indexed lookup)."""
+
+    @abstractmethod
+    def revoke_token(self, token_hash: str) -> bool:
+        """Revoke a token; False if no unrevoked token has this hash."""
+
+    @abstractmethod
+    def tokens(self, username: str) -> list[TokenRecord]:
+        """The tokens of a user (metadata only), newest first."""
 
     # -- vocabulary ------------------------------------------------------------------------
 
@@ -359,6 +397,20 @@ class GraphStore(ABC):
     def same_objects(self, object_id: str) -> list[str]:
         """Ids of every instance linked to this one, directly or through others, sorted."""
 
+    @abstractmethod
+    def list_object_instances(
+        self, where: ObjectFilter | None = None, first: int = 50, after: str | None = None
+    ) -> Page[ObjectInstanceRecord]:
+        """One page of object instances matching ``where``, by creation time."""
+
+    @abstractmethod
+    def get_setups(self, ids: Sequence[str]) -> list[SetupRecord | None]:
+        """Setups by id with their elements, in the order asked (None where unknown)."""
+
+    @abstractmethod
+    def list_setups(self, first: int = 50, after: str | None = None) -> Page[SetupRecord]:
+        """One page of setups, by creation time."""
+
     # -- reads -----------------------------------------------------------------------------
 
     def get_measurement(self, measurement_id: str) -> MeasurementRecord | None:
@@ -379,7 +431,7 @@ class GraphStore(ABC):
         first: int = 50,
         after: str | None = None,
         order: SortOrder = "created",
-    ) -> Page:
+    ) -> Page[MeasurementRecord]:
         """One page of measurements matching ``where``, sorted by creation time.
 
         ``first`` is capped at MAX_PAGE_SIZE; ``after`` is the ``end_cursor`` of the previous page.
