@@ -141,6 +141,7 @@ class SetupRecord:
 
     id: str
     elements: tuple[SetupElementRecord, ...]
+    created: datetime | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -188,7 +188,9 @@ def _user_record(u: Mapping[str, Any]) -> UserRecord:
     )
 
 
-def _setup_record(setup_id: str, elements: Sequence[Mapping[str, Any]]) -> SetupRecord:
+def _setup_record(
+    setup_id: str, elements: Sequence[Mapping[str, Any]], created: str | None
+) -> SetupRecord:
     ordered = sorted(elements, key=lambda e: (e["type"], e["name"], e["id"]))
     return SetupRecord(
         setup_id,
@@ -202,12 +204,14 @@ def _setup_record(setup_id: str, elements: Sequence[Mapping[str, Any]]) -> Setup
             )
             for e in ordered
         ),
+        parse_time(created) if created else None,
     )
 
 
 _READ_SETUPS = (
     "UNWIND $ids AS i MATCH (s:Setup {id: i})"
-    " RETURN s.id AS id, COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
+    " RETURN s.id AS id, s.created AS created,"
+    " COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
 )
 
 _OBJECT_RETURN = (
@@ -996,6 +1000,11 @@ class Neo4jStore(GraphStore):
             "estimates": estimates,
         }
 
+    def get_file(self, sha256: str) -> FileRecord | None:
+        """The record of a stored file, if the graph refers to it."""
+        rows = self._query("MATCH (f:File {sha256: $sha}) RETURN f {.*} AS f", sha=sha256)
+        return _file(rows[0]["f"]) if rows else None
+
     def delete_measurement(self, measurement_id: str) -> bool:
         """Delete a measurement with everything it owns; shared nodes stay."""
         rows = self._write(
@@ -1195,7 +1204,7 @@ class Neo4jStore(GraphStore):
     def get_setups(self, ids: Sequence[str]) -> list[SetupRecord | None]:
         """Setups by id with their elements, in the order asked (None where unknown)."""
         rows = self._query(_READ_SETUPS, ids=list(dict.fromkeys(ids)))
-        found = {r["id"]: _setup_record(r["id"], r["elements"]) for r in rows}
+        found = {r["id"]: _setup_record(r["id"], r["elements"], r["created"]) for r in rows}
         return [found.get(i) for i in ids]
 
     def list_setups(self, first: int = 50, after: str | None = None) -> Page[SetupRecord]:
@@ -1207,7 +1216,7 @@ class Neo4jStore(GraphStore):
                 tx, "MATCH (s:Setup)", "s", [], {}, first, after
             )
             rows = self._run(tx, _READ_SETUPS, ids=ids)
-            found = {r["id"]: _setup_record(r["id"], r["elements"]) for r in rows}
+            found = {r["id"]: _setup_record(r["id"], r["elements"], r["created"]) for r in rows}
             return Page(tuple(found[i] for i in ids), total, end, has_next)
 
         return self._read(work)
@@ -1283,7 +1292,7 @@ class Neo4jStore(GraphStore):
                 measured_at=parse_time(m["measured_at"]) if m.get("measured_at") else None,
                 owner=r["owner"],
                 object_instance=_object_record(r["o"], r["category"], r["ofile"], r["oowner"]),
-                setup=_setup_record(r["setup_id"], r["elements"]),
+                setup=_setup_record(r["setup_id"], r["elements"], r["setup_created"]),
                 sensor_outputs=tuple(outputs.get(mid, ())),
                 estimates=tuple(estimates.get(mid, ())),
                 grasp=GraspRecord(
@@ -1536,7 +1545,8 @@ _READ_MEASUREMENTS = (
     " OPTIONAL MATCH (m)-[:USED]->(g:Grasp)"
     " RETURN m {.*} AS m, u.username AS owner, o {.*} AS o, c.name AS category,"
     " ou.username AS oowner,"
-    " ofile {.*} AS ofile, s.id AS setup_id, img {.*} AS image, g {.*} AS grasp,"
+    " ofile {.*} AS ofile, s.id AS setup_id, s.created AS setup_created, img {.*} AS image,"
+    " g {.*} AS grasp,"
     " COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
 )
 

@@ -961,6 +961,11 @@ class SQLiteStore(GraphStore):
             owner.username,
         )
 
+    def get_file(self, sha256: str) -> FileRecord | None:
+        """The record of a stored file, if the graph refers to it."""
+        rows = self._q("SELECT sha256, size, media_type FROM files WHERE sha256 = ?", (sha256,))
+        return FileRecord(rows[0][0], rows[0][1], rows[0][2]) if rows else None
+
     def delete_measurement(self, measurement_id: str) -> bool:
         """Delete a measurement with everything it owns (cascading foreign keys)."""
         with self._write() as conn:
@@ -1222,7 +1227,14 @@ class SQLiteStore(GraphStore):
             elements[r[0]].append(
                 SetupElementRecord(r[1], r[2], r[3], _load(r[4]), tuple(json.loads(r[5])))
             )
-        return {sid: SetupRecord(sid, tuple(elements[sid])) for sid in setup_ids}
+        created = {
+            r[0]: parse_time(r[1])
+            for r in self._q(
+                f"SELECT id, created FROM setups WHERE id IN ({_marks(len(setup_ids))})",
+                setup_ids,
+            )
+        }
+        return {sid: SetupRecord(sid, tuple(elements[sid]), created.get(sid)) for sid in setup_ids}
 
     def _poses(
         self, mids: Sequence[str]

@@ -353,6 +353,10 @@ class GraphStore(ABC):
         """
 
     @abstractmethod
+    def get_file(self, sha256: str) -> FileRecord | None:
+        """The record of a file some stored node refers to (None for unknown or orphan blobs)."""
+
+    @abstractmethod
     def delete_measurement(self, measurement_id: str) -> bool:
         """Delete a measurement with everything it owns; False if there was none.
 

@@ -1,0 +1,267 @@
+"""The HTTP app: GraphQL at /graphql, /healthz, /files/{sha256}, the playground's assets."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import AsyncIterator
+from importlib import resources
+from typing import Any
+
+import orjson
+from cross_web import HTTPException as StrawberryHTTPException
+from starlette.applications import Starlette
+from starlette.concurrency import run_in_threadpool
+from starlette.middleware import Middleware
+from starlette.middleware.cors import CORSMiddleware
+from starlette.requests import Request
+from starlette.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from starlette.routing import Mount, Route
+from starlette.staticfiles import StaticFiles
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+from strawberry.asgi import GraphQL
+from strawberry.http import GraphQLHTTPResponse
+from strawberry.types import ExecutionResult
+
+from ipalm.graph.errors import StoreUnavailable
+from ipalm.graph.files import is_sha256
+from ipalm.graph.model import UserRecord
+from ipalm.graph.store import GraphStore, open_store
+from ipalm.schema import auth
+from ipalm.schema.context import Context, Loaders
+from ipalm.schema.errors import format_error
+from ipalm.schema.schema import build_schema
+from ipalm.schema.settings import Settings
+
+log = logging.getLogger("ipalm.app")
+
+
+def error_response(status: int, code: str, message: str) -> JSONResponse:
+    """A GraphQL-shaped error body for failures outside GraphQL execution."""
+    return JSONResponse(
+        {"errors": [{"message": message, "extensions": {"code": code}}]}, status_code=status
+    )
+
+
+class BodyTooLarge(Exception):
+    """A request body exceeded the limit while it was being read."""
+
+
+class BodyLimit:
+    """ASGI middleware: refuse request bodies over ``max_bytes`` with 413 PAYLOAD_TOO_LARGE."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Pass the request on, counting its body's bytes."""
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        too_large = error_response(
+            413, "PAYLOAD_TOO_LARGE", f"the request body is larger than {self.max_bytes} bytes"
+        )
+        length = dict(scope["headers"]).get(b"content-length")
+        if length is not None and length.isdigit() and int(length) > self.max_bytes:
+            await too_large(scope, receive, send)
+            return
+        received = 0
+        started = False
+
+        async def counted_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.max_bytes:
+                    raise BodyTooLarge
+            return message
+
+        async def tracked_send(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, counted_receive, tracked_send)
+        except BodyTooLarge:
+            if not started:
+                await too_large(scope, receive, send)
+
+
+def playground_html() -> str:
+    """The GraphiQL page, whose scripts and styles ipalm serves itself."""
+    return resources.files("ipalm.schema").joinpath("static/graphiql/index.html").read_text("utf-8")
+
+
+class IpalmGraphQL(GraphQL[Context, None]):
+    """Strawberry's ASGI view with ipalm's auth, error format and playground."""
+
+    def __init__(self, store: GraphStore, settings: Settings) -> None:
+        super().__init__(
+            build_schema(settings), graphql_ide="graphiql", multipart_uploads_enabled=True
+        )
+        self.store = store
+        self.settings = settings
+        self._playground = playground_html()
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Authenticate, then run the GraphQL request; failures outside GraphQL are JSON."""
+        if scope["type"] != "http":
+            await error_response(400, "BAD_REQUEST", "only HTTP is served here")(
+                scope, receive, send
+            )
+            return
+        request = Request(scope, receive=receive)
+        try:
+            user, hashed = await self.authenticate(request)
+        except StoreUnavailable as exc:
+            await error_response(503, "STORE_UNAVAILABLE", str(exc))(scope, receive, send)
+            return
+        if hashed is not None and user is None:
+            response: Response = error_response(
+                401,
+                "UNAUTHENTICATED",
+                "the token is unknown, revoked, or its account is deactivated",
+            )
+        else:
+            request.state.user = user
+            request.state.token_hash = hashed
+            try:
+                response = await self.run(request)
+            except StrawberryHTTPException as exc:
+                response = error_response(exc.status_code, "BAD_REQUEST", exc.reason)
+            except StoreUnavailable as exc:
+                response = error_response(503, "STORE_UNAVAILABLE", str(exc))
+        await response(scope, receive, send)
+
+    async def authenticate(self, request: Request) -> tuple[UserRecord | None, str | None]:
+        """The user of the request's bearer token and the token's hash (None, None if none).
+
+        A header that is not ``Bearer <token>`` counts as a bad token.
+        """
+        header = request.headers.get("authorization")
+        if header is None:
+            return None, None
+        scheme, _, token = header.partition(" ")
+        if scheme.lower() != "bearer" or not token.strip():
+            return None, auth.token_hash(header)
+        hashed = auth.token_hash(token.strip())
+        return await run_in_threadpool(self.store.user_for_token, hashed), hashed
+
+    async def get_context(self, request: Request, response: Any) -> Context:  # type: ignore[override]
+        """A fresh context per request, with new DataLoaders."""
+        return Context(
+            request=request,
+            response=response,
+            store=self.store,
+            settings=self.settings,
+            user=request.state.user,
+            token_hash=request.state.token_hash,
+            loaders=Loaders.for_store(self.store),
+        )
+
+    async def render_graphql_ide(self, request: Request) -> HTMLResponse:
+        """The playground, with assets served from /static."""
+        return HTMLResponse(self._playground)
+
+    async def process_result(
+        self, request: Request, result: ExecutionResult
+    ) -> GraphQLHTTPResponse:
+        """The response body, with ipalm's error format (codes, field paths, masking)."""
+        data: GraphQLHTTPResponse = {"data": result.data}
+        if result.errors:
+            data["errors"] = [format_error(e) for e in result.errors]
+        return data
+
+    def encode_json(self, data: object) -> bytes:
+        """JSON with orjson (fast for long float arrays)."""
+        return orjson.dumps(data)
+
+
+async def healthz(request: Request) -> JSONResponse:
+    """200 when the store answers, 503 otherwise."""
+    store: GraphStore = request.app.state.store
+    try:
+        await run_in_threadpool(store.ping)
+    except StoreUnavailable as exc:
+        return JSONResponse(
+            {"status": "unavailable", "store": store.backend, "error": str(exc)}, status_code=503
+        )
+    return JSONResponse({"status": "ok", "store": store.backend})
+
+
+async def serve_file(request: Request) -> Response:
+    """A stored file by its SHA-256 (only files the graph refers to)."""
+    store: GraphStore = request.app.state.store
+    sha = request.path_params["sha256"]
+    if not is_sha256(sha):
+        return error_response(404, "NOT_FOUND", "not a SHA-256 digest")
+    record = await run_in_threadpool(store.get_file, sha)
+    path = store.files.path_for(sha)
+    if record is None or not path.is_file():
+        return error_response(404, "NOT_FOUND", "no such file")
+    return FileResponse(
+        path,
+        media_type=record.media_type or "application/octet-stream",
+        headers={
+            "Cache-Control": "public, max-age=31536000, immutable",
+            "X-Content-Type-Options": "nosniff",
+        },
+    )
+
+
+def prepare_store(store: GraphStore, settings: Settings) -> None:
+    """Set up the schema; on an empty store, seed the reference data."""
+    store.setup()
+    if settings.seed_on_empty and store.counts()["objectInstances"] == 0:
+        from ipalm.priors.seed import seed_reference_data
+
+        report = seed_reference_data(store)
+        log.info("seeded the reference data: %s", report)
+
+
+def create_app(settings: Settings | None = None, store: GraphStore | None = None) -> Starlette:
+    """The ipalm web app over ``store`` (default: the store of ``settings`` or $IPALM_STORE)."""
+    settings = settings or Settings()
+    store = store or open_store(settings.store_url, settings.files_dir, settings.max_file_bytes)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: Starlette) -> AsyncIterator[None]:
+        await run_in_threadpool(prepare_store, store, settings)
+        yield
+        store.close()
+
+    graphql = IpalmGraphQL(store, settings)
+    middleware = [Middleware(BodyLimit, max_bytes=settings.max_body_bytes)]
+    if settings.cors_origins:
+        middleware.append(
+            Middleware(
+                CORSMiddleware,
+                allow_origins=list(settings.cors_origins),
+                allow_methods=["GET", "POST"],
+                allow_headers=["Authorization", "Content-Type"],
+            )
+        )
+    app = Starlette(
+        routes=[
+            Route("/graphql", graphql, methods=["GET", "POST"]),
+            Route("/healthz", healthz, methods=["GET"]),
+            Route("/files/{sha256}", serve_file, methods=["GET"]),
+            Mount("/static", StaticFiles(packages=[("ipalm.schema", "static")]), name="static"),
+        ],
+        middleware=middleware,
+        lifespan=lifespan,
+    )
+    app.state.store = store
+    app.state.settings = settings
+    app.state.login_limiter = auth.LoginLimiter(
+        settings.login_max_failures, settings.login_window_seconds
+    )
+    return app
+
+
+def app_from_environment() -> Starlette:
+    """The app configured by $IPALM_STORE and $IPALM_FILES (for ``uvicorn --factory``)."""
+    return create_app(Settings())

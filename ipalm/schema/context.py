@@ -1,0 +1,117 @@
+"""The per-request context: the store, the settings, the user, and the request's DataLoaders."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+from starlette.concurrency import run_in_threadpool
+from starlette.requests import Request
+from starlette.responses import Response
+from strawberry.dataloader import DataLoader
+
+from ipalm.graph.model import (
+    CategoryRecord,
+    MaterialRecord,
+    MeasurementRecord,
+    ObjectInstanceRecord,
+    PropertyDef,
+    SetupRecord,
+    UserRecord,
+)
+from ipalm.graph.store import GraphStore
+from ipalm.schema.errors import Forbidden, Unauthenticated
+from ipalm.schema.settings import Settings
+
+K = TypeVar("K")
+V = TypeVar("V")
+
+
+def batch_loader(store_call: Callable[[Sequence[K]], list[V]]) -> DataLoader[K, V]:
+    """A DataLoader whose batches go to one batched store read, off the event loop."""
+
+    async def load(keys: list[K]) -> list[V]:
+        return await run_in_threadpool(store_call, keys)
+
+    return DataLoader(load_fn=load)
+
+
+@dataclass
+class Loaders:
+    """One request's DataLoaders: each key is read at most once, each batch in one round trip."""
+
+    measurements: DataLoader[str, MeasurementRecord | None]
+    objects: DataLoader[str, ObjectInstanceRecord | None]
+    setups: DataLoader[str, SetupRecord | None]
+    users: DataLoader[str, UserRecord | None]
+    _categories: dict[str, CategoryRecord] | None = None
+    _materials: dict[str, MaterialRecord] | None = None
+    _properties: dict[str, PropertyDef] | None = None
+
+    @classmethod
+    def for_store(cls, store: GraphStore) -> Loaders:
+        """Fresh loaders over ``store``."""
+        return cls(
+            measurements=batch_loader(store.get_measurements),
+            objects=batch_loader(store.get_object_instances),
+            setups=batch_loader(store.get_setups),
+            users=batch_loader(store.get_users),
+        )
+
+
+@dataclass
+class Context:
+    """What every resolver can reach through ``info.context``."""
+
+    request: Request
+    response: Response
+    store: GraphStore
+    settings: Settings
+    user: UserRecord | None
+    token_hash: str | None
+    loaders: Loaders
+    cache: dict[str, Any] = field(default_factory=dict)
+
+    def require_user(self) -> UserRecord:
+        """The signed-in user; UNAUTHENTICATED if the request has no valid token."""
+        if self.user is None:
+            raise Unauthenticated("this needs a valid token: send 'Authorization: Bearer <token>'")
+        return self.user
+
+    def require_admin(self) -> UserRecord:
+        """The signed-in user, who must be an administrator (FORBIDDEN otherwise)."""
+        user = self.require_user()
+        if not user.is_admin:
+            raise Forbidden("only an administrator may do this")
+        return user
+
+    def may_change(self, owner: str | None) -> bool:
+        """Whether the signed-in user may change data owned by ``owner``."""
+        user = self.user
+        return user is not None and (user.is_admin or owner == user.username)
+
+    def file_url(self, sha256: str) -> str:
+        """The absolute URL of a stored file."""
+        return f"{str(self.request.base_url).rstrip('/')}/files/{sha256}"
+
+    async def categories(self) -> dict[str, CategoryRecord]:
+        """Every category by name, read once per request."""
+        if self.loaders._categories is None:
+            found = await run_in_threadpool(self.store.categories)
+            self.loaders._categories = {c.name: c for c in found}
+        return self.loaders._categories
+
+    async def materials(self) -> dict[str, MaterialRecord]:
+        """Every material by name, read once per request."""
+        if self.loaders._materials is None:
+            found = await run_in_threadpool(self.store.materials)
+            self.loaders._materials = {m.name: m for m in found}
+        return self.loaders._materials
+
+    async def properties(self) -> dict[str, PropertyDef]:
+        """Every property definition by name, read once per request."""
+        if self.loaders._properties is None:
+            found = await run_in_threadpool(self.store.properties)
+            self.loaders._properties = {p.name: p for p in found}
+        return self.loaders._properties

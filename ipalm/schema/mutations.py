@@ -1,0 +1,356 @@
+"""The Mutation type: accounts, uploads, objects. Writing needs a bearer token."""
+
+from __future__ import annotations
+
+import re
+from collections import defaultdict
+from typing import Any, cast
+
+import strawberry
+from email_validator import EmailNotValidError, validate_email
+from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import UploadFile
+from strawberry.file_uploads import Upload
+
+from ipalm.graph.errors import DocumentError, FieldError, NotFound, PayloadTooLarge
+from ipalm.graph.model import UserRecord, WriteResult
+from ipalm.graph.store import UploadItem
+from ipalm.schema import auth
+from ipalm.schema.errors import Forbidden, RateLimited, Unauthenticated
+from ipalm.schema.ids import expect_global_id
+from ipalm.schema.scalars import JSONObject
+from ipalm.schema.types import (
+    Ctx,
+    FieldProblem,
+    Measurement,
+    ObjectInstance,
+    User,
+    measurement_type,
+    object_type,
+    user_type,
+)
+
+USERNAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{1,39}$")
+
+
+@strawberry.input(description="A new account.")
+class RegisterInput:
+    """Registration details."""
+
+    username: str
+    email: str
+    organization: str
+    password: str
+
+
+@strawberry.type(description="A new token and its user. The token is shown only this once.")
+class LoginPayload:
+    """The result of a login."""
+
+    token: str
+    user: User
+
+
+@strawberry.input(description="A file sent with a document; the document refers to it by name.")
+class FileInput:
+    """One uploaded file."""
+
+    name: str
+    file: Upload
+
+
+@strawberry.input(description="One document of a batch upload, with its files.")
+class UploadInput:
+    """One upload of a batch."""
+
+    document: JSONObject
+    files: list[FileInput] | None = None
+
+
+@strawberry.type(description="What became of one uploaded document.")
+class UploadResult:
+    """The outcome of one document."""
+
+    index: int
+    upload_id: str | None
+    accepted: bool
+    created: bool = strawberry.field(description="False when the upload id was already stored.")
+    measurement: Measurement | None
+    warnings: list[str]
+    errors: list[FieldProblem]
+
+
+@strawberry.type(description="An object instance found or created, and what was kept as stored.")
+class UpsertObjectPayload:
+    """The result of upsertObjectInstance."""
+
+    object_instance: ObjectInstance
+    created: bool
+    warnings: list[str]
+
+
+@strawberry.type(description="The outcome of a delete.")
+class DeletePayload:
+    """The result of deleteMeasurement."""
+
+    id: strawberry.ID
+    deleted: bool
+
+
+def registration_problems(data: RegisterInput) -> list[FieldError]:
+    """Every problem of a registration, each with its path under ``input``."""
+    problems: list[FieldError] = []
+    if not USERNAME.match(data.username):
+        problems.append(
+            FieldError(
+                "input.username",
+                "2-40 letters, digits, '.', '_' or '-', starting with a letter or digit",
+            )
+        )
+    try:
+        validate_email(data.email, check_deliverability=False)
+    except EmailNotValidError as exc:
+        problems.append(FieldError("input.email", str(exc)))
+    if not 1 <= len(data.organization.strip()) <= 150:
+        problems.append(FieldError("input.organization", "must have 1-150 characters"))
+    problems += auth.password_problems(data.password, data.username, data.email, "input.password")
+    return problems
+
+
+async def read_files(
+    files: list[FileInput] | None, limit: int, path: str = "files"
+) -> dict[str, bytes]:
+    """The uploaded files by name; duplicate names and files over the limit are refused."""
+    found: dict[str, bytes] = {}
+    for i, item in enumerate(files or []):
+        if item.name in found:
+            raise DocumentError(
+                [FieldError(f"{path}[{i}].name", f"a second file named {item.name!r}")]
+            )
+        upload = cast(UploadFile, item.file)
+        data = await upload.read(limit + 1)
+        if len(data) > limit:
+            raise PayloadTooLarge(
+                f"{path}[{i}] ({item.name!r}) is larger than the limit of {limit} bytes"
+            )
+        found[item.name] = data
+    return found
+
+
+def accepted(index: int, result: WriteResult, measurement: Measurement | None) -> UploadResult:
+    """The result of a stored (or already present) document."""
+    return UploadResult(
+        index=index,
+        upload_id=result.upload_id,
+        accepted=True,
+        created=result.created,
+        measurement=measurement,
+        warnings=list(result.warnings),
+        errors=[],
+    )
+
+
+def rejected(index: int, document: Any, errors: list[FieldError]) -> UploadResult:
+    """The result of a refused document."""
+    upload_id = document.get("upload_id") if isinstance(document, dict) else None
+    return UploadResult(
+        index=index,
+        upload_id=upload_id if isinstance(upload_id, str) else None,
+        accepted=False,
+        created=False,
+        measurement=None,
+        warnings=[],
+        errors=[FieldProblem(path=e.path, message=e.message) for e in errors],
+    )
+
+
+def _split_by_document(errors: tuple[FieldError, ...]) -> dict[int, list[FieldError]]:
+    """Errors of a batch (paths start with ``[i]``) grouped by document, prefix removed."""
+    grouped: dict[int, list[FieldError]] = defaultdict(list)
+    for e in errors:
+        match = re.match(r"^\[(\d+)\]\.?(.*)$", e.path)
+        if match is None:
+            raise DocumentError([e])
+        grouped[int(match.group(1))].append(FieldError(match.group(2), e.message))
+    return grouped
+
+
+async def _load_measurement(info: Ctx, result: WriteResult) -> Measurement | None:
+    record = await info.context.loaders.measurements.load(result.measurement_id)
+    return measurement_type(record) if record else None
+
+
+@strawberry.type
+class Mutation:
+    """Everything that changes the graph."""
+
+    @strawberry.mutation(description="Create an account (then log in to get a token).")
+    async def register(self, info: Ctx, input: RegisterInput) -> User:
+        """Register a new user; CONFLICT if the username or email is taken."""
+        problems = registration_problems(input)
+        if problems:
+            raise DocumentError(problems)
+        password_hash = await run_in_threadpool(auth.hash_password, input.password)
+        user = await run_in_threadpool(
+            info.context.store.create_user,
+            input.username,
+            input.email,
+            input.organization.strip(),
+            password_hash,
+        )
+        return user_type(user)
+
+    @strawberry.mutation(description="Exchange a username and password for a new API token.")
+    async def login(self, info: Ctx, username: str, password: str) -> LoginPayload:
+        """Log in; failed attempts are limited per username and per client address."""
+        limiter = info.context.request.app.state.login_limiter
+        address = info.context.request.client.host if info.context.request.client else "-"
+        wait = limiter.retry_after(username, address)
+        if wait > 0:
+            raise RateLimited(f"too many failed logins; try again in {wait:.0f} s", wait)
+        store = info.context.store
+        user = await run_in_threadpool(store.get_user, username)
+        ok = await run_in_threadpool(
+            auth.verify_password, user.password_hash if user else None, password
+        )
+        if user is None or not ok:
+            limiter.failed(username, address)
+            raise Unauthenticated("wrong username or password")
+        if not user.active:
+            raise Unauthenticated("this account is deactivated")
+        limiter.succeeded(username)
+        info.context.user = user  # the payload's user may see their own email
+        token = auth.new_token()
+        await run_in_threadpool(store.create_token, user.username, auth.token_hash(token), "login")
+        return LoginPayload(token=token, user=user_type(user))
+
+    @strawberry.mutation(description="Revoke a token of yours (by default the one in use).")
+    async def revoke_token(self, info: Ctx, token: str | None = None) -> bool:
+        """Revoke a token; only its owner (or an admin) may."""
+        user = info.context.require_user()
+        hashed = auth.token_hash(token) if token is not None else info.context.token_hash
+        assert hashed is not None
+        owner = await run_in_threadpool(info.context.store.user_for_token, hashed)
+        if owner is None:
+            raise NotFound("no such active token")
+        if owner.username != user.username and not user.is_admin:
+            raise Forbidden("this token is someone else's")
+        return await run_in_threadpool(info.context.store.revoke_token, hashed)
+
+    @strawberry.mutation(description="Find or create an object instance.")
+    async def upsert_object_instance(self, info: Ctx, input: JSONObject) -> UpsertObjectPayload:
+        """Find (by the identity rule) or create an object; only its owner fills empty fields."""
+        user = info.context.require_user()
+        record, created, warnings = await run_in_threadpool(
+            info.context.store.upsert_object_instance, input, user.username
+        )
+        return UpsertObjectPayload(
+            object_instance=object_type(record), created=created, warnings=warnings
+        )
+
+    @strawberry.mutation(description="Upload one measurement document with its files.")
+    async def upload_measurement(
+        self,
+        info: Ctx,
+        document: JSONObject,
+        files: list[FileInput] | None = None,
+    ) -> UploadResult:
+        """Store one document (BAD_USER_INPUT with every problem if it is refused)."""
+        user = info.context.require_user()
+        data = await read_files(files, info.context.store.files.max_bytes)
+        result = await run_in_threadpool(
+            info.context.store.write_measurement, document, user.username, data
+        )
+        return accepted(0, result, await _load_measurement(info, result))
+
+    @strawberry.mutation(description="Upload many documents; each is accepted or refused alone.")
+    async def upload_measurements(
+        self, info: Ctx, uploads: list[UploadInput]
+    ) -> list[UploadResult]:
+        """Store every acceptable document (in one transaction) and report on each."""
+        user = info.context.require_user()
+        limit = info.context.store.files.max_bytes
+        results: dict[int, UploadResult] = {}
+        items: dict[int, UploadItem] = {}
+        for i, upload in enumerate(uploads):
+            try:
+                items[i] = UploadItem(
+                    upload.document, await read_files(upload.files, limit, f"uploads[{i}].files")
+                )
+            except (DocumentError, PayloadTooLarge) as exc:
+                errors = (
+                    list(exc.errors)
+                    if isinstance(exc, DocumentError)
+                    else [FieldError("files", str(exc))]
+                )
+                results[i] = rejected(i, upload.document, errors)
+        written = await run_in_threadpool(_write_acceptable, info.context.store, items, user)
+        for i, outcome in written.items():
+            if isinstance(outcome, WriteResult):
+                results[i] = accepted(i, outcome, await _load_measurement(info, outcome))
+            else:
+                results[i] = rejected(i, uploads[i].document, outcome)
+        return [results[i] for i in range(len(uploads))]
+
+    @strawberry.mutation(description="Record that two object instances are one physical object.")
+    async def mark_same_object(
+        self, info: Ctx, a: strawberry.ID, b: strawberry.ID
+    ) -> list[ObjectInstance]:
+        """Link two objects; the user must own one of them (or be an admin)."""
+        user = info.context.require_user()
+        ids = [
+            expect_global_id(a, "ObjectInstance", "a"),
+            expect_global_id(b, "ObjectInstance", "b"),
+        ]
+        found = await info.context.loaders.objects.load_many(ids)
+        for name, record in zip(("a", "b"), found, strict=True):
+            if record is None:
+                raise NotFound(f"no object instance {name}")
+        if not user.is_admin and all(r is not None and r.owner != user.username for r in found):
+            raise Forbidden("you own neither of these objects")
+        store = info.context.store
+        await run_in_threadpool(store.mark_same_object, ids[0], ids[1])
+        group = await run_in_threadpool(store.same_objects, ids[0])
+        records = await run_in_threadpool(store.get_object_instances, [ids[0], *group])
+        return [object_type(r) for r in records if r is not None]
+
+    @strawberry.mutation(description="Delete a measurement of yours with everything it owns.")
+    async def delete_measurement(self, info: Ctx, id: strawberry.ID) -> DeletePayload:
+        """Delete a measurement; only its owner or an admin may."""
+        info.context.require_user()
+        raw = expect_global_id(id, "Measurement")
+        record = await info.context.loaders.measurements.load(raw)
+        if record is None:
+            raise NotFound("no such measurement")
+        if not info.context.may_change(record.owner):
+            raise Forbidden("only the measurement's owner or an admin may delete it")
+        deleted = await run_in_threadpool(info.context.store.delete_measurement, raw)
+        info.context.loaders.measurements.clear(raw)
+        return DeletePayload(id=id, deleted=deleted)
+
+
+def _write_acceptable(
+    store: Any, items: dict[int, UploadItem], user: UserRecord
+) -> dict[int, WriteResult | list[FieldError]]:
+    """Write every acceptable item in one transaction; the refused ones keep their errors."""
+    outcome: dict[int, WriteResult | list[FieldError]] = {}
+    pending = dict(items)
+    while pending:
+        order = sorted(pending)
+        try:
+            results = store.write_measurements([pending[i] for i in order], user.username)
+        except DocumentError as exc:
+            grouped = _split_by_document(exc.errors)
+            for position, errors in grouped.items():
+                index = order[position]
+                outcome[index] = errors
+                del pending[index]
+            continue
+        except PayloadTooLarge as exc:
+            position = int(re.match(r"^\[(\d+)\]", str(exc)).group(1))  # type: ignore[union-attr]
+            outcome[order[position]] = [FieldError("files", str(exc).split(": ", 1)[-1])]
+            del pending[order[position]]
+            continue
+        outcome.update(zip(order, results, strict=True))
+        break
+    return outcome

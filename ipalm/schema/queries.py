@@ -1,0 +1,215 @@
+"""The Query type: the read side of DESIGN.md §6. Anyone may read."""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+import strawberry
+from starlette.concurrency import run_in_threadpool
+
+from ipalm.graph.errors import NotFound
+from ipalm.graph.model import MeasurementFilter, ObjectFilter
+from ipalm.schema.ids import expect_global_id, parse_global_id
+from ipalm.schema.types import (
+    Category,
+    Connection,
+    Ctx,
+    Material,
+    Measurement,
+    Node,
+    ObjectInstance,
+    Property,
+    Setup,
+    Sort,
+    User,
+    category_type,
+    connection,
+    material_type,
+    measurement_type,
+    object_type,
+    property_type,
+    setup_type,
+    user_type,
+)
+
+
+@strawberry.input(description="Filters of a measurement listing; all given ones must hold.")
+class MeasurementFilterInput:
+    """Measurement filters."""
+
+    dataset: str | None = None
+    object_instance: strawberry.ID | None = None
+    category: str | None = strawberry.field(
+        default=None, description="Includes the categories below it."
+    )
+    property: str | None = strawberry.field(
+        default=None, description="Has an estimate of this property (or alias)."
+    )
+    setup_element: str | None = strawberry.field(
+        default=None, description="The name of an element of the setup."
+    )
+    owner: str | None = strawberry.field(default=None, description="The uploader's username.")
+    ground_truth: bool | None = None
+    created_after: datetime | None = strawberry.field(default=None, description="Inclusive.")
+    created_before: datetime | None = strawberry.field(default=None, description="Exclusive.")
+
+    def to_store(self) -> MeasurementFilter:
+        """The store's filter for these values."""
+        object_id = (
+            expect_global_id(self.object_instance, "ObjectInstance", "filter.objectInstance")
+            if self.object_instance is not None
+            else None
+        )
+        return MeasurementFilter(
+            dataset=self.dataset,
+            object_instance=object_id,
+            category=self.category,
+            property=self.property,
+            setup_element=self.setup_element,
+            owner=self.owner,
+            ground_truth=self.ground_truth,
+            created_after=self.created_after,
+            created_before=self.created_before,
+        )
+
+
+@strawberry.input(description="Filters of an object listing.")
+class ObjectInstanceFilterInput:
+    """Object filters."""
+
+    dataset: str | None = None
+    category: str | None = strawberry.field(
+        default=None, description="Includes the categories below it."
+    )
+    search: str | None = strawberry.field(
+        default=None, description="A substring of the dataset, dataset id, maker or name."
+    )
+    has_measurements: bool | None = None
+
+
+@strawberry.type
+class Query:
+    """Everything ipalm serves to read."""
+
+    @strawberry.field(description="Any node by its global ID (null if there is none).")
+    async def node(self, info: Ctx, id: strawberry.ID) -> Node | None:
+        """Relay's node lookup."""
+        type_name, raw_id = parse_global_id(id)
+        loaders = info.context.loaders
+        if type_name == "Measurement":
+            found = await loaders.measurements.load(raw_id)
+            return measurement_type(found) if found else None
+        if type_name == "ObjectInstance":
+            obj = await loaders.objects.load(raw_id)
+            return object_type(obj) if obj else None
+        if type_name == "Setup":
+            setup = await loaders.setups.load(raw_id)
+            return setup_type(setup) if setup else None
+        user = await loaders.users.load(raw_id)
+        return user_type(user) if user else None
+
+    @strawberry.field(description="Object instances, filtered and paginated.")
+    async def object_instances(
+        self,
+        info: Ctx,
+        first: int = 50,
+        after: str | None = None,
+        filter: ObjectInstanceFilterInput | None = None,
+    ) -> Connection[ObjectInstance]:
+        """A page of object instances."""
+        f = filter or ObjectInstanceFilterInput()
+        where = ObjectFilter(
+            dataset=f.dataset,
+            category=f.category,
+            search=f.search,
+            has_measurements=f.has_measurements,
+        )
+        page = await run_in_threadpool(
+            info.context.store.list_object_instances, where, first, after
+        )
+        return connection(page, [object_type(o) for o in page.items], after)
+
+    @strawberry.field(description="One object: by id, or by dataset and dataset id.")
+    async def object_instance(
+        self,
+        info: Ctx,
+        id: strawberry.ID | None = None,
+        dataset: str | None = None,
+        dataset_id: str | None = None,
+    ) -> ObjectInstance | None:
+        """An object instance, or NOT_FOUND."""
+        if id is not None:
+            raw = expect_global_id(id, "ObjectInstance")
+            found = await info.context.loaders.objects.load(raw)
+        elif dataset is not None and dataset_id is not None:
+            found = await run_in_threadpool(
+                lambda: info.context.store.find_object_instance(
+                    dataset=dataset, dataset_id=dataset_id
+                )
+            )
+        else:
+            from ipalm.graph.errors import DocumentError, FieldError
+
+            raise DocumentError([FieldError("id", "give id, or dataset and datasetId")])
+        if found is None:
+            raise NotFound("no such object instance")
+        return object_type(found)
+
+    @strawberry.field(description="Every category.")
+    async def categories(self, info: Ctx) -> list[Category]:
+        """All categories, by name."""
+        return [category_type(c) for c in (await info.context.categories()).values()]
+
+    @strawberry.field(description="One category by name (null if there is none).")
+    async def category(self, info: Ctx, name: str) -> Category | None:
+        """A category."""
+        found = (await info.context.categories()).get(name)
+        return category_type(found) if found else None
+
+    @strawberry.field(description="Every material.")
+    async def materials(self, info: Ctx) -> list[Material]:
+        """All materials, by name."""
+        return [material_type(x) for x in (await info.context.materials()).values()]
+
+    @strawberry.field(description="Every property definition.")
+    async def properties(self, info: Ctx) -> list[Property]:
+        """All property definitions, by name."""
+        return [property_type(p) for p in (await info.context.properties()).values()]
+
+    @strawberry.field(description="Setups, paginated.")
+    async def setups(
+        self, info: Ctx, first: int = 50, after: str | None = None
+    ) -> Connection[Setup]:
+        """A page of setups."""
+        page = await run_in_threadpool(info.context.store.list_setups, first, after)
+        return connection(page, [setup_type(s) for s in page.items], after)
+
+    @strawberry.field(description="Measurements, filtered, sorted and paginated.")
+    async def measurements(
+        self,
+        info: Ctx,
+        first: int = 50,
+        after: str | None = None,
+        filter: MeasurementFilterInput | None = None,
+        sort: Sort = Sort.CREATED_ASC,
+    ) -> Connection[Measurement]:
+        """A page of measurements with their parts (a fixed number of store round trips)."""
+        where = (filter or MeasurementFilterInput()).to_store()
+        page = await run_in_threadpool(
+            info.context.store.list_measurements, where, first, after, sort.value
+        )
+        info.context.loaders.measurements.prime_many({x.id: x for x in page.items})
+        return connection(page, [measurement_type(x) for x in page.items], after)
+
+    @strawberry.field(description="One measurement by id.")
+    async def measurement(self, info: Ctx, id: strawberry.ID) -> Measurement:
+        """A measurement, or NOT_FOUND."""
+        found = await info.context.loaders.measurements.load(expect_global_id(id, "Measurement"))
+        if found is None:
+            raise NotFound("no such measurement")
+        return measurement_type(found)
+
+    @strawberry.field(description="The signed-in user (null when anonymous).")
+    def me(self, info: Ctx) -> User | None:
+        """Who the token belongs to."""
+        return user_type(info.context.user) if info.context.user else None

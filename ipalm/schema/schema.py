@@ -1,0 +1,46 @@
+"""The strawberry schema with its limits (depth, aliases, tokens)."""
+
+from __future__ import annotations
+
+import strawberry
+from graphql import GraphQLError
+from strawberry.extensions import MaxAliasesLimiter, MaxTokensLimiter, QueryDepthLimiter
+from strawberry.schema.config import StrawberryConfig
+from strawberry.types import ExecutionContext
+
+from ipalm.schema.mutations import Mutation
+from ipalm.schema.queries import Query
+from ipalm.schema.scalars import SCALARS
+from ipalm.schema.settings import Settings
+from ipalm.schema.types import CategoricalEstimate, ContinuousEstimate
+
+
+class IpalmSchema(strawberry.Schema):
+    """The schema; errors are logged where they are formatted (``errors.format_error``)."""
+
+    def process_errors(
+        self, errors: list[GraphQLError], execution_context: ExecutionContext | None = None
+    ) -> None:
+        """Log nothing here: expected errors are the client's, unexpected ones are logged
+        with their id when the response is formatted."""
+
+
+def build_schema(settings: Settings | None = None) -> strawberry.Schema:
+    """The GraphQL schema, with the query limits of ``settings``."""
+    settings = settings or Settings()
+    return IpalmSchema(
+        query=Query,
+        mutation=Mutation,
+        types=[ContinuousEstimate, CategoricalEstimate],
+        extensions=[
+            QueryDepthLimiter(max_depth=settings.max_query_depth),  # type: ignore[list-item]
+            MaxAliasesLimiter(max_alias_count=settings.max_aliases),  # type: ignore[list-item]
+            MaxTokensLimiter(max_token_count=settings.max_tokens),  # type: ignore[list-item]
+        ],
+        config=StrawberryConfig(auto_camel_case=True, scalar_map=SCALARS),
+    )
+
+
+def schema_sdl() -> str:
+    """The schema in GraphQL SDL, as ``ipalm schema`` prints it and ``schema.graphql`` holds."""
+    return build_schema().as_str() + "\n"

@@ -1,0 +1,36 @@
+"""Service settings, from the command line or the environment."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+
+def _int_env(name: str, default: int) -> int:
+    value = os.environ.get(name)
+    return int(value) if value else default
+
+
+@dataclass(frozen=True)
+class Settings:
+    """How the service runs: store, limits and CORS."""
+
+    store_url: str | None = None
+    files_dir: str | None = None
+    max_body_bytes: int = field(
+        default_factory=lambda: _int_env("IPALM_MAX_BODY_BYTES", 512 * 1024 * 1024)
+    )
+    max_file_bytes: int = field(
+        default_factory=lambda: _int_env("IPALM_MAX_FILE_BYTES", 256 * 1024 * 1024)
+    )
+    max_query_depth: int = 15
+    max_aliases: int = 30
+    max_tokens: int = 5000
+    cors_origins: tuple[str, ...] = field(
+        default_factory=lambda: tuple(
+            o for o in os.environ.get("IPALM_CORS_ORIGINS", "").split(",") if o
+        )
+    )
+    login_max_failures: int = 5
+    login_window_seconds: float = 900.0
+    seed_on_empty: bool = True
