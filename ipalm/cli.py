@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import getpass
 import json
+import os
 import sys
 from collections.abc import Sequence
 
@@ -27,17 +29,56 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every ``ipalm`` subcommand."""
     parser = argparse.ArgumentParser(
         prog="ipalm",
-        description="ipalm: a knowledge graph of physical object properties"
-        " for robot manipulation.",
+        description="ipalm: a knowledge graph of physical object properties for robot"
+        " manipulation.",
     )
     parser.add_argument("--version", action="version", version=f"ipalm {__version__}")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    serve = commands.add_parser("serve", help="run the GraphQL service (not implemented yet)")
+    serve = commands.add_parser("serve", help="run the GraphQL service (uvicorn)")
     serve.add_argument("--host", default="127.0.0.1")
     serve.add_argument("--port", type=int, default=8000)
-    serve.add_argument("--workers", type=int, default=1)
+    serve.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="worker processes (each opens the store; SQLite allows several)",
+    )
+    serve.add_argument("--log-level", default="info")
     _store_arg(serve)
+
+    seed = commands.add_parser("seed", help="load the reference data (YCB); idempotent")
+    _store_arg(seed)
+
+    commands.add_parser("schema", help="print the GraphQL schema (SDL)")
+
+    user = commands.add_parser("user", help="manage accounts (administrators)")
+    user_commands = user.add_subparsers(dest="user_command", metavar="ACTION", required=True)
+    create = user_commands.add_parser("create", help="create an account")
+    create.add_argument("name")
+    create.add_argument("--email", required=True)
+    create.add_argument("--organization", required=True)
+    create.add_argument("--admin", action="store_true", help="make it an administrator")
+    create.add_argument(
+        "--password-stdin",
+        action="store_true",
+        help="read the password from standard input instead of a prompt",
+    )
+    _store_arg(create)
+    for action, text in (
+        ("deactivate", "deactivate an account (its tokens stop working)"),
+        ("activate", "activate a deactivated account"),
+    ):
+        sub = user_commands.add_parser(action, help=text)
+        sub.add_argument("name")
+        _store_arg(sub)
+
+    token = commands.add_parser("token", help="manage API tokens (administrators)")
+    token_commands = token.add_subparsers(dest="token_command", metavar="ACTION", required=True)
+    token_create = token_commands.add_parser("create", help="print a new API token for a user")
+    token_create.add_argument("name", help="the user's username")
+    token_create.add_argument("--label", default="cli", help="what the token is for")
+    _store_arg(token_create)
 
     store = commands.add_parser("store", help="set up or inspect the store")
     store_commands = store.add_subparsers(dest="store_command", metavar="ACTION", required=True)
@@ -48,6 +89,84 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    if args.store:
+        os.environ["IPALM_STORE"] = args.store
+    if args.files:
+        os.environ["IPALM_FILES"] = args.files
+    uvicorn.run(
+        "ipalm.schema.app:app_from_environment",
+        factory=True,
+        host=args.host,
+        port=args.port,
+        workers=args.workers,
+        log_level=args.log_level,
+        server_header=False,
+    )
+    return 0
+
+
+def _read_password(from_stdin: bool) -> str:
+    if from_stdin:
+        return sys.stdin.readline().rstrip("\n")
+    first = getpass.getpass("password: ")
+    if getpass.getpass("again: ") != first:
+        raise ValueError("the two passwords differ")
+    return first
+
+
+def _store_command(args: argparse.Namespace) -> int:
+    from ipalm.graph import open_store
+    from ipalm.schema import auth
+
+    with open_store(args.store, args.files) as store:
+        store.setup()
+        if args.command == "seed":
+            from ipalm.priors.seed import seed_reference_data
+
+            print(seed_reference_data(store))
+        elif args.command == "store":
+            if args.store_command == "setup":
+                print(f"{store.backend} store is set up")
+            else:
+                print(json.dumps(store.counts(), indent=2))
+        elif args.command == "user" and args.user_command == "create":
+            from ipalm.graph.errors import DocumentError
+            from ipalm.schema.mutations import RegisterInput, registration_problems
+
+            password = _read_password(args.password_stdin)
+            problems = registration_problems(
+                RegisterInput(
+                    username=args.name,
+                    email=args.email,
+                    organization=args.organization,
+                    password=password,
+                )
+            )
+            if problems:
+                raise DocumentError(problems)
+            user = store.create_user(
+                args.name,
+                args.email,
+                args.organization,
+                auth.hash_password(password),
+                is_admin=args.admin,
+            )
+            print(f"created {'administrator' if user.is_admin else 'user'} {user.username}")
+        elif args.command == "user":
+            store.set_user_active(args.name, args.user_command == "activate")
+            print(
+                f"{args.name} is {'active' if args.user_command == 'activate' else 'deactivated'}"
+            )
+        elif args.command == "token":
+            token = auth.new_token()
+            store.create_token(args.name, auth.token_hash(token), args.label)
+            print(token)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``ipalm`` command; returns the process exit code."""
     parser = build_parser()
@@ -56,27 +175,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     if args.command == "serve":
-        print(
-            "ipalm serve: not implemented yet (it comes with the GraphQL-service issue)",
-            file=sys.stderr,
-        )
-        return 2
-    if args.command == "store":
-        from ipalm.graph import IpalmError, open_store
+        return _serve(args)
+    if args.command == "schema":
+        from ipalm.schema.schema import schema_sdl
 
-        try:
-            with open_store(args.store, args.files) as store:
-                if args.store_command == "setup":
-                    store.setup()
-                    print(f"{store.backend} store is set up")
-                else:
-                    print(json.dumps(store.counts(), indent=2))
-        except (IpalmError, ValueError) as exc:
-            print(f"ipalm store: {exc}", file=sys.stderr)
-            return 1
+        sys.stdout.write(schema_sdl())
         return 0
-    parser.error(f"unknown command {args.command}")
-    return 2
+    from ipalm.graph import IpalmError
+
+    try:
+        return _store_command(args)
+    except (IpalmError, ValueError) as exc:
+        print(f"ipalm {args.command}: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -54,11 +54,16 @@ def make_store(backend: str, tmp_path: Path, request: pytest.FixtureRequest) -> 
 
 
 @pytest.fixture(params=["sqlite", "neo4j"])
-def store(request: pytest.FixtureRequest, tmp_path: Path) -> GraphStore:
+def bare_store(request: pytest.FixtureRequest, tmp_path: Path) -> GraphStore:
+    """An empty store, on each backend in turn."""
+    return make_store(request.param, tmp_path, request)
+
+
+@pytest.fixture
+def store(bare_store: GraphStore) -> GraphStore:
     """An empty store with one user, ``alice``, on each backend in turn."""
-    s = make_store(request.param, tmp_path, request)
-    s.create_user("alice", "alice@example.org", "CTU")
-    return s
+    bare_store.create_user("alice", "alice@example.org", "CTU")
+    return bare_store
 
 
 def pytest_report_header(config: pytest.Config) -> str:

@@ -24,10 +24,63 @@ def test_help_lists_the_commands() -> None:
     assert "serve" in result.stdout and "store" in result.stdout
 
 
-def test_serve_says_it_is_not_implemented_yet() -> None:
-    result = ipalm("serve")
-    assert result.returncode != 0
-    assert "not implemented yet" in result.stderr
+def test_schema_prints_the_sdl() -> None:
+    result = ipalm("schema")
+    assert result.returncode == 0
+    assert "type Query {" in result.stdout and "uploadMeasurement(" in result.stdout
+
+
+def test_user_and_token_create(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path}/cli.db"
+    common = ["--store", url, "--files", str(tmp_path / "files")]
+    created = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ipalm.cli",
+            "user",
+            "create",
+            "admin",
+            "--email",
+            "admin@example.org",
+            "--organization",
+            "CTU",
+            "--admin",
+            "--password-stdin",
+            *common,
+        ],
+        input="a long enough passphrase\n",
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert created.returncode == 0, created.stderr
+    assert "created administrator admin" in created.stdout
+    weak = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ipalm.cli",
+            "user",
+            "create",
+            "weak",
+            "--email",
+            "weak@example.org",
+            "--organization",
+            "CTU",
+            "--password-stdin",
+            *common,
+        ],
+        input="short\n",
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert weak.returncode == 1 and "input.password" in weak.stderr
+    token = ipalm("token", "create", "admin", *common)
+    assert token.returncode == 0 and token.stdout.startswith("ipalm_")
+    missing = ipalm("token", "create", "nobody", *common)
+    assert missing.returncode == 1 and "no user" in missing.stderr
 
 
 def test_store_setup_and_stats(tmp_path: Path) -> None:

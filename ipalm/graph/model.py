@@ -314,7 +314,7 @@ class Page(Generic[T]):
 
 @dataclass(frozen=True, slots=True)
 class CategoryRecord:
-    """An object category, with its is-a parents and who introduced it (None if seeded)."""
+    """An object category, with its is-a parents and who introduced it (``ipalm`` if seeded)."""
 
     name: str
     parents: tuple[str, ...]

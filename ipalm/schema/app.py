@@ -225,13 +225,15 @@ def prepare_store(store: GraphStore, settings: Settings) -> None:
 def create_app(settings: Settings | None = None, store: GraphStore | None = None) -> Starlette:
     """The ipalm web app over ``store`` (default: the store of ``settings`` or $IPALM_STORE)."""
     settings = settings or Settings()
+    owns_store = store is None
     store = store or open_store(settings.store_url, settings.files_dir, settings.max_file_bytes)
 
     @contextlib.asynccontextmanager
     async def lifespan(app: Starlette) -> AsyncIterator[None]:
         await run_in_threadpool(prepare_store, store, settings)
         yield
-        store.close()
+        if owns_store:
+            store.close()
 
     graphql = IpalmGraphQL(store, settings)
     middleware = [Middleware(BodyLimit, max_bytes=settings.max_body_bytes)]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -45,9 +46,6 @@ class Loaders:
     objects: DataLoader[str, ObjectInstanceRecord | None]
     setups: DataLoader[str, SetupRecord | None]
     users: DataLoader[str, UserRecord | None]
-    _categories: dict[str, CategoryRecord] | None = None
-    _materials: dict[str, MaterialRecord] | None = None
-    _properties: dict[str, PropertyDef] | None = None
 
     @classmethod
     def for_store(cls, store: GraphStore) -> Loaders:
@@ -95,23 +93,30 @@ class Context:
         """The absolute URL of a stored file."""
         return f"{str(self.request.base_url).rstrip('/')}/files/{sha256}"
 
+    async def _once(self, key: str, read: Callable[[], Any]) -> Any:
+        """The result of ``read`` (run once per request, however many resolvers ask)."""
+        task = self.cache.get(key)
+        if task is None:
+            task = self.cache[key] = asyncio.ensure_future(run_in_threadpool(read))
+        return await task
+
     async def categories(self) -> dict[str, CategoryRecord]:
         """Every category by name, read once per request."""
-        if self.loaders._categories is None:
-            found = await run_in_threadpool(self.store.categories)
-            self.loaders._categories = {c.name: c for c in found}
-        return self.loaders._categories
+        found: dict[str, CategoryRecord] = await self._once(
+            "categories", lambda: {c.name: c for c in self.store.categories()}
+        )
+        return found
 
     async def materials(self) -> dict[str, MaterialRecord]:
         """Every material by name, read once per request."""
-        if self.loaders._materials is None:
-            found = await run_in_threadpool(self.store.materials)
-            self.loaders._materials = {m.name: m for m in found}
-        return self.loaders._materials
+        found: dict[str, MaterialRecord] = await self._once(
+            "materials", lambda: {m.name: m for m in self.store.materials()}
+        )
+        return found
 
     async def properties(self) -> dict[str, PropertyDef]:
         """Every property definition by name, read once per request."""
-        if self.loaders._properties is None:
-            found = await run_in_threadpool(self.store.properties)
-            self.loaders._properties = {p.name: p for p in found}
-        return self.loaders._properties
+        found: dict[str, PropertyDef] = await self._once(
+            "properties", lambda: {p.name: p for p in self.store.properties()}
+        )
+        return found

@@ -51,8 +51,6 @@ def format_error(error: GraphQLError) -> dict[str, Any]:
         ]
     if error.path:
         formatted["path"] = list(error.path)
-    if isinstance(original, GraphQLError):
-        return format_error(original)
     if original is None or (not isinstance(original, IpalmError) and error.path is None):
         # Found before execution: a syntax error, a validation error, a bad variable value.
         code = "GRAPHQL_VALIDATION_FAILED"
@@ -62,6 +60,8 @@ def format_error(error: GraphQLError) -> dict[str, Any]:
             code = "BAD_USER_INPUT"
         formatted["extensions"] = {"code": (error.extensions or {}).get("code", code)}
         return formatted
+    if isinstance(original, GraphQLError):
+        return format_error(original)
     if isinstance(original, IpalmError):
         extensions: dict[str, Any] = {"code": original.code}
         if isinstance(original, DocumentError):

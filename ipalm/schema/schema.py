@@ -33,9 +33,9 @@ def build_schema(settings: Settings | None = None) -> strawberry.Schema:
         mutation=Mutation,
         types=[ContinuousEstimate, CategoricalEstimate],
         extensions=[
-            QueryDepthLimiter(max_depth=settings.max_query_depth),  # type: ignore[list-item]
-            MaxAliasesLimiter(max_alias_count=settings.max_aliases),  # type: ignore[list-item]
-            MaxTokensLimiter(max_token_count=settings.max_tokens),  # type: ignore[list-item]
+            lambda: QueryDepthLimiter(max_depth=settings.max_query_depth),
+            lambda: MaxAliasesLimiter(max_alias_count=settings.max_aliases),
+            lambda: MaxTokensLimiter(max_token_count=settings.max_tokens),
         ],
         config=StrawberryConfig(auto_camel_case=True, scalar_map=SCALARS),
     )
