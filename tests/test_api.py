@@ -580,3 +580,19 @@ def test_documents_are_not_changed_by_the_api(api: Api) -> None:
     sent = copy.deepcopy(doc)
     upload(api, token, doc)
     assert doc == sent
+
+
+def test_cors_is_off_by_default_and_configurable(bare_store: GraphStore) -> None:
+    preflight = {
+        "Origin": "http://lab.example",
+        "Access-Control-Request-Method": "POST",
+        "Access-Control-Request-Headers": "authorization,content-type",
+    }
+    for api in make_api(bare_store):
+        response = api.client.options("/graphql", headers=preflight)
+        assert "access-control-allow-origin" not in response.headers
+    for api in make_api(bare_store, cors_origins=("http://lab.example",)):
+        response = api.client.options("/graphql", headers=preflight)
+        assert response.headers["access-control-allow-origin"] == "http://lab.example"
+        other = api.client.options("/graphql", headers={**preflight, "Origin": "http://evil"})
+        assert "access-control-allow-origin" not in other.headers

@@ -1,0 +1,88 @@
+"""Run ``ipalm serve`` as a real uvicorn process on 127.0.0.1 for the tests."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import httpx
+
+from ipalm.graph.store import GraphStore
+
+
+def free_port() -> int:
+    """A TCP port that is free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def store_url(store: GraphStore) -> str:
+    """The URL a server process should open to reach the same store."""
+    from ipalm.graph.sqlite_store import SQLiteStore
+
+    if isinstance(store, SQLiteStore):
+        return f"sqlite:///{store.path.resolve()}"
+    from ipalm.graph.neo4j_store import Neo4jStore
+
+    assert isinstance(store, Neo4jStore)
+    return store.uri
+
+
+@contextmanager
+def serve(url: str, files: Path, timeout: float = 120.0) -> Iterator[str]:
+    """Start ``ipalm serve`` on a free port; yield its base URL; stop it afterwards."""
+    port = free_port()
+    log = (files.parent / f"serve-{port}.log").open("w")
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "ipalm.cli",
+            "serve",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--store",
+            url,
+            "--files",
+            str(files),
+            "--log-level",
+            "warning",
+        ],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + timeout
+        while True:
+            if process.poll() is not None:
+                raise RuntimeError(
+                    f"ipalm serve exited with {process.returncode}:"
+                    f" {Path(log.name).read_text()[-2000:]}"
+                )
+            try:
+                if httpx.get(f"{base}/healthz", timeout=2).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"ipalm serve did not answer in {timeout} s")
+            time.sleep(0.2)
+        yield base
+    finally:
+        process.terminate()
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+        log.close()
