@@ -8,6 +8,7 @@ import json
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from ipalm import __version__
 
@@ -80,6 +81,48 @@ def build_parser() -> argparse.ArgumentParser:
     token_create.add_argument("--label", default="cli", help="what the token is for")
     _store_arg(token_create)
 
+    fmt = commands.add_parser("format", help="experiment folders into upload documents")
+    fmt.add_argument(
+        "dirs",
+        nargs="+",
+        type=Path,
+        metavar="DIR",
+        help="experiment folders, or folders holding experiment_* folders",
+    )
+    fmt.add_argument(
+        "--out",
+        type=Path,
+        default=Path("upload_dicts"),
+        help="where to write the documents (default ./upload_dicts)",
+    )
+    fmt.add_argument(
+        "--skip-invalid-estimates",
+        action="store_true",
+        help="drop estimates with invalid values (NaN), keep the rest",
+    )
+
+    upload = commands.add_parser(
+        "upload", help="upload experiment folders, formatted documents or 2022 upload files"
+    )
+    upload.add_argument("paths", nargs="+", type=Path, metavar="PATH")
+    upload.add_argument(
+        "--server", default=None, help="default: $IPALM_SERVER, else http://127.0.0.1:8000"
+    )
+    upload.add_argument("--token", default=None, help="default: $IPALM_TOKEN")
+    upload.add_argument(
+        "--ledger",
+        type=Path,
+        default=Path(".ipalm/uploaded.jsonl"),
+        help="the record of accepted uploads (default .ipalm/uploaded.jsonl)",
+    )
+    upload.add_argument("--batch-size", type=int, default=20)
+    upload.add_argument(
+        "--skip-invalid-estimates",
+        action="store_true",
+        help="drop estimates with invalid values (NaN), keep the rest",
+    )
+    upload.add_argument("--quiet", action="store_true", help="no progress bar")
+
     store = commands.add_parser("store", help="set up or inspect the store")
     store_commands = store.add_subparsers(dest="store_command", metavar="ACTION", required=True)
     setup = store_commands.add_parser("setup", help="create or migrate the schema (idempotent)")
@@ -106,6 +149,43 @@ def _serve(args: argparse.Namespace) -> int:
         server_header=False,
     )
     return 0
+
+
+def _format(args: argparse.Namespace) -> int:
+    from ipalm.ingest.formatting import format_experiments
+    from ipalm.ingest.sources import write_bundle
+
+    report = format_experiments(args.dirs, skip_invalid_estimates=args.skip_invalid_estimates)
+    for doc in report.documents:
+        print(f"{doc.source} -> {write_bundle(doc, args.out)}")
+        for note in doc.notes:
+            print(f"  note: {note}")
+    for source, problems in report.problems:
+        print(f"cannot format {source}:", file=sys.stderr)
+        for problem in problems:
+            print(f"  {problem}", file=sys.stderr)
+    print(f"formatted {len(report.documents)}, could not format {len(report.problems)}")
+    return 0 if not report.problems else 1
+
+
+def _upload(args: argparse.Namespace) -> int:
+    from rich.progress import Progress
+
+    from ipalm.ingest.sources import prepare
+    from ipalm.ingest.uploader import Uploader, UploadSummary
+
+    prepared = prepare(args.paths, skip_invalid_estimates=args.skip_invalid_estimates)
+    summary = UploadSummary(list(prepared.refused))
+    with (
+        Uploader(args.server, args.token, args.ledger, batch_size=args.batch_size) as uploader,
+        Progress(disable=args.quiet, transient=True) as progress,
+    ):
+        task = progress.add_task("uploading", total=len(prepared.documents))
+        done = uploader.upload(prepared.documents, lambda n: progress.advance(task, n))
+    summary.outcomes += done.outcomes
+    for line in summary.lines():
+        print(line)
+    return 0 if summary.ok else 1
 
 
 def _read_password(from_stdin: bool) -> str:
@@ -176,6 +256,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.command == "serve":
         return _serve(args)
+    if args.command == "format":
+        return _format(args)
+    if args.command == "upload":
+        return _upload(args)
     if args.command == "schema":
         from ipalm.schema.schema import schema_sdl
 
