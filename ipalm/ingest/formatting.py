@@ -55,6 +55,7 @@ KEYS: dict[str, tuple[str, ...]] = {
         "out",
     ),
     "sensors": ("values", "sensor_outputs", "sensor_values", "sensors", "outputs"),
+    "params": ("params", "parameters", "param"),
 }
 POSE_KEYS = ("grasp", "object_pose", "gripper_pose")
 SPECIAL_FILES = {"measurement.json", "object_context.json"}
@@ -125,6 +126,29 @@ def _entry(measurement: Mapping[str, Any], folder: str) -> dict[str, Any]:
     _, mean = _first(measurement, "mean")
     _, std = _first(measurement, "std")
     _, units = _first(measurement, "units")
+    _, params = _first(measurement, "params")
+    if mean is None and isinstance(params, list) and all(isinstance(p, Mapping) for p in params):
+        # One value per parameter dict, each with its own mean, std and units (the 2022
+        # formatter read them all from the top-level params, a bug).
+        values = [
+            {
+                "name": p.get("name", name),
+                "mean": _first(p, "mean")[1],
+                "std": _first(p, "std")[1],
+                "units": _first(p, "units")[1] or units,
+            }
+            for p in params
+        ]
+        return {
+            "type": kind or "continuous",
+            "name": name,
+            "repository": repository,
+            "values": values,
+        }
+    if mean is None and isinstance(params, Mapping):
+        mean = _first(params, "mean")[1]
+        std = std if std is not None else _first(params, "std")[1]
+        units = units if units is not None else _first(params, "units")[1]
     if isinstance(mean, Mapping):  # per element, e.g. the x, y, z of a size
         values = [
             {

@@ -1,0 +1,340 @@
+"""Time the GraphQL service over HTTP, on a store of N measurements shaped like the 2022 uploads.
+
+Fills a fresh store in-process, starts ``ipalm serve`` on it and, with one keep-alive client,
+times (after 20 warm-up requests each): (a) ``{ __typename }``; (b) a page of 50 measurements
+with estimates, setup, object, poses and sensor outputs (no raw values); (c) one elasticity
+measurement by id with its raw series (3 x 183 samples); (d) ``uploadMeasurement`` of one
+document, with its files as a multipart request; (e) ``uploadMeasurements`` of 50 documents.
+Latencies are of the request alone (client-side checks are not timed); rates are requests or
+documents over the summed latencies.
+
+    python bench/http.py [-n 2000] [--backends sqlite,neo4j]
+
+Neo4j: the server named by IPALM_TEST_NEO4J_URI (its data is deleted!), else one started with
+tools/neo4j (see bench/store_ingest.py).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# This file is named http.py: as a script, its directory heads sys.path, where it would shadow
+# the standard library's http package (which httpx imports).
+sys.path.remove(str(Path(__file__).resolve().parent))
+
+import argparse
+import contextlib
+import importlib.util
+import json
+import os
+import random
+import socket
+import subprocess
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+from types import ModuleType
+from typing import Any
+
+import httpx
+
+from ipalm.graph import open_store
+from ipalm.graph.files import FileStore
+from ipalm.graph.samples import legacy_shaped_document, sample_files
+from ipalm.graph.store import UploadItem
+from ipalm.schema import auth
+
+BENCH = Path(__file__).resolve().parent
+
+
+def _load(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_ingest = _load("store_ingest")
+neo4j_uri: Callable[[], Any] = _ingest.neo4j_uri
+percentile: Callable[[list[float], float], float] = _ingest.percentile
+
+WARMUP = 20
+BASELINE_2022 = {"b": "352 ms", "c": "19 ms", "d": "6.5/s"}
+TARGETS_SQLITE = {"b": 35.0, "c": 5.0, "d": 150.0, "e": 1000.0}
+"""(b), (c): p50 at most (ms); (d), (e): at least (documents/s). Neo4j: half as fast."""
+
+WALK = """query($after: String) { measurements(first: 50, after: $after) {
+  pageInfo { hasNextPage endCursor } edges { node { id method } } } }"""
+PAGE = """query($after: String) { measurements(first: 50, after: $after) {
+  edges { cursor node { id uploadId method
+    objectInstance { id commonName datasetId category { name } }
+    setup { elements { type name } }
+    objectPose { translation rotation } gripperPose { translation rotation }
+    estimates { __typename property { name }
+      ... on ContinuousEstimate { elements { name mean std unit } }
+      ... on CategoricalEstimate { probabilities { label p } } }
+    sensorOutputs { sensor { name } quantity length file { url } } } } } }"""
+ONE = """query($id: ID!) { measurement(id: $id) { id uploadId method
+  estimates { property { name } ... on ContinuousEstimate { elements { name mean std unit } } }
+  sensorOutputs { sensor { name } quantity unit values } } }"""
+UPLOAD = """mutation($document: JSONObject!, $files: [FileInput!]) {
+  uploadMeasurement(document: $document, files: $files) {
+    accepted created uploadId errors { path message } measurement { id } } }"""
+BATCH = """mutation($uploads: [UploadInput!]!) { uploadMeasurements(uploads: $uploads) {
+  accepted created uploadId errors { path message } measurement { id } } }"""
+
+
+def fill(url: str, files_dir: str, n: int) -> str:
+    """Set up the store, write n sample documents (batches of 100); a token of user "bench"."""
+    store = open_store(url, files_dir)
+    try:
+        store.setup()
+        store.create_user("bench", "bench@example.org", "bench")
+        token = auth.new_token()
+        store.create_token("bench", auth.token_hash(token), "bench")
+        docs = [legacy_shaped_document(i, object_count=100, seed=0) for i in range(n)]
+        for start in range(0, n, 100):
+            batch = [UploadItem(d, sample_files(d)) for d in docs[start : start + 100]]
+            assert all(r.created for r in store.write_measurements(batch, "bench"))
+    finally:
+        store.close()
+    return token
+
+
+def free_port() -> int:
+    """A TCP port that is free on 127.0.0.1 now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+@contextlib.contextmanager
+def served(url: str, files_dir: str, workdir: Path, timeout: float = 120.0) -> Iterator[str]:
+    """Run ``ipalm serve`` on the store until the block ends; yields its base URL."""
+    port = free_port()
+    command = [sys.executable, "-m", "ipalm.cli", "serve", "--host", "127.0.0.1"]
+    command += ["--port", str(port), "--store", url, "--files", files_dir]
+    command += ["--log-level", "warning"]  # no access log line per request
+    log_path = workdir / "serve.log"
+    with log_path.open("wb") as log:
+        # cwd: not bench/, where this http.py would shadow the standard library's.
+        server = subprocess.Popen(command, cwd=workdir, stdout=log, stderr=subprocess.STDOUT)
+        base = f"http://127.0.0.1:{port}"
+        try:
+            deadline = time.monotonic() + timeout
+            while True:
+                if server.poll() is not None:
+                    raise RuntimeError(f"ipalm serve exited:\n{log_path.read_text()[-3000:]}")
+                try:
+                    if httpx.get(f"{base}/healthz", timeout=2.0).status_code == 200:
+                        break
+                except httpx.TransportError:
+                    pass
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"ipalm serve not healthy after {timeout:.0f} s")
+                time.sleep(0.2)
+            yield base
+        finally:
+            server.terminate()
+            try:
+                server.wait(30)
+            except subprocess.TimeoutExpired:
+                server.kill()
+                server.wait()
+
+
+def request(
+    client: httpx.Client,
+    query: str,
+    variables: dict[str, Any],
+    token: str | None = None,
+    files: dict[str, tuple[str, bytes]] | None = None,
+) -> httpx.Request:
+    """A GraphQL POST; ``files`` maps variable paths to (name, bytes): a multipart request."""
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    operations = {"query": query, "variables": variables}
+    if not files:
+        return client.build_request("POST", "/graphql", headers=headers, json=operations)
+    mapping = {str(i): [path] for i, path in enumerate(files)}
+    parts = {
+        str(i): (name, data, "application/octet-stream")
+        for i, (name, data) in enumerate(files.values())
+    }
+    form = {"operations": json.dumps(operations), "map": json.dumps(mapping)}
+    return client.build_request("POST", "/graphql", headers=headers, data=form, files=parts)
+
+
+def upload_request(client: httpx.Client, token: str, doc: dict[str, Any]) -> httpx.Request:
+    """``uploadMeasurement`` of one document with the files it refers to."""
+    files = sample_files(doc)
+    variables = {"document": doc, "files": [{"name": name, "file": None} for name in files]}
+    parts = {f"variables.files.{i}.file": item for i, item in enumerate(files.items())}
+    return request(client, UPLOAD, variables, token, parts)
+
+
+def data_of(response: httpx.Response) -> dict[str, Any]:
+    """The data of a response that must have succeeded."""
+    body = response.json()
+    assert response.status_code == 200 and "errors" not in body, body
+    data: dict[str, Any] = body["data"]
+    return data
+
+
+def check_written(results: list[dict[str, Any]], count: int) -> None:
+    """Assert that ``count`` documents were accepted and newly written."""
+    assert len(results) == count, results
+    assert all(r["accepted"] and r["created"] and not r["errors"] for r in results), results
+
+
+def timed(
+    client: httpx.Client,
+    requests: list[httpx.Request],
+    check: Callable[[dict[str, Any]], None],
+) -> list[float]:
+    """Milliseconds of each request after the first WARMUP (every response is checked)."""
+    times = []
+    for i, req in enumerate(requests):
+        start = time.perf_counter()
+        response = client.send(req)
+        elapsed = (time.perf_counter() - start) * 1000
+        check(data_of(response))
+        if i >= WARMUP:
+            times.append(elapsed)
+    return times
+
+
+def report(
+    label: str, times: list[float], trivial: float, per_request: int = 1, target: str = ""
+) -> None:
+    """Print one figure: p50, p95, ratio to the trivial p50, rate, target and 2022 baseline."""
+    p50 = percentile(times, 0.5)
+    rate = per_request * len(times) / (sum(times) / 1000)
+    what = "documents/s" if label[1] in "de" else "requests/s"
+    line = f"  {label:<38} p50 {p50:6.1f} ms  p95 {percentile(times, 0.95):6.1f} ms"
+    line += f"  ({p50 / trivial:6.1f} x trivial)  {rate:7.0f} {what}"
+    if target:
+        line += f"  target {target}"
+    if label[1] in BASELINE_2022:
+        line += f"  (2022: {BASELINE_2022[label[1]]})"
+    print(line)
+
+
+def measure(base: str, token: str, factor: float) -> None:
+    """Time (a) to (e) against the service at ``base``; targets' times scale by ``factor``."""
+    rng = random.Random(0)
+    targets = {k: v * factor if k in "bc" else v / factor for k, v in TARGETS_SQLITE.items()}
+    with httpx.Client(base_url=base, timeout=120.0) as client:
+        trivial = timed(
+            client,
+            [request(client, "{ __typename }", {}) for _ in range(WARMUP + 500)],
+            lambda d: None,
+        )
+        p50 = percentile(trivial, 0.5)
+        report("(a) { __typename }", trivial, p50)
+
+        cursors: list[str | None] = [None]
+        elasticity: list[str] = []
+        while True:
+            page = data_of(client.send(request(client, WALK, {"after": cursors[-1]})))
+            page = page["measurements"]
+            elasticity += [
+                e["node"]["id"] for e in page["edges"] if e["node"]["method"] == "elasticity"
+            ]
+            if not page["pageInfo"]["hasNextPage"]:
+                break
+            cursors.append(page["pageInfo"]["endCursor"])
+
+        def ok(want: float, got: float, most: bool) -> str:
+            return "ok" if (got <= want if most else got >= want) else "MISSED"
+
+        def full_page(data: dict[str, Any]) -> None:
+            assert len(data["measurements"]["edges"]) == 50
+
+        pages = [request(client, PAGE, {"after": rng.choice(cursors)}) for _ in range(WARMUP + 200)]
+        times = timed(client, pages, full_page)
+        mark = ok(targets["b"], percentile(times, 0.5), True)
+        report("(b) page of 50 measurements", times, p50, target=f"<= {targets['b']:.0f} ms {mark}")
+
+        def raw_series(data: dict[str, Any]) -> None:
+            outputs = data["measurement"]["sensorOutputs"]
+            assert [len(o["values"]) for o in outputs] == [183] * 3, outputs
+
+        ones = [request(client, ONE, {"id": rng.choice(elasticity)}) for _ in range(WARMUP + 500)]
+        times = timed(client, ones, raw_series)
+        mark = ok(targets["c"], percentile(times, 0.5), True)
+        report(
+            "(c) one measurement with raw values",
+            times,
+            p50,
+            target=f"<= {targets['c']:.0f} ms {mark}",
+        )
+
+        docs = [legacy_shaped_document(i, seed=7) for i in range(WARMUP + 300)]
+        uploads = [upload_request(client, token, d) for d in docs]
+        times = timed(client, uploads, lambda d: check_written([d["uploadMeasurement"]], 1))
+        rate = len(times) / (sum(times) / 1000)
+        mark = ok(targets["d"], rate, False)
+        report(
+            "(d) uploadMeasurement, 1 document", times, p50, 1, f">= {targets['d']:.0f}/s {mark}"
+        )
+
+        plain = (legacy_shaped_document(i, seed=8) for i in range(10**6))
+        no_files = (d for d in plain if not sample_files(d))  # density and elasticity
+        batches = [
+            request(
+                client, BATCH, {"uploads": [{"document": next(no_files)} for _ in range(50)]}, token
+            )
+            for _ in range(WARMUP + 20)
+        ]
+        times = timed(client, batches, lambda d: check_written(d["uploadMeasurements"], 50))
+        rate = 50 * len(times) / (sum(times) / 1000)
+        mark = ok(targets["e"], rate, False)
+        report(
+            "(e) uploadMeasurements, 50 documents",
+            times,
+            p50,
+            50,
+            f">= {targets['e']:.0f}/s {mark}",
+        )
+
+
+def run(backend: str, n: int) -> None:
+    """Fill a fresh store of ``backend``, serve it, time it and print the figures."""
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
+        files_dir = f"{tmp}/files"
+        if backend == "sqlite":
+            url = f"sqlite:///{tmp}/bench.db"
+        else:
+            from ipalm.graph.neo4j_store import Neo4jStore
+
+            url = stack.enter_context(neo4j_uri())
+            neo = Neo4jStore(url, FileStore(files_dir))
+            neo.drop_everything()
+            stack.callback(neo.close)
+            stack.callback(neo.drop_everything)
+        start = time.perf_counter()
+        token = fill(url, files_dir, n)
+        print(f"\n{backend}: {n} measurements written in {time.perf_counter() - start:.1f} s")
+        with served(url, files_dir, Path(tmp)) as base:
+            measure(base, token, 1.0 if backend == "sqlite" else 2.0)
+
+
+def main() -> None:
+    """Parse arguments and run the benchmark on each backend asked for."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("-n", type=int, default=2000, help="measurements in the store")
+    parser.add_argument("--backends", default="sqlite,neo4j")
+    args = parser.parse_args()
+    print(
+        f"http: ipalm serve over {args.n} measurements shaped like the 2022 uploads,"
+        f" one keep-alive client, on {os.cpu_count()} cores"
+    )
+    for backend in args.backends.split(","):
+        run(backend, args.n)
+
+
+if __name__ == "__main__":
+    main()
