@@ -284,11 +284,10 @@ def test_format_upload_read_round_trips(
     (element,) = stored.estimates[0].elements
     factor = {"Pa": 1.0, "kPa": 1e3, "MPa": 1e6}[unit]
     assert math.isclose(element.mean, mean * factor, rel_tol=1e-12)
-    assert (
-        element.std is None
-        if std is None
-        else math.isclose(element.std, std * factor, rel_tol=1e-12)
-    )
+    if std is None:
+        assert element.std is None
+    else:
+        assert element.std is not None and math.isclose(element.std, std * factor, rel_tol=1e-12)
     (trace,) = stored.sensor_outputs
     assert trace.values == tuple(series)
     assert bare_store.list_measurements(MeasurementFilter(property="elasticity")).total_count >= 1
