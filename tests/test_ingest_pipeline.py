@@ -291,3 +291,37 @@ def test_format_upload_read_round_trips(
     (trace,) = stored.sensor_outputs
     assert trace.values == tuple(series)
     assert bare_store.list_measurements(MeasurementFilter(property="elasticity")).total_count >= 1
+
+
+def test_the_format_and_upload_commands(bare_store: GraphStore, tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    token = token_for(bare_store)
+    session = record(tmp_path, runs=2)
+    legacy = tmp_path / "legacy"
+    shutil.copytree(LEGACY, legacy)
+
+    def ipalm(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "ipalm.cli", *args],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            cwd=tmp_path,
+        )
+
+    formatted = ipalm("format", str(session), "--out", str(tmp_path / "out"))
+    assert formatted.returncode == 0, formatted.stderr
+    assert "formatted 2, could not format 0" in formatted.stdout
+    bundles = sorted(str(p) for p in (tmp_path / "out").glob("upload_*.json"))
+    assert len(bundles) == 2
+    with serve(store_url(bare_store), tmp_path / "files") as base:
+        common = ["--server", base, "--token", token, "--quiet"]
+        first = ipalm("upload", *bundles, *sorted(map(str, legacy.glob("*.json"))), *common)
+        assert first.returncode == 1  # the elasticity document's NaN mean is rejected
+        assert "accepted 4, already present 0, rejected 2, failed 0" in first.stdout
+        assert "entry.values[0].mean" in first.stdout
+        second = ipalm("upload", str(session), str(legacy), *common, "--skip-invalid-estimates")
+        assert second.returncode == 0, second.stdout + second.stderr
+        assert "accepted 1, already present 4, rejected 0, failed 0" in second.stdout

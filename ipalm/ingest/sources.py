@@ -76,10 +76,24 @@ def prepare(paths: Iterable[Path], *, skip_invalid_estimates: bool = False) -> P
     """Turn every input into documents; inputs that fail are refused, the others go on."""
     prepared = Prepared()
     folders: list[Path] = []
+    files: list[Path] = []
     for path in paths:
-        if path.is_dir():
+        if path.is_dir() and not experiment_folders([path]):
+            # A folder of formatted documents or 2022 upload files.
+            found = sorted(path.glob("upload_*.json"))
+            if not found:
+                prepared.refused.append(
+                    rejected_locally(
+                        str(path),
+                        "no experiment folder (setup.json, experiment_*) and no upload_*.json here",
+                    )
+                )
+            files += found
+        elif path.is_dir():
             folders.append(path)
-            continue
+        else:
+            files.append(path)
+    for path in files:
         try:
             if not path.is_file():
                 raise DocumentError([FieldError("", f"{path} does not exist")])
@@ -100,13 +114,6 @@ def prepare(paths: Iterable[Path], *, skip_invalid_estimates: bool = False) -> P
                 )
         except DocumentError as exc:
             prepared.refused.append(rejected_locally(str(path), exc.errors))
-    for folder in folders:
-        if not experiment_folders([folder]):
-            prepared.refused.append(
-                rejected_locally(
-                    str(folder), "no experiment folder here (no setup.json, no experiment_*)"
-                )
-            )
     report = format_experiments(folders, skip_invalid_estimates=skip_invalid_estimates)
     prepared.documents += report.documents
     prepared.refused += [rejected_locally(source, errors) for source, errors in report.problems]
