@@ -23,7 +23,7 @@ from ipalm.schema import auth
 from ipalm.schema.app import create_app
 from ipalm.schema.ids import parse_global_id
 from ipalm.schema.settings import Settings
-from tests.live import serve, store_url
+from ipalm.schema.launch import serve, store_url
 
 LEGACY = Path(__file__).parent / "data" / "legacy"
 SETUP = {

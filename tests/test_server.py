@@ -9,7 +9,7 @@ import httpx
 from ipalm.graph.samples import legacy_shaped_document
 from ipalm.graph.store import GraphStore
 from tests.api_client import UPLOAD
-from tests.live import serve, store_url
+from ipalm.schema.launch import serve, store_url
 
 
 def gql(

@@ -1,4 +1,4 @@
-"""Run ``ipalm serve`` as a real uvicorn process on 127.0.0.1 for the tests."""
+"""Run ``ipalm serve`` as a separate uvicorn process on 127.0.0.1 (for tests, benches, demos)."""
 
 from __future__ import annotations
 
