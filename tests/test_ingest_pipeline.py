@@ -22,8 +22,8 @@ from ipalm.ingest.uploader import Uploader
 from ipalm.schema import auth
 from ipalm.schema.app import create_app
 from ipalm.schema.ids import parse_global_id
-from ipalm.schema.settings import Settings
 from ipalm.schema.launch import serve, store_url
+from ipalm.schema.settings import Settings
 
 LEGACY = Path(__file__).parent / "data" / "legacy"
 SETUP = {

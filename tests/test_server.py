@@ -8,8 +8,8 @@ import httpx
 
 from ipalm.graph.samples import legacy_shaped_document
 from ipalm.graph.store import GraphStore
-from tests.api_client import UPLOAD
 from ipalm.schema.launch import serve, store_url
+from tests.api_client import UPLOAD
 
 
 def gql(
