@@ -214,6 +214,10 @@ _READ_SETUPS = (
     " COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
 )
 
+_IN_CATEGORY_OR_BELOW = (
+    "EXISTS { MATCH (o)-[:INSTANCE_OF]->(:Category)-[:IS_A*0..]->(:Category {name: $category}) }"
+)
+
 _OBJECT_RETURN = (
     "OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category) OPTIONAL MATCH (o)-[:STORED_IN]->(f:File)"
     " OPTIONAL MATCH (ou:User {id: o.owner_id})"
@@ -1131,10 +1135,7 @@ class Neo4jStore(GraphStore):
             clauses.append("o.dataset = $dataset")
             params["dataset"] = where.dataset
         if where.category is not None:
-            clauses.append(
-                "EXISTS { MATCH (o)-[:INSTANCE_OF]->(:Category)-[:IS_A*0..]->"
-                "(:Category {name: $category}) }"
-            )
+            clauses.append(_IN_CATEGORY_OR_BELOW)
             params["category"] = where.category
         if where.search:
             clauses.append(
@@ -1351,10 +1352,7 @@ class Neo4jStore(GraphStore):
             clauses.append("o.id = $object")
             params["object"] = where.object_instance
         if where.category is not None:
-            clauses.append(
-                "EXISTS { MATCH (o)-[:INSTANCE_OF]->(:Category)-[:IS_A*0..]->"
-                "(:Category {name: $category}) }"
-            )
+            clauses.append(_IN_CATEGORY_OR_BELOW)
             params["category"] = where.category
         if where.property is not None:
             prop = self.vocabulary().resolve(where.property)

@@ -120,6 +120,10 @@ _COUNTED = {
     "sameObjectLinks": "same_object",
 }
 _MAX_VARIABLES = 900
+_IN_CATEGORY_OR_BELOW = (
+    "o.category IN (WITH RECURSIVE sub(n) AS (SELECT ? UNION SELECT child FROM"
+    " category_is_a JOIN sub ON parent = sub.n) SELECT n FROM sub)"
+)
 
 
 def sqlite_path(url: str) -> str:
@@ -1094,10 +1098,7 @@ class SQLiteStore(GraphStore):
             clauses.append("o.dataset = ?")
             params.append(where.dataset)
         if where.category is not None:
-            clauses.append(
-                "o.category IN (WITH RECURSIVE sub(n) AS (SELECT ? UNION SELECT child FROM"
-                " category_is_a JOIN sub ON parent = sub.n) SELECT n FROM sub)"
-            )
+            clauses.append(_IN_CATEGORY_OR_BELOW)
             params.append(where.category)
         if where.search:
             clauses.append(
@@ -1363,10 +1364,7 @@ class SQLiteStore(GraphStore):
             clauses.append("m.object_id = ?")
             params.append(where.object_instance)
         if where.category is not None:
-            clauses.append(
-                "o.category IN (WITH RECURSIVE sub(n) AS (SELECT ? UNION SELECT child FROM"
-                " category_is_a JOIN sub ON parent = sub.n) SELECT n FROM sub)"
-            )
+            clauses.append(_IN_CATEGORY_OR_BELOW)
             params.append(where.category)
         if where.property is not None:
             clauses.append(

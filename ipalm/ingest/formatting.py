@@ -22,23 +22,13 @@ from typing import Any
 
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.ingest.legacy import convert_legacy
+from ipalm.ingest.recorder import PROPERTY_NAME_KEYS
 from ipalm.ingest.uploader import PreparedDocument
 
 # The accepted keys of measurement.json, in the order they are tried (seed-systems §5 lists
 # the 2022 variations; the 2022 code matched them by substring and in arbitrary order).
 KEYS: dict[str, tuple[str, ...]] = {
-    "name": (
-        "prop",
-        "name",
-        "property_name",
-        "property",
-        "meas_prop",
-        "meas_name",
-        "measured_property",
-        "measurement_property",
-        "measured_name",
-        "measurement_name",
-    ),
+    "name": PROPERTY_NAME_KEYS,
     "type": ("measurement_type", "meas_type", "type"),
     "mean": ("mean", "value", "avg", "average"),
     "std": ("std", "sigma"),
