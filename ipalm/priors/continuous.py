@@ -1,0 +1,555 @@
+"""Continuous category priors: a grid-Bayes random-effects model in log space.
+
+The model (``docs/priors.md`` has the full page): for instance ``j`` of a category,
+``theta_j ~ N(mu, tau^2)`` in log units, and its measurements ``x_ij ~ N(theta_j, sigma_ij^2)``
+with ``x = log(value)`` and ``sigma = std / value`` (the delta method). ``mu`` has a flat prior and
+``tau`` a half-Cauchy prior on a fixed log-spaced grid. What a robot needs for a new object is the
+*predictive* distribution of ``theta_new``, a mixture of normals in log space, i.e. a mixture of
+log-normals in natural units (:class:`PredictiveDistribution`).
+
+Everything here is pure and store-independent:
+
+- :class:`InstanceStats`: the sufficient statistics of one instance (``n``, ``W``, ``S``).
+- :class:`CategoryGrid`: the four additive per-grid sums of one (category, property); adding or
+  removing an instance is O(G) and exact up to float rounding; JSON-serialisable.
+- :func:`predictive`, :func:`robust_predictive`, :func:`with_parent`: the reads.
+
+Randomness only ever comes from a passed :class:`numpy.random.Generator`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Hashable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy import optimize, special
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Smallest relative std (= sigma in log units) an estimate may have; a reported std of 0 or a
+#: smaller one is raised to this floor, and the floor is reported (``floored=True``).
+MIN_REL_STD = 1e-3
+#: Relative std assumed when an estimate reports no std at all (``std=None``); reported as
+#: ``assumed=True``.
+DEFAULT_REL_STD = 0.25
+#: Default grid of the between-instance spread tau (log units).
+TAU_MIN = 1e-3
+TAU_MAX = 8.0
+TAU_GRID_SIZE = 96
+#: Default scale of the half-Cauchy prior on tau (log units): conservative for small categories.
+TAU_PRIOR_SCALE = 1.0
+#: Robust screen: Iglewicz-Hoaglin modified z-score threshold, and the predictive tail probability
+#: under which a candidate is flagged.
+SCREEN_Z = 3.5
+SCREEN_TAIL_P = 1e-3
+#: Below this many instances the robust screen is not run (a median/MAD of two numbers says
+#: nothing about which one is wrong).
+SCREEN_MIN_INSTANCES = 3
+#: ``with_parent`` borrows the parent's tau posterior below this many instances.
+PARTIAL_POOLING_MAX_K = 3
+#: Grid points whose posterior mass is below this are dropped from a predictive: they change
+#: its CDF by less than ~1e-7 but would otherwise dominate the natural-units mean and std.
+PRUNE_MASS = 1e-9
+
+
+class NoData(ValueError):
+    """Raised for a predictive of a category with no instances: there is no number to give."""
+
+
+@dataclass(frozen=True)
+class LogObservation:
+    """One estimate converted to log space: ``x = log(value)``, ``sigma`` in log units.
+
+    ``floored`` is true when the reported std was below the floor (or 0) and was raised to
+    ``MIN_REL_STD``; ``assumed`` is true when no std was reported and ``DEFAULT_REL_STD`` was used.
+    """
+
+    x: float
+    sigma: float
+    floored: bool
+    assumed: bool
+
+
+def to_log(value: float, std: float | None) -> LogObservation:
+    """Convert an estimate ``(value, std)`` of a positive quantity to log space (delta method).
+
+    ``std=None`` assumes ``DEFAULT_REL_STD``; a relative std below ``MIN_REL_STD`` (including 0)
+    is raised to it. A non-positive or non-finite value, or a negative std, is a ``ValueError``.
+    """
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"a positive finite value is required, got {value!r}")
+    if std is None:
+        return LogObservation(math.log(value), DEFAULT_REL_STD, floored=False, assumed=True)
+    if not (math.isfinite(std) and std >= 0.0):
+        raise ValueError(f"std must be finite and >= 0, got {std!r}")
+    rel = std / value
+    if rel < MIN_REL_STD:
+        return LogObservation(math.log(value), MIN_REL_STD, floored=True, assumed=False)
+    return LogObservation(math.log(value), rel, floored=False, assumed=False)
+
+
+@dataclass
+class InstanceStats:
+    """Sufficient statistics of one instance's measurements, in log space.
+
+    ``n`` measurements, ``W = sum sigma^-2`` and ``S = sum sigma^-2 (x - c)`` where ``c`` is the
+    category's fixed reference (its first value's log). The instance's combined estimate is
+    ``y = S / W`` (relative to ``c``) with variance ``v = 1 / W``. Many precise measurements of one
+    instance make ``v`` small but still count as one instance in :class:`CategoryGrid`.
+    """
+
+    c: float
+    n: int = 0
+    W: float = 0.0
+    S: float = 0.0
+
+    def add(self, value: float, std: float | None) -> LogObservation:
+        """Add one estimate; returns its log form (with the ``floored``/``assumed`` flags)."""
+        obs = to_log(value, std)
+        w = 1.0 / (obs.sigma * obs.sigma)
+        self.n += 1
+        self.W += w
+        self.S += w * (obs.x - self.c)
+        return obs
+
+    def remove(self, value: float, std: float | None) -> LogObservation:
+        """Remove an estimate added before with the same ``(value, std)``: the inverse of ``add``.
+
+        When the last measurement goes, the sums are reset to exactly 0.
+        """
+        if self.n <= 0:
+            raise ValueError("no measurement to remove")
+        obs = to_log(value, std)
+        w = 1.0 / (obs.sigma * obs.sigma)
+        self.n -= 1
+        if self.n == 0:
+            self.W = 0.0
+            self.S = 0.0
+        else:
+            self.W -= w
+            self.S -= w * (obs.x - self.c)
+        return obs
+
+    @property
+    def y(self) -> float:
+        """The instance's precision-weighted log value, relative to ``c``."""
+        if self.n == 0:
+            raise NoData("instance has no measurements")
+        return self.S / self.W
+
+    @property
+    def v(self) -> float:
+        """The variance of ``y`` (log units squared)."""
+        if self.n == 0:
+            raise NoData("instance has no measurements")
+        return 1.0 / self.W
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain-JSON state."""
+        return {"c": self.c, "n": self.n, "W": self.W, "S": self.S}
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> InstanceStats:
+        """Inverse of :meth:`to_json`."""
+        return cls(c=float(data["c"]), n=int(data["n"]), W=float(data["W"]), S=float(data["S"]))
+
+
+def half_cauchy_logpdf(tau: FloatArray, scale: float) -> FloatArray:
+    """Log density of a half-Cauchy(scale) prior at ``tau`` (up to a constant)."""
+    out: FloatArray = -np.log1p((tau / scale) ** 2)
+    return out
+
+
+@dataclass
+class CategoryGrid:
+    """Additive per-grid sums of one (category, property) for the random-effects model.
+
+    On the grid ``tau_g`` (log-spaced, ``TAU_GRID_SIZE`` values over ``TAU_MIN..TAU_MAX``):
+    ``A_g = sum 1/(v_j+tau_g^2)``, ``B_g = sum y_j/(v_j+tau_g^2)``,
+    ``C_g = sum y_j^2/(v_j+tau_g^2)`` and ``D_g = sum log(v_j+tau_g^2)`` over instances ``j``
+    (``y_j`` relative to the reference ``c``). ``k`` counts instances. The prior on tau is
+    half-Cauchy(``tau_prior_scale``). ``add_instance``/``remove_instance`` are O(G) inverses.
+    """
+
+    c: float
+    tau_prior_scale: float = TAU_PRIOR_SCALE
+    tau: FloatArray = field(default_factory=lambda: np.geomspace(TAU_MIN, TAU_MAX, TAU_GRID_SIZE))
+    k: int = 0
+    A: FloatArray = field(default_factory=lambda: np.zeros(TAU_GRID_SIZE))
+    B: FloatArray = field(default_factory=lambda: np.zeros(TAU_GRID_SIZE))
+    C: FloatArray = field(default_factory=lambda: np.zeros(TAU_GRID_SIZE))
+    D: FloatArray = field(default_factory=lambda: np.zeros(TAU_GRID_SIZE))
+
+    def __post_init__(self) -> None:
+        self.tau = np.asarray(self.tau, dtype=np.float64)
+        g = self.tau.shape[0]
+        for name in ("A", "B", "C", "D"):
+            arr = np.asarray(getattr(self, name), dtype=np.float64)
+            if arr.shape != (g,):
+                raise ValueError(f"{name} has shape {arr.shape}, grid has {g} points")
+            setattr(self, name, arr.copy())
+        if not self.tau_prior_scale > 0:
+            raise ValueError("tau_prior_scale must be > 0")
+
+    def copy(self) -> CategoryGrid:
+        """An independent copy."""
+        return CategoryGrid(
+            c=self.c,
+            tau_prior_scale=self.tau_prior_scale,
+            tau=self.tau.copy(),
+            k=self.k,
+            A=self.A.copy(),
+            B=self.B.copy(),
+            C=self.C.copy(),
+            D=self.D.copy(),
+        )
+
+    def _terms(self, y: float, v: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        if not (math.isfinite(y) and math.isfinite(v) and v > 0.0):
+            raise ValueError(f"need finite y and v > 0, got y={y!r}, v={v!r}")
+        d = v + self.tau * self.tau
+        a = 1.0 / d
+        return a, y * a, y * y * a, np.log(d)
+
+    def add_instance(self, y: float, v: float) -> None:
+        """Add one instance's ``(y, v)`` (``y`` relative to ``c``)."""
+        a, b, cc, d = self._terms(y, v)
+        self.A += a
+        self.B += b
+        self.C += cc
+        self.D += d
+        self.k += 1
+
+    def remove_instance(self, y: float, v: float) -> None:
+        """Remove an instance added before with the same ``(y, v)``.
+
+        The inverse of :meth:`add_instance` up to float rounding; the sums are reset to exactly 0
+        when the last instance goes.
+        """
+        if self.k <= 0:
+            raise ValueError("no instance to remove")
+        self.k -= 1
+        if self.k == 0:
+            for arr in (self.A, self.B, self.C, self.D):
+                arr[:] = 0.0
+            return
+        a, b, cc, d = self._terms(y, v)
+        self.A -= a
+        self.B -= b
+        self.C -= cc
+        self.D -= d
+
+    @classmethod
+    def from_instances(
+        cls,
+        c: float,
+        ys: npt.ArrayLike,
+        vs: npt.ArrayLike,
+        tau_prior_scale: float = TAU_PRIOR_SCALE,
+    ) -> CategoryGrid:
+        """Build the sums from scratch (a rebuild), vectorised over instances."""
+        grid = cls(c=c, tau_prior_scale=tau_prior_scale)
+        y = np.asarray(ys, dtype=np.float64).reshape(-1)
+        v = np.asarray(vs, dtype=np.float64).reshape(-1)
+        if y.shape != v.shape:
+            raise ValueError("ys and vs differ in length")
+        if y.size == 0:
+            return grid
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(v)) and np.all(v > 0)):
+            raise ValueError("need finite ys and vs > 0")
+        d = v[:, None] + grid.tau[None, :] ** 2
+        a = 1.0 / d
+        grid.A = a.sum(axis=0)
+        grid.B = (y[:, None] * a).sum(axis=0)
+        grid.C = ((y * y)[:, None] * a).sum(axis=0)
+        grid.D = np.log(d).sum(axis=0)
+        grid.k = int(y.size)
+        return grid
+
+    def log_tau_prior_mass(self) -> FloatArray:
+        """Log prior mass of each grid point: half-Cauchy density times ``tau`` (the Jacobian of
+        the log-spaced grid), normalised."""
+        lp = half_cauchy_logpdf(self.tau, self.tau_prior_scale) + np.log(self.tau)
+        out: FloatArray = lp - special.logsumexp(lp)
+        return out
+
+    def tau_posterior(self, log_prior_mass: FloatArray | None = None) -> FloatArray:
+        """Posterior probabilities of the grid points of tau (sum to 1).
+
+        ``log p(tau_g | y) = log p(tau_g) + log tau_g - D_g/2 - (C_g - B_g^2/A_g)/2 - log(A_g)/2``
+        (BDA3 section 5.4). ``log_prior_mass`` overrides the half-Cauchy prior (a parent's
+        posterior, see :func:`with_parent`); it already includes the grid Jacobian.
+        """
+        if self.k == 0:
+            raise NoData("category has no instances")
+        lp = self.log_tau_prior_mass() if log_prior_mass is None else log_prior_mass
+        quad = np.maximum(self.C - self.B * self.B / self.A, 0.0)
+        logpost = lp - 0.5 * self.D - 0.5 * quad - 0.5 * np.log(self.A)
+        w: FloatArray = np.exp(logpost - special.logsumexp(logpost))
+        return w
+
+    def sums_close(self, other: CategoryGrid, rtol: float) -> bool:
+        """True when ``k`` is equal and the sums agree with ``other``'s to relative ``rtol``."""
+        if self.k != other.k or self.tau.shape != other.tau.shape:
+            return False
+        return all(
+            bool(np.all(np.abs(x - y) <= rtol * np.maximum(np.abs(x), np.abs(y)) + 1e-300))
+            for x, y in ((self.A, other.A), (self.B, other.B), (self.C, other.C), (self.D, other.D))
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain-JSON state (lists of floats); :meth:`from_json` restores it exactly."""
+        return {
+            "c": self.c,
+            "tau_prior_scale": self.tau_prior_scale,
+            "tau": self.tau.tolist(),
+            "k": self.k,
+            "A": self.A.tolist(),
+            "B": self.B.tolist(),
+            "C": self.C.tolist(),
+            "D": self.D.tolist(),
+        }
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> CategoryGrid:
+        """Inverse of :meth:`to_json`."""
+        return cls(
+            c=float(data["c"]),
+            tau_prior_scale=float(data["tau_prior_scale"]),
+            tau=np.asarray(data["tau"], dtype=np.float64),
+            k=int(data["k"]),
+            A=np.asarray(data["A"], dtype=np.float64),
+            B=np.asarray(data["B"], dtype=np.float64),
+            C=np.asarray(data["C"], dtype=np.float64),
+            D=np.asarray(data["D"], dtype=np.float64),
+        )
+
+
+class PredictiveDistribution:
+    """A mixture of normals in log space, exposed in natural units as a log-normal mixture.
+
+    ``weights`` (sum 1), ``means`` and ``sds`` are the components' parameters in log units. The
+    scipy.stats-like methods (``pdf``, ``cdf``, ``ppf``, ``mean``, ``std``, ``median``,
+    ``interval``, ``rvs``) are in natural units; ``log_cdf_at`` and ``log_median`` work in log
+    units. ``mean`` and ``std`` can be dominated by the upper tail when ``tau`` is uncertain (a
+    category with few instances): prefer the median and quantiles.
+    """
+
+    def __init__(self, weights: npt.ArrayLike, means: npt.ArrayLike, sds: npt.ArrayLike) -> None:
+        w = np.asarray(weights, dtype=np.float64).reshape(-1)
+        m = np.asarray(means, dtype=np.float64).reshape(-1)
+        s = np.asarray(sds, dtype=np.float64).reshape(-1)
+        if not (w.shape == m.shape == s.shape) or w.size == 0:
+            raise ValueError("weights, means and sds must be non-empty and of equal length")
+        keep = w > PRUNE_MASS * w.sum()
+        w, m, s = w[keep], m[keep], s[keep]
+        self.weights: FloatArray = w / w.sum()
+        self.means: FloatArray = m
+        self.sds: FloatArray = s
+
+    # -- log space -------------------------------------------------------------------------
+    def log_cdf_at(self, z: npt.ArrayLike) -> FloatArray:
+        """CDF at log value(s) ``z``."""
+        zz = np.asarray(z, dtype=np.float64)
+        u = (zz[..., None] - self.means) / self.sds
+        out: FloatArray = special.ndtr(u) @ self.weights
+        return out
+
+    def log_sf_at(self, z: npt.ArrayLike) -> FloatArray:
+        """Survival function (1 - CDF) at log value(s) ``z``, accurate in the upper tail."""
+        zz = np.asarray(z, dtype=np.float64)
+        u = (zz[..., None] - self.means) / self.sds
+        out: FloatArray = special.ndtr(-u) @ self.weights
+        return out
+
+    def log_ppf(self, q: float) -> float:
+        """Quantile in log units, by root finding (brentq) on the mixture CDF."""
+        if not 0.0 < q < 1.0:
+            raise ValueError(f"q must be in (0, 1), got {q!r}")
+        zq = float(special.ndtri(q))
+        lo = float(np.min(self.means + zq * self.sds)) - 1e-9
+        hi = float(np.max(self.means + zq * self.sds)) + 1e-9
+        if lo == hi:
+            return lo
+
+        def f(z: float) -> float:
+            return float(self.log_cdf_at(z)) - q
+
+        return float(optimize.brentq(f, lo, hi, xtol=1e-12, rtol=1e-13))
+
+    def log_median(self) -> float:
+        """Median in log units."""
+        return self.log_ppf(0.5)
+
+    def log_mean(self) -> float:
+        """Mean in log units."""
+        return float(self.weights @ self.means)
+
+    def log_std(self) -> float:
+        """Standard deviation in log units."""
+        m = self.log_mean()
+        var = float(self.weights @ (self.sds**2 + (self.means - m) ** 2))
+        return math.sqrt(var)
+
+    def two_sided_tail(self, z: float, extra_var: float = 0.0) -> float:
+        """Two-sided tail probability ``2 min(F, 1 - F)`` of log value ``z``; ``extra_var`` widens
+        every component (a candidate's own measurement variance)."""
+        s = np.sqrt(self.sds**2 + extra_var)
+        u = (z - self.means) / s
+        lower = float(special.ndtr(u) @ self.weights)
+        upper = float(special.ndtr(-u) @ self.weights)
+        return min(1.0, 2.0 * min(lower, upper))
+
+    # -- natural units ---------------------------------------------------------------------
+    def pdf(self, x: npt.ArrayLike) -> FloatArray:
+        """Density in natural units (0 for x <= 0)."""
+        xx = np.asarray(x, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = np.log(np.where(xx > 0, xx, 1.0))
+            u = (z[..., None] - self.means) / self.sds
+            dens = (np.exp(-0.5 * u * u) / (self.sds * math.sqrt(2 * math.pi))) @ self.weights
+            out: FloatArray = np.where(xx > 0, dens / np.where(xx > 0, xx, 1.0), 0.0)
+        return out
+
+    def cdf(self, x: npt.ArrayLike) -> FloatArray:
+        """CDF in natural units (0 for x <= 0)."""
+        xx = np.asarray(x, dtype=np.float64)
+        z = np.log(np.where(xx > 0, xx, 1.0))
+        out: FloatArray = np.where(xx > 0, self.log_cdf_at(z), 0.0)
+        return out
+
+    def ppf(self, q: npt.ArrayLike) -> FloatArray:
+        """Quantile(s) in natural units."""
+        qq = np.asarray(q, dtype=np.float64)
+        flat = [math.exp(self.log_ppf(float(v))) for v in qq.reshape(-1)]
+        return np.asarray(flat, dtype=np.float64).reshape(qq.shape)
+
+    def median(self) -> float:
+        """Median in natural units."""
+        return math.exp(self.log_median())
+
+    def mean(self) -> float:
+        """Mean in natural units: ``sum w exp(m + s^2/2)`` (heavy-tailed when tau is uncertain)."""
+        return float(self.weights @ np.exp(self.means + 0.5 * self.sds**2))
+
+    def var(self) -> float:
+        """Variance in natural units."""
+        second = float(self.weights @ np.exp(2 * self.means + 2 * self.sds**2))
+        return max(second - self.mean() ** 2, 0.0)
+
+    def std(self) -> float:
+        """Standard deviation in natural units."""
+        return math.sqrt(self.var())
+
+    def interval(self, confidence: float) -> tuple[float, float]:
+        """Equal-tailed interval with the given probability, in natural units."""
+        if not 0.0 < confidence < 1.0:
+            raise ValueError("confidence must be in (0, 1)")
+        a = (1.0 - confidence) / 2.0
+        return math.exp(self.log_ppf(a)), math.exp(self.log_ppf(1.0 - a))
+
+    def quantiles(self, qs: Sequence[float] = (0.05, 0.5, 0.95)) -> tuple[float, ...]:
+        """Several quantiles in natural units."""
+        return tuple(math.exp(self.log_ppf(q)) for q in qs)
+
+    def rvs(self, size: int | tuple[int, ...], random_state: np.random.Generator) -> FloatArray:
+        """Draws in natural units; randomness only from ``random_state``."""
+        shape = (size,) if isinstance(size, int) else tuple(size)
+        n = int(np.prod(shape))
+        comp = random_state.choice(self.weights.size, size=n, p=self.weights)
+        z = self.means[comp] + self.sds[comp] * random_state.standard_normal(n)
+        out: FloatArray = np.exp(z).reshape(shape)
+        return out
+
+
+def predictive(
+    grid: CategoryGrid, log_prior_mass: FloatArray | None = None
+) -> PredictiveDistribution:
+    """The predictive distribution of a new instance of the category.
+
+    ``sum_g pi_g N(c + B_g/A_g, tau_g^2 + 1/A_g)`` in log space, with ``pi`` the tau posterior.
+    With no instances it raises :class:`NoData` (never a made-up number). With one instance the
+    data say nothing about tau (``C - B^2/A = 0`` and the other terms cancel), so the tau prior
+    alone sets the spread.
+    """
+    pi = grid.tau_posterior(log_prior_mass)
+    means = grid.c + grid.B / grid.A
+    sds = np.sqrt(grid.tau**2 + 1.0 / grid.A)
+    return PredictiveDistribution(pi, means, sds)
+
+
+def with_parent(grid: CategoryGrid, parent: CategoryGrid) -> PredictiveDistribution:
+    """Partial pooling: the predictive of ``grid`` with the parent's tau posterior as its prior.
+
+    Used when the category has fewer than ``PARTIAL_POOLING_MAX_K`` instances (and the parent has
+    at least one); otherwise this is :func:`predictive` of ``grid`` alone. The parent only informs
+    the spread tau, not the location (a child category may sit elsewhere). Raises
+    :class:`NoData` when ``grid`` has no instances (ask the parent's predictive instead).
+    """
+    if grid.k == 0:
+        raise NoData("category has no instances; use the parent's predictive")
+    if grid.k >= PARTIAL_POOLING_MAX_K or parent.k == 0:
+        return predictive(grid)
+    if not np.array_equal(grid.tau, parent.tau):
+        raise ValueError("parent and child grids differ")
+    log_mass = np.log(np.maximum(parent.tau_posterior(), 1e-300))
+    return predictive(grid, log_mass)
+
+
+def robust_predictive(
+    grid: CategoryGrid,
+    instances: Sequence[tuple[float, float, Hashable]],
+) -> tuple[PredictiveDistribution, list[tuple[Hashable, str]]]:
+    """The predictive of ``grid`` after the read-time robust screen.
+
+    ``instances`` are every instance in ``grid`` as ``(y, v, key)`` (``y`` relative to
+    ``grid.c``). Candidates: ``|y_j - median| / sqrt(1.4826^2 MAD^2 + v_j) > 3.5``
+    (Iglewicz-Hoaglin). The grid is refitted without all candidates; a candidate is flagged when
+    its two-sided tail probability under that refit (widened by its own ``v_j``) is below
+    ``1e-3``. The returned predictive uses the sums minus the flagged contributions, so it equals
+    the predictive of the category without those instances. Order-independent; not run below
+    ``SCREEN_MIN_INSTANCES`` instances. Returns ``(predictive, [(key, reason), ...])``.
+    """
+    if len(instances) != grid.k:
+        raise ValueError(f"{len(instances)} instances given, grid holds {grid.k}")
+    if grid.k == 0:
+        raise NoData("category has no instances")
+    if grid.k < SCREEN_MIN_INSTANCES:
+        return predictive(grid), []
+    y = np.array([float(t[0]) for t in instances])
+    v = np.array([float(t[1]) for t in instances])
+    med = float(np.median(y))
+    mad = float(np.median(np.abs(y - med)))
+    score = np.abs(y - med) / np.sqrt((1.4826 * mad) ** 2 + v)
+    cand = np.flatnonzero(score > SCREEN_Z)
+    if cand.size == 0:
+        return predictive(grid), []
+    refit = grid.copy()
+    for j in cand:
+        refit.remove_instance(float(y[j]), float(v[j]))
+    if refit.k == 0:
+        return predictive(grid), []
+    ref = predictive(refit)
+    flagged: list[tuple[Hashable, str]] = []
+    final = grid.copy()
+    for j in cand:
+        p = ref.two_sided_tail(grid.c + float(y[j]), extra_var=float(v[j]))
+        if p < SCREEN_TAIL_P:
+            final.remove_instance(float(y[j]), float(v[j]))
+            factor = math.exp(float(y[j]) - (ref.log_median() - grid.c))
+            flagged.append(
+                (
+                    instances[int(j)][2],
+                    f"robust outlier: modified z = {score[j]:.1f} > {SCREEN_Z} from the median of"
+                    f" {grid.k} instances, and two-sided predictive tail probability {p:.2g}"
+                    f" < {SCREEN_TAIL_P:g} under the fit without the {cand.size} candidate(s)"
+                    f" ({factor:.3g} x the refitted median)",
+                )
+            )
+    if not flagged:
+        return predictive(grid), []
+    return predictive(final), flagged
