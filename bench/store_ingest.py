@@ -102,7 +102,7 @@ def run(store: GraphStore, n: int, batch_size: int, repeats: int) -> None:
     )
     ids = [m.id for m in store.list_measurements(first=500).items]
     rng = random.Random(0)
-    cursors = [None]
+    cursors: list[str | None] = [None]
     page = store.list_measurements(first=50)
     while page.has_next_page and len(cursors) < 40:
         cursors.append(page.end_cursor)

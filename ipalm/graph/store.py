@@ -273,7 +273,7 @@ class GraphStore(ABC):
     def write_measurement(
         self,
         document: Mapping[str, Any] | MeasurementDocument,
-        owner: str,
+        owner: str | UserRecord,
         files: Mapping[str, bytes] | None = None,
         media_types: Mapping[str, str] | None = None,
     ) -> WriteResult:
@@ -291,14 +291,16 @@ class GraphStore(ABC):
                 FieldError(e.path.removeprefix("[0]").lstrip("."), e.message) for e in exc.errors
             ) from None
 
-    def write_measurements(self, items: Sequence[UploadItem], owner: str) -> list[WriteResult]:
+    def write_measurements(
+        self, items: Sequence[UploadItem], owner: str | UserRecord
+    ) -> list[WriteResult]:
         """Write several documents in one transaction: all are stored, or none.
 
         Error paths start with the document's position, as in ``[3].estimates[0].mean``.
         A repeated upload id (already stored, or earlier in the batch) writes nothing and
         returns the existing measurement with ``created=False``.
         """
-        user = self.get_user(owner)
+        user = owner if isinstance(owner, UserRecord) else self.get_user(owner)
         if user is None:
             raise NotFound(f"no user {owner!r}")
         vocabulary = self.vocabulary()

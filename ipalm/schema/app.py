@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 from collections.abc import AsyncIterator
 from importlib import resources
@@ -222,8 +223,14 @@ def prepare_store(store: GraphStore, settings: Settings) -> None:
         log.info("seeded the reference data: %s", report)
 
 
-def create_app(settings: Settings | None = None, store: GraphStore | None = None) -> Starlette:
-    """The ipalm web app over ``store`` (default: the store of ``settings`` or $IPALM_STORE)."""
+def create_app(
+    settings: Settings | None = None, store: GraphStore | None = None, tune_gc: bool = False
+) -> Starlette:
+    """The ipalm web app over ``store`` (default: the store of ``settings`` or $IPALM_STORE).
+
+    ``tune_gc`` freezes the objects alive at start-up and makes collections rarer, for a
+    server process (not for a test process that builds many apps).
+    """
     settings = settings or Settings()
     owns_store = store is None
     store = store or open_store(settings.store_url, settings.files_dir, settings.max_file_bytes)
@@ -231,6 +238,12 @@ def create_app(settings: Settings | None = None, store: GraphStore | None = None
     @contextlib.asynccontextmanager
     async def lifespan(app: Starlette) -> AsyncIterator[None]:
         await run_in_threadpool(prepare_store, store, settings)
+        if tune_gc:
+            # Long-lived objects (schema, caches) leave the collector's view, and collections
+            # are rarer: a page of 50 measurements makes thousands of short-lived objects.
+            gc.collect()
+            gc.freeze()
+            gc.set_threshold(20_000, 20, 20)
         yield
         if owns_store:
             store.close()
@@ -266,4 +279,4 @@ def create_app(settings: Settings | None = None, store: GraphStore | None = None
 
 def app_from_environment() -> Starlette:
     """The app configured by $IPALM_STORE and $IPALM_FILES (for ``uvicorn --factory``)."""
-    return create_app(Settings())
+    return create_app(Settings(), tune_gc=True)

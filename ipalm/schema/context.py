@@ -117,6 +117,6 @@ class Context:
     async def properties(self) -> dict[str, PropertyDef]:
         """Every property definition by name, read once per request."""
         found: dict[str, PropertyDef] = await self._once(
-            "properties", lambda: {p.name: p for p in self.store.properties()}
+            "properties", lambda: dict(self.store.vocabulary().properties)
         )
         return found

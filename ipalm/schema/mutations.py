@@ -75,9 +75,17 @@ class UploadResult:
     upload_id: str | None
     accepted: bool
     created: bool = strawberry.field(description="False when the upload id was already stored.")
-    measurement: Measurement | None
     warnings: list[str]
     errors: list[FieldProblem]
+    _measurement_id: strawberry.Private[str | None] = None
+
+    @strawberry.field(description="The stored measurement (read only when asked for).")
+    async def measurement(self, info: Ctx) -> Measurement | None:
+        """The measurement, through the request's loader (one read for a whole batch)."""
+        if self._measurement_id is None:
+            return None
+        record = await info.context.loaders.measurements.load(self._measurement_id)
+        return measurement_type(record) if record else None
 
 
 @strawberry.type(description="An object instance found or created, and what was kept as stored.")
@@ -137,16 +145,16 @@ async def read_files(
     return found
 
 
-def accepted(index: int, result: WriteResult, measurement: Measurement | None) -> UploadResult:
+def accepted(index: int, result: WriteResult) -> UploadResult:
     """The result of a stored (or already present) document."""
     return UploadResult(
         index=index,
         upload_id=result.upload_id,
         accepted=True,
         created=result.created,
-        measurement=measurement,
         warnings=list(result.warnings),
         errors=[],
+        _measurement_id=result.measurement_id,
     )
 
 
@@ -158,7 +166,6 @@ def rejected(index: int, document: Any, errors: list[FieldError]) -> UploadResul
         upload_id=upload_id if isinstance(upload_id, str) else None,
         accepted=False,
         created=False,
-        measurement=None,
         warnings=[],
         errors=[FieldProblem(path=e.path, message=e.message) for e in errors],
     )
@@ -173,11 +180,6 @@ def _split_by_document(errors: tuple[FieldError, ...]) -> dict[int, list[FieldEr
             raise DocumentError([e])
         grouped[int(match.group(1))].append(FieldError(match.group(2), e.message))
     return grouped
-
-
-async def _load_measurement(info: Ctx, result: WriteResult) -> Measurement | None:
-    record = await info.context.loaders.measurements.load(result.measurement_id)
-    return measurement_type(record) if record else None
 
 
 @strawberry.type
@@ -258,10 +260,8 @@ class Mutation:
         """Store one document (BAD_USER_INPUT with every problem if it is refused)."""
         user = info.context.require_user()
         data = await read_files(files, info.context.store.files.max_bytes)
-        result = await run_in_threadpool(
-            info.context.store.write_measurement, document, user.username, data
-        )
-        return accepted(0, result, await _load_measurement(info, result))
+        result = await run_in_threadpool(info.context.store.write_measurement, document, user, data)
+        return accepted(0, result)
 
     @strawberry.mutation(description="Upload many documents; each is accepted or refused alone.")
     async def upload_measurements(
@@ -287,7 +287,7 @@ class Mutation:
         written = await run_in_threadpool(_write_acceptable, info.context.store, items, user)
         for i, outcome in written.items():
             if isinstance(outcome, WriteResult):
-                results[i] = accepted(i, outcome, await _load_measurement(info, outcome))
+                results[i] = accepted(i, outcome)
             else:
                 results[i] = rejected(i, uploads[i].document, outcome)
         return [results[i] for i in range(len(uploads))]
@@ -338,7 +338,7 @@ def _write_acceptable(
     while pending:
         order = sorted(pending)
         try:
-            results = store.write_measurements([pending[i] for i in order], user.username)
+            results = store.write_measurements([pending[i] for i in order], user)
         except DocumentError as exc:
             grouped = _split_by_document(exc.errors)
             for position, errors in grouped.items():

@@ -8,7 +8,7 @@ document, with its files as a multipart request; (e) ``uploadMeasurements`` of 5
 Latencies are of the request alone (client-side checks are not timed); rates are requests or
 documents over the summed latencies.
 
-    python bench/http.py [-n 2000] [--backends sqlite,neo4j]
+    python bench/http_api.py [-n 2000] [--backends sqlite,neo4j]
 
 Neo4j: the server named by IPALM_TEST_NEO4J_URI (its data is deleted!), else one started with
 tools/neo4j (see bench/store_ingest.py).
@@ -16,24 +16,16 @@ tools/neo4j (see bench/store_ingest.py).
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
-# This file is named http.py: as a script, its directory heads sys.path, where it would shadow
-# the standard library's http package (which httpx imports).
-sys.path.remove(str(Path(__file__).resolve().parent))
-
 import argparse
 import contextlib
 import importlib.util
 import json
 import os
 import random
-import socket
-import subprocess
 import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
+from pathlib import Path
 from types import ModuleType
 from typing import Any
 
@@ -44,6 +36,7 @@ from ipalm.graph.files import FileStore
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.graph.store import UploadItem
 from ipalm.schema import auth
+from ipalm.schema.launch import serve
 
 BENCH = Path(__file__).resolve().parent
 
@@ -101,49 +94,6 @@ def fill(url: str, files_dir: str, n: int) -> str:
     finally:
         store.close()
     return token
-
-
-def free_port() -> int:
-    """A TCP port that is free on 127.0.0.1 now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
-@contextlib.contextmanager
-def served(url: str, files_dir: str, workdir: Path, timeout: float = 120.0) -> Iterator[str]:
-    """Run ``ipalm serve`` on the store until the block ends; yields its base URL."""
-    port = free_port()
-    command = [sys.executable, "-m", "ipalm.cli", "serve", "--host", "127.0.0.1"]
-    command += ["--port", str(port), "--store", url, "--files", files_dir]
-    command += ["--log-level", "warning"]  # no access log line per request
-    log_path = workdir / "serve.log"
-    with log_path.open("wb") as log:
-        # cwd: not bench/, where this http.py would shadow the standard library's.
-        server = subprocess.Popen(command, cwd=workdir, stdout=log, stderr=subprocess.STDOUT)
-        base = f"http://127.0.0.1:{port}"
-        try:
-            deadline = time.monotonic() + timeout
-            while True:
-                if server.poll() is not None:
-                    raise RuntimeError(f"ipalm serve exited:\n{log_path.read_text()[-3000:]}")
-                try:
-                    if httpx.get(f"{base}/healthz", timeout=2.0).status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                if time.monotonic() > deadline:
-                    raise RuntimeError(f"ipalm serve not healthy after {timeout:.0f} s")
-                time.sleep(0.2)
-            yield base
-        finally:
-            server.terminate()
-            try:
-                server.wait(30)
-            except subprocess.TimeoutExpired:
-                server.kill()
-                server.wait()
 
 
 def request(
@@ -207,23 +157,32 @@ def timed(
 
 
 def report(
-    label: str, times: list[float], trivial: float, per_request: int = 1, target: str = ""
+    label: str,
+    times: list[float],
+    trivial: float,
+    target: float | None = None,
+    docs_per_request: int = 0,
 ) -> None:
-    """Print one figure: p50, p95, ratio to the trivial p50, rate, target and 2022 baseline."""
+    """Print one figure: p50, p95, ratio to the trivial p50, rate, target and 2022 baseline.
+
+    The target is a p50 in ms at most, or (for uploads) documents/s at least.
+    """
     p50 = percentile(times, 0.5)
-    rate = per_request * len(times) / (sum(times) / 1000)
-    what = "documents/s" if label[1] in "de" else "requests/s"
-    line = f"  {label:<38} p50 {p50:6.1f} ms  p95 {percentile(times, 0.95):6.1f} ms"
-    line += f"  ({p50 / trivial:6.1f} x trivial)  {rate:7.0f} {what}"
-    if target:
-        line += f"  target {target}"
+    rate = max(docs_per_request, 1) * len(times) / (sum(times) / 1000)
+    ratio = f"({p50 / trivial:.1f} x trivial)"
+    line = f"  {label:<37} p50 {p50:6.1f} ms  p95 {percentile(times, 0.95):6.1f} ms  {ratio:>18}"
+    line += f"  {rate:6.0f} {'documents/s' if docs_per_request else 'requests/s '}"
+    if target is not None:
+        met = rate >= target if docs_per_request else p50 <= target
+        wanted = f">= {target:.0f}/s" if docs_per_request else f"<= {target:.0f} ms"
+        line += f"  target {wanted:<9} {'ok' if met else 'MISSED'}"
     if label[1] in BASELINE_2022:
         line += f"  (2022: {BASELINE_2022[label[1]]})"
-    print(line)
+    print(line.rstrip())
 
 
 def measure(base: str, token: str, factor: float) -> None:
-    """Time (a) to (e) against the service at ``base``; targets' times scale by ``factor``."""
+    """Time (a) to (e) against the service at ``base``; target times are ``factor`` x SQLite's."""
     rng = random.Random(0)
     targets = {k: v * factor if k in "bc" else v / factor for k, v in TARGETS_SQLITE.items()}
     with httpx.Client(base_url=base, timeout=120.0) as client:
@@ -235,28 +194,25 @@ def measure(base: str, token: str, factor: float) -> None:
         p50 = percentile(trivial, 0.5)
         report("(a) { __typename }", trivial, p50)
 
-        cursors: list[str | None] = [None]
+        cursors: list[str | None] = [None]  # the `after` of every full page
         elasticity: list[str] = []
         while True:
             page = data_of(client.send(request(client, WALK, {"after": cursors[-1]})))
             page = page["measurements"]
-            elasticity += [
-                e["node"]["id"] for e in page["edges"] if e["node"]["method"] == "elasticity"
-            ]
+            nodes = [e["node"] for e in page["edges"]]
+            elasticity += [n["id"] for n in nodes if n["method"] == "elasticity"]
+            if len(nodes) < 50:
+                cursors.pop()
             if not page["pageInfo"]["hasNextPage"]:
                 break
             cursors.append(page["pageInfo"]["endCursor"])
-
-        def ok(want: float, got: float, most: bool) -> str:
-            return "ok" if (got <= want if most else got >= want) else "MISSED"
+        assert cursors and elasticity, "too few measurements"
 
         def full_page(data: dict[str, Any]) -> None:
             assert len(data["measurements"]["edges"]) == 50
 
         pages = [request(client, PAGE, {"after": rng.choice(cursors)}) for _ in range(WARMUP + 200)]
-        times = timed(client, pages, full_page)
-        mark = ok(targets["b"], percentile(times, 0.5), True)
-        report("(b) page of 50 measurements", times, p50, target=f"<= {targets['b']:.0f} ms {mark}")
+        report("(b) page of 50 measurements", timed(client, pages, full_page), p50, targets["b"])
 
         def raw_series(data: dict[str, Any]) -> None:
             outputs = data["measurement"]["sensorOutputs"]
@@ -264,22 +220,12 @@ def measure(base: str, token: str, factor: float) -> None:
 
         ones = [request(client, ONE, {"id": rng.choice(elasticity)}) for _ in range(WARMUP + 500)]
         times = timed(client, ones, raw_series)
-        mark = ok(targets["c"], percentile(times, 0.5), True)
-        report(
-            "(c) one measurement with raw values",
-            times,
-            p50,
-            target=f"<= {targets['c']:.0f} ms {mark}",
-        )
+        report("(c) one measurement with raw values", times, p50, targets["c"])
 
         docs = [legacy_shaped_document(i, seed=7) for i in range(WARMUP + 300)]
         uploads = [upload_request(client, token, d) for d in docs]
         times = timed(client, uploads, lambda d: check_written([d["uploadMeasurement"]], 1))
-        rate = len(times) / (sum(times) / 1000)
-        mark = ok(targets["d"], rate, False)
-        report(
-            "(d) uploadMeasurement, 1 document", times, p50, 1, f">= {targets['d']:.0f}/s {mark}"
-        )
+        report("(d) uploadMeasurement, 1 document", times, p50, targets["d"], 1)
 
         plain = (legacy_shaped_document(i, seed=8) for i in range(10**6))
         no_files = (d for d in plain if not sample_files(d))  # density and elasticity
@@ -290,15 +236,7 @@ def measure(base: str, token: str, factor: float) -> None:
             for _ in range(WARMUP + 20)
         ]
         times = timed(client, batches, lambda d: check_written(d["uploadMeasurements"], 50))
-        rate = 50 * len(times) / (sum(times) / 1000)
-        mark = ok(targets["e"], rate, False)
-        report(
-            "(e) uploadMeasurements, 50 documents",
-            times,
-            p50,
-            50,
-            f">= {targets['e']:.0f}/s {mark}",
-        )
+        report("(e) uploadMeasurements, 50 documents", times, p50, targets["e"], 50)
 
 
 def run(backend: str, n: int) -> None:
@@ -318,7 +256,7 @@ def run(backend: str, n: int) -> None:
         start = time.perf_counter()
         token = fill(url, files_dir, n)
         print(f"\n{backend}: {n} measurements written in {time.perf_counter() - start:.1f} s")
-        with served(url, files_dir, Path(tmp)) as base:
+        with serve(url, Path(files_dir)) as base:
             measure(base, token, 1.0 if backend == "sqlite" else 2.0)
 
 
