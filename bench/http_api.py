@@ -74,9 +74,9 @@ ONE = """query($id: ID!) { measurement(id: $id) { id uploadId method
   sensorOutputs { sensor { name } quantity unit values } } }"""
 UPLOAD = """mutation($document: JSONObject!, $files: [FileInput!]) {
   uploadMeasurement(document: $document, files: $files) {
-    accepted created uploadId errors { path message } measurement { id } } }"""
+    accepted created uploadId errors { path message } measurementId } }"""
 BATCH = """mutation($uploads: [UploadInput!]!) { uploadMeasurements(uploads: $uploads) {
-  accepted created uploadId errors { path message } measurement { id } } }"""
+  accepted created uploadId errors { path message } measurementId } }"""
 
 
 def fill(url: str, files_dir: str, n: int) -> str:

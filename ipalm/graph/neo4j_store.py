@@ -1433,6 +1433,8 @@ class Neo4jStore(GraphStore):
             session.run(
                 "MATCH (n) CALL (n) { DETACH DELETE n } IN TRANSACTIONS OF 2000 ROWS"
             ).consume()
+            # Plans made for the old data (an empty graph, say) would otherwise stay cached.
+            session.run("CALL db.clearQueryCaches()").consume()
 
 
 def _vec3(values: Sequence[float]) -> tuple[float, float, float]:

@@ -25,7 +25,7 @@ DEFAULT_SERVER = "http://127.0.0.1:8000"
 BATCH_MUTATION = """
 mutation Upload($uploads: [UploadInput!]!) {
   uploadMeasurements(uploads: $uploads) {
-    index accepted created uploadId warnings errors { path message } measurement { id }
+    index accepted created uploadId warnings errors { path message } measurementId
   }
 }
 """
@@ -198,7 +198,7 @@ class Uploader:
         outcomes = []
         for doc, result in zip(batch, results, strict=True):
             if result["accepted"]:
-                mid = result["measurement"]["id"]
+                mid = result["measurementId"]
                 self.ledger.record(self.server, doc.upload_id, mid)
                 status = "accepted" if result["created"] else "present"
                 outcomes.append(

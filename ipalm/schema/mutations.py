@@ -17,7 +17,7 @@ from ipalm.graph.model import UserRecord, WriteResult
 from ipalm.graph.store import UploadItem
 from ipalm.schema import auth
 from ipalm.schema.errors import Forbidden, RateLimited, Unauthenticated
-from ipalm.schema.ids import expect_global_id
+from ipalm.schema.ids import expect_global_id, to_global_id
 from ipalm.schema.scalars import JSONObject
 from ipalm.schema.types import (
     Ctx,
@@ -78,6 +78,13 @@ class UploadResult:
     warnings: list[str]
     errors: list[FieldProblem]
     _measurement_id: strawberry.Private[str | None] = None
+
+    @strawberry.field(description="The stored measurement's ID (costs no read).")
+    def measurement_id(self) -> strawberry.ID | None:
+        """The global ID of the stored measurement."""
+        if self._measurement_id is None:
+            return None
+        return strawberry.ID(to_global_id("Measurement", self._measurement_id))
 
     @strawberry.field(description="The stored measurement (read only when asked for).")
     async def measurement(self, info: Ctx) -> Measurement | None:
