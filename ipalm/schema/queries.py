@@ -10,6 +10,7 @@ from starlette.concurrency import run_in_threadpool
 from ipalm.graph.errors import NotFound
 from ipalm.graph.model import MeasurementFilter, ObjectFilter
 from ipalm.schema.ids import expect_global_id, parse_global_id
+from ipalm.schema.priors import Prior, resolve_prior
 from ipalm.schema.types import (
     Category,
     Connection,
@@ -208,6 +209,13 @@ class Query:
         if found is None:
             raise NotFound("no such measurement")
         return measurement_type(found)
+
+    @strawberry.field(description="A category's prior of a property, for a new instance of it.")
+    async def prior(
+        self, info: Ctx, category: str, property: str, element: str | None = None
+    ) -> Prior:
+        """Computed from the category's measurements (and those of the categories below it)."""
+        return await resolve_prior(info, category, property, element)
 
     @strawberry.field(description="The signed-in user (null when anonymous).")
     def me(self, info: Ctx) -> User | None:

@@ -1,0 +1,221 @@
+"""Category priors computed from the stored measurements when asked for (read time).
+
+This round computes a prior from every measurement of the category (and the categories below
+it) on each lookup: O(measurements) per read. The incremental form (sufficient statistics
+kept in the store and updated in the upload's transaction) comes with the rest of the priors
+issue; the numbers are the same, since ``continuous`` and ``categorical`` are the models both
+use.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from datetime import datetime
+
+from ipalm.graph.errors import DocumentError, FieldError, NotFound
+from ipalm.graph.model import EstimateRecord, MeasurementFilter, MeasurementRecord, PropertyDef
+from ipalm.graph.store import GraphStore
+from ipalm.priors.categorical import DirichletPrior
+from ipalm.priors.continuous import CategoryGrid, InstanceStats, NoData, robust_predictive
+
+QUANTILES = (0.05, 0.5, 0.95)
+
+
+@dataclass(frozen=True)
+class LabelProbability:
+    """A label's posterior probability and its 90 % credible interval."""
+
+    label: str
+    p: float
+    lower: float
+    upper: float
+
+
+@dataclass(frozen=True)
+class PriorAnswer:
+    """A category's prior of one property; ``no_data`` when nothing was measured."""
+
+    category: str
+    property: str
+    element: str | None
+    family: str
+    unit: str
+    instance_count: int
+    measurement_count: int
+    no_data: bool
+    mean: float | None = None
+    std: float | None = None
+    quantiles: tuple[tuple[float, float], ...] = ()
+    probabilities: tuple[LabelProbability, ...] = ()
+    flagged: tuple[tuple[str, str], ...] = ()
+    sources: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
+    updated: datetime | None = None
+
+
+@dataclass
+class _Evidence:
+    measurements: list[tuple[MeasurementRecord, EstimateRecord]] = field(default_factory=list)
+
+
+def _gather(store: GraphStore, category: str, prop: PropertyDef) -> _Evidence:
+    evidence = _Evidence()
+    after = None
+    while True:
+        page = store.list_measurements(
+            MeasurementFilter(category=category, property=prop.name), first=500, after=after
+        )
+        for m in page.items:
+            for estimate in m.estimates:
+                if estimate.property == prop.name:
+                    evidence.measurements.append((m, estimate))
+        if not page.has_next_page:
+            return evidence
+        after = page.end_cursor
+
+
+def _source(m: MeasurementRecord, e: EstimateRecord) -> str:
+    algorithm = e.algorithm.repository if e.algorithm else None
+    parts = [f"setup {m.setup.id}", f"method {e.method or e.property}"]
+    if algorithm:
+        parts.append(f"algorithm {algorithm}")
+    return ", ".join(parts)
+
+
+def category_prior(
+    store: GraphStore, category: str, property_name: str, element: str | None = None
+) -> PriorAnswer:
+    """The prior of ``property_name`` for a new instance of ``category``.
+
+    NotFound for an unknown category or property; DocumentError for a missing or unknown
+    element of a multi-element property (``size``). A category with no measurement of the
+    property gives an answer with ``no_data`` and no numbers.
+    """
+    prop = store.vocabulary().resolve(property_name)
+    if prop is None:
+        raise NotFound(f"no property {property_name!r}")
+    if category not in {c.name for c in store.categories()}:
+        raise NotFound(f"no category {category!r}")
+    if prop.kind == "continuous":
+        elements = prop.elements or (prop.name,)
+        if element is None and len(elements) == 1:
+            element = elements[0]
+        if element not in elements:
+            raise DocumentError(
+                [FieldError("element", f"{prop.name} has elements {list(elements)}: name one")]
+            )
+    evidence = _gather(store, category, prop)
+    sources = tuple(sorted({_source(m, e) for m, e in evidence.measurements}))
+    updated = max((m.created for m, _ in evidence.measurements), default=None)
+    if prop.kind == "categorical":
+        vocabulary = (
+            [m.name for m in store.materials()]
+            if prop.label_kind == "material"
+            else [c.name for c in store.categories()]
+        )
+        return _categorical(category, prop, evidence, vocabulary, sources, updated)
+    assert element is not None
+    return _continuous(category, prop, element, evidence, sources, updated)
+
+
+def _continuous(
+    category: str,
+    prop: PropertyDef,
+    element: str,
+    evidence: _Evidence,
+    sources: tuple[str, ...],
+    updated: datetime | None,
+) -> PriorAnswer:
+    instances: dict[str, InstanceStats] = {}
+    notes: set[str] = set()
+    count = 0
+    reference = 0.0
+    for m, e in evidence.measurements:
+        for el in e.elements:
+            if el.name != element:
+                continue
+            if not instances:
+                reference = math.log(el.mean)
+            stats = instances.setdefault(m.object_instance.id, InstanceStats(c=reference))
+            obs = stats.add(el.mean, el.std)
+            count += 1
+            if obs.floored:
+                notes.add("a std below 0.1 % of the value (or 0) was raised to 0.1 %")
+            if obs.assumed:
+                notes.add("an estimate without a std was taken with a relative std of 25 %")
+    empty = PriorAnswer(
+        category, prop.name, element, "lognormal-mixture", prop.unit, 0, 0, True, sources=sources
+    )
+    if not instances:
+        return empty
+    keys = sorted(instances)
+    grid = CategoryGrid.from_instances(
+        reference, [instances[k].y for k in keys], [instances[k].v for k in keys]
+    )
+    try:
+        dist, flagged = robust_predictive(grid, [(instances[k].y, instances[k].v, k) for k in keys])
+    except NoData:
+        return empty
+    quantiles = tuple(zip(QUANTILES, dist.quantiles(QUANTILES), strict=True))
+    return PriorAnswer(
+        category,
+        prop.name,
+        element,
+        "lognormal-mixture",
+        prop.unit,
+        len(instances),
+        count,
+        False,
+        mean=dist.mean(),
+        std=dist.std(),
+        quantiles=quantiles,
+        flagged=tuple((str(k), reason) for k, reason in flagged),
+        sources=sources,
+        notes=tuple(sorted(notes)),
+        updated=updated,
+    )
+
+
+def _categorical(
+    category: str,
+    prop: PropertyDef,
+    evidence: _Evidence,
+    vocabulary: list[str],
+    sources: tuple[str, ...],
+    updated: datetime | None,
+) -> PriorAnswer:
+    """A Dirichlet over every known label of the property (materials or categories)."""
+    labels = sorted(
+        set(vocabulary) | {p.label for _, e in evidence.measurements for p in e.probabilities}
+    )
+    instances = {m.object_instance.id for m, _ in evidence.measurements}
+    if len(labels) < 2:
+        raise NotFound(f"{prop.name} has fewer than two known labels")
+    prior = DirichletPrior(labels)
+    for m, e in evidence.measurements:
+        probs = {p.label: p.p for p in e.probabilities}
+        certain = [label for label, p in probs.items() if p == 1.0]
+        if (e.ground_truth or m.ground_truth) and len(certain) == 1:
+            prior.add_hard(certain[0])
+        else:
+            source = _source(m, e)
+            prior.add_soft(source, m.object_instance.id, probs)
+    summaries = prior.intervals(0.9)
+    return PriorAnswer(
+        category,
+        prop.name,
+        None,
+        "dirichlet",
+        "",
+        len(instances),
+        len(evidence.measurements),
+        not evidence.measurements,
+        probabilities=tuple(
+            LabelProbability(s.label, s.probability, s.lower, s.upper) for s in summaries
+        )
+        if evidence.measurements
+        else (),
+        sources=sources,
+        updated=updated,
+    )

@@ -1,0 +1,103 @@
+"""GraphQL types and the query of category priors."""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+import strawberry
+from starlette.concurrency import run_in_threadpool
+
+from ipalm.priors.lookup import PriorAnswer, category_prior
+from ipalm.schema.ids import to_global_id
+from ipalm.schema.types import Ctx
+
+
+@strawberry.type(description="A quantile of a continuous prior.")
+class Quantile:
+    """The value below which a fraction ``p`` of new instances lie."""
+
+    p: float
+    value: float
+
+
+@strawberry.type(description="A label's probability with its 90 % credible interval.")
+class LabelInterval:
+    """One label of a categorical prior."""
+
+    label: str
+    p: float
+    lower: float
+    upper: float
+
+
+@strawberry.type(description="An instance left out of a prior as an outlier, and why.")
+class FlaggedInstance:
+    """A flagged instance."""
+
+    object_instance_id: strawberry.ID
+    reason: str
+
+
+@strawberry.type(description="A category's distribution of a property for a new instance.")
+class Prior:
+    """A category prior (the predictive of a new instance)."""
+
+    category: str
+    property: str
+    element: str | None
+    family: str = strawberry.field(description="lognormal-mixture or dirichlet.")
+    unit: str = strawberry.field(description="The canonical SI unit of the numbers.")
+    no_data: bool = strawberry.field(description="True when nothing was measured: no numbers.")
+    mean: float | None
+    std: float | None
+    median: float | None
+    quantiles: list[Quantile]
+    probabilities: list[LabelInterval]
+    instance_count: int
+    measurement_count: int
+    flagged: list[FlaggedInstance]
+    sources: list[str]
+    notes: list[str]
+    updated: datetime | None
+
+
+def prior_type(answer: PriorAnswer) -> Prior:
+    """The GraphQL type of a prior."""
+    quantiles = dict(answer.quantiles)
+    return Prior(
+        category=answer.category,
+        property=answer.property,
+        element=answer.element,
+        family=answer.family,
+        unit=answer.unit,
+        no_data=answer.no_data,
+        mean=answer.mean,
+        std=answer.std,
+        median=quantiles.get(0.5),
+        quantiles=[Quantile(p=p, value=v) for p, v in answer.quantiles],
+        probabilities=[
+            LabelInterval(label=x.label, p=x.p, lower=x.lower, upper=x.upper)
+            for x in answer.probabilities
+        ],
+        instance_count=answer.instance_count,
+        measurement_count=answer.measurement_count,
+        flagged=[
+            FlaggedInstance(
+                object_instance_id=strawberry.ID(to_global_id("ObjectInstance", key)), reason=reason
+            )
+            for key, reason in answer.flagged
+        ],
+        sources=list(answer.sources),
+        notes=list(answer.notes),
+        updated=answer.updated,
+    )
+
+
+async def resolve_prior(
+    info: Ctx, category: str, property: str, element: str | None = None
+) -> Prior:
+    """The prior of ``property`` for ``category`` (NOT_FOUND for unknown names)."""
+    answer = await run_in_threadpool(
+        category_prior, info.context.store, category, property, element
+    )
+    return prior_type(answer)

@@ -1,0 +1,143 @@
+"""The ``prior`` query, computed from the stored measurements, on both backends."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ipalm.graph.store import GraphStore, UploadItem
+from tests.api_client import Api
+from tests.test_api import make_api
+
+PRIOR = """query($c: String!, $p: String!, $e: String) { prior(category: $c, property: $p,
+  element: $e) { family unit noData mean median quantiles { p value } instanceCount
+  measurementCount flagged { objectInstanceId reason } sources notes
+  probabilities { label p lower upper } } }"""
+
+
+@pytest.fixture
+def api(bare_store: GraphStore) -> Iterator[Api]:
+    yield from make_api(bare_store)
+
+
+def mass_document(
+    i: int,
+    name: str,
+    grams: float,
+    std: float | None,
+    category: str = "mug",
+    ground_truth: bool = False,
+) -> dict[str, Any]:
+    element: dict[str, Any] = {"mean": grams, "unit": "g"}
+    if std is not None:
+        element["std"] = std
+    return {
+        "upload_id": f"mass-{i}",
+        "ground_truth": ground_truth,
+        "object_instance": {"maker": "lab", "common_name": name, "category": category},
+        "setup": [{"type": "sensor", "name": "scale"}],
+        "estimates": [{"property": "mass", "elements": [element]}],
+    }
+
+
+def upload(api: Api, docs: list[dict[str, Any]]) -> None:
+    api.user("lab")
+    api.store.write_measurements([UploadItem(d) for d in docs], "lab")
+
+
+def test_a_continuous_prior_from_instances(api: Api) -> None:
+    rng = np.random.default_rng(3)
+    truth = 300.0
+    masses = truth * np.exp(rng.normal(0, 0.2, size=12))
+    docs = [mass_document(i, f"mug {i}", float(m), 0.05 * float(m)) for i, m in enumerate(masses)]
+    docs += [mass_document(100 + k, "mug 0", float(masses[0]), 0.5) for k in range(30)]
+    upload(api, docs)
+    prior = api.gql(PRIOR, {"c": "mug", "p": "mass"})["prior"]
+    assert prior["family"] == "lognormal-mixture" and prior["unit"] == "kg"
+    assert (prior["instanceCount"], prior["measurementCount"]) == (12, 42)
+    assert not prior["noData"] and prior["flagged"] == []
+    assert math.isclose(prior["median"], truth / 1000, rel_tol=0.2)
+    q = {x["p"]: x["value"] for x in prior["quantiles"]}
+    assert q[0.05] < q[0.5] < q[0.95]
+    assert q[0.05] < float(masses.min()) / 1000 * 1.1 and q[0.95] > float(masses.max()) / 1000 * 0.9
+
+
+def test_an_outlier_is_flagged_and_left_out(api: Api) -> None:
+    rng = np.random.default_rng(5)
+    masses = 300.0 * np.exp(rng.normal(0, 0.2, size=20))
+    docs = [mass_document(i, f"mug {i}", float(m), 0.05 * float(m)) for i, m in enumerate(masses)]
+    clean_docs = list(docs)
+    docs.append(mass_document(99, "the wrong unit", 300.0 * 1000, 15000.0))
+    upload(api, docs)
+    prior = api.gql(PRIOR, {"c": "mug", "p": "mass"})["prior"]
+    (flagged,) = prior["flagged"]
+    assert "outlier" in flagged["reason"]
+    assert prior["instanceCount"] == 21
+    for d in clean_docs:  # the same numbers as a prior without that instance
+        d["upload_id"] += "-clean"
+        d["object_instance"] = {
+            **d["object_instance"],
+            "category": "cup",
+            "common_name": d["object_instance"]["common_name"] + " copy",
+        }
+    api.store.write_measurements([UploadItem(d) for d in clean_docs], "lab")
+    clean = api.gql(PRIOR, {"c": "cup", "p": "mass"})["prior"]
+    assert math.isclose(prior["median"], clean["median"], rel_tol=1e-9)
+
+
+def test_subcategories_count_and_unknowns_are_not_found(api: Api) -> None:
+    upload(api, [mass_document(i, f"mug {i}", 300.0 + i, 10.0) for i in range(4)])
+    api.store.upsert_category("mug", parents=["drinkware"])
+    parent = api.gql(PRIOR, {"c": "drinkware", "p": "mass"})["prior"]
+    assert parent["instanceCount"] == 4
+    empty = api.gql(PRIOR, {"c": "drinkware", "p": "elasticity"})["prior"]
+    assert empty["noData"] and empty["median"] is None and empty["quantiles"] == []
+    for category, prop in (("teapot", "mass"), ("mug", "karma")):
+        error = api.error(PRIOR, {"c": category, "p": prop})
+        assert error["extensions"]["code"] == "NOT_FOUND"
+    size = api.error(PRIOR, {"c": "mug", "p": "size"})
+    assert size["extensions"]["code"] == "BAD_USER_INPUT"
+
+
+def test_zero_and_missing_std_are_floored_and_assumed(api: Api) -> None:
+    upload(api, [mass_document(0, "a", 300.0, 0.0), mass_document(1, "b", 320.0, None)])
+    prior = api.gql(PRIOR, {"c": "mug", "p": "mass"})["prior"]
+    assert any("raised to 0.1 %" in n for n in prior["notes"])
+    assert any("25 %" in n for n in prior["notes"])
+
+
+def test_a_categorical_prior_from_hard_and_soft_labels(api: Api) -> None:
+    api.user("lab")
+    docs = []
+    for i in range(30):
+        label = "ceramic" if i < 24 else "glass"
+        docs.append(
+            {
+                "upload_id": f"m-{i}",
+                "ground_truth": True,
+                "object_instance": {"maker": "lab", "common_name": f"mug {i}", "category": "mug"},
+                "setup": [{"type": "camera", "name": "d435"}],
+                "estimates": [
+                    {
+                        "property": "material",
+                        "ground_truth": True,
+                        "probabilities": [{"label": label, "p": 1.0}],
+                    }
+                ],
+            }
+        )
+    api.store.write_measurements([UploadItem(d) for d in docs], "lab")
+    prior = api.gql(PRIOR, {"c": "mug", "p": "material"})["prior"]
+    probabilities = {x["label"]: x for x in prior["probabilities"]}
+    assert prior["family"] == "dirichlet" and prior["instanceCount"] == 30
+    assert probabilities["ceramic"]["p"] > 0.6 and probabilities["glass"]["p"] > 0.1
+    assert (
+        probabilities["ceramic"]["lower"]
+        < probabilities["ceramic"]["p"]
+        < probabilities["ceramic"]["upper"]
+    )
+    assert abs(sum(x["p"] for x in probabilities.values()) - 1) < 1e-9
