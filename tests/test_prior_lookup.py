@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from ipalm.graph.store import GraphStore, UploadItem
+from ipalm.schema.ids import to_global_id
 from tests.api_client import Api
 from tests.test_api import make_api
 
@@ -141,3 +142,42 @@ def test_a_categorical_prior_from_hard_and_soft_labels(api: Api) -> None:
         < probabilities["ceramic"]["upper"]
     )
     assert abs(sum(x["p"] for x in probabilities.values()) - 1) < 1e-9
+
+
+BELIEF = """query($o: ID!, $p: String!) { belief(objectInstance: $o, property: $p) {
+  noData median quantiles { p value } instanceCount measurementCount } }"""
+
+
+def test_beliefs_combine_the_category_prior_and_the_instance(api: Api) -> None:
+    rng = np.random.default_rng(11)
+    masses = 300.0 * np.exp(rng.normal(0, 0.3, size=15))
+    upload(
+        api, [mass_document(i, f"mug {i}", float(m), 0.05 * float(m)) for i, m in enumerate(masses)]
+    )
+    fresh, _, _ = api.store.upsert_object_instance(
+        {"maker": "lab", "common_name": "new mug", "category": "mug"}, "lab"
+    )
+    measured, _, _ = api.store.upsert_object_instance(
+        {"maker": "lab", "common_name": "mug 0"}, "lab"
+    )
+    stranger, _, _ = api.store.upsert_object_instance(
+        {"maker": "lab", "common_name": "mystery"}, "lab"
+    )
+    prior = api.gql(PRIOR, {"c": "mug", "p": "mass"})["prior"]
+    new = api.gql(BELIEF, {"o": to_global_id("ObjectInstance", fresh.id), "p": "mass"})["belief"]
+    assert (new["instanceCount"], new["measurementCount"]) == (15, 0)
+    assert math.isclose(new["median"], prior["median"], rel_tol=1e-9)
+    known = api.gql(BELIEF, {"o": to_global_id("ObjectInstance", measured.id), "p": "mass"})
+    known = known["belief"]
+    assert (known["instanceCount"], known["measurementCount"]) == (14, 1)
+    q = {x["p"]: x["value"] for x in known["quantiles"]}
+    assert math.isclose(q[0.5], float(masses[0]) / 1000, rel_tol=0.06)  # the 5 % measurement
+    assert q[0.95] / q[0.05] < 1.3  # much narrower than the category's spread
+    root = api.gql(BELIEF, {"o": to_global_id("ObjectInstance", stranger.id), "p": "mass"})
+    assert root["belief"]["instanceCount"] == 15 and not root["belief"]["noData"]
+    nothing = api.gql(BELIEF, {"o": to_global_id("ObjectInstance", fresh.id), "p": "elasticity"})[
+        "belief"
+    ]
+    assert nothing["noData"] and nothing["median"] is None
+    missing = api.error(BELIEF, {"o": to_global_id("ObjectInstance", "nope"), "p": "mass"})
+    assert missing["extensions"]["code"] == "NOT_FOUND"

@@ -10,14 +10,24 @@ use.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Hashable
+from dataclasses import dataclass, field, replace
 from datetime import datetime
+
+import numpy as np
+import numpy.typing as npt
 
 from ipalm.graph.errors import DocumentError, FieldError, NotFound
 from ipalm.graph.model import EstimateRecord, MeasurementFilter, MeasurementRecord, PropertyDef
 from ipalm.graph.store import GraphStore
 from ipalm.priors.categorical import DirichletPrior
-from ipalm.priors.continuous import CategoryGrid, InstanceStats, NoData, robust_predictive
+from ipalm.priors.continuous import (
+    CategoryGrid,
+    InstanceStats,
+    NoData,
+    PredictiveDistribution,
+    robust_predictive,
+)
 
 QUANTILES = (0.05, 0.5, 0.95)
 
@@ -59,7 +69,8 @@ class _Evidence:
     measurements: list[tuple[MeasurementRecord, EstimateRecord]] = field(default_factory=list)
 
 
-def _gather(store: GraphStore, category: str, prop: PropertyDef) -> _Evidence:
+def _gather(store: GraphStore, category: str | None, prop: PropertyDef) -> _Evidence:
+    """Every estimate of ``prop`` of the category and below (of everything when None)."""
     evidence = _Evidence()
     after = None
     while True:
@@ -127,23 +138,8 @@ def _continuous(
     sources: tuple[str, ...],
     updated: datetime | None,
 ) -> PriorAnswer:
-    instances: dict[str, InstanceStats] = {}
-    notes: set[str] = set()
-    count = 0
-    reference = 0.0
-    for m, e in evidence.measurements:
-        for el in e.elements:
-            if el.name != element:
-                continue
-            if not instances:
-                reference = math.log(el.mean)
-            stats = instances.setdefault(m.object_instance.id, InstanceStats(c=reference))
-            obs = stats.add(el.mean, el.std)
-            count += 1
-            if obs.floored:
-                notes.add("a std below 0.1 % of the value (or 0) was raised to 0.1 %")
-            if obs.assumed:
-                notes.add("an estimate without a std was taken with a relative std of 25 %")
+    """The robust predictive of a new instance from the category's instances."""
+    instances, notes, count = _log_stats(evidence, element)
     empty = PriorAnswer(
         category, prop.name, element, "lognormal-mixture", prop.unit, 0, 0, True, sources=sources
     )
@@ -151,7 +147,7 @@ def _continuous(
         return empty
     keys = sorted(instances)
     grid = CategoryGrid.from_instances(
-        reference, [instances[k].y for k in keys], [instances[k].v for k in keys]
+        instances[keys[0]].c, [instances[k].y for k in keys], [instances[k].v for k in keys]
     )
     try:
         dist, flagged = robust_predictive(grid, [(instances[k].y, instances[k].v, k) for k in keys])
@@ -218,4 +214,104 @@ def _categorical(
         else (),
         sources=sources,
         updated=updated,
+    )
+
+
+def _log_stats(evidence: _Evidence, element: str) -> tuple[dict[str, InstanceStats], set[str], int]:
+    """Per-instance log-space statistics of one element, with notes and the estimate count."""
+    instances: dict[str, InstanceStats] = {}
+    notes: set[str] = set()
+    count = 0
+    reference = 0.0
+    for m, e in evidence.measurements:
+        for el in e.elements:
+            if el.name != element:
+                continue
+            if not instances:
+                reference = math.log(el.mean)
+            stats = instances.setdefault(m.object_instance.id, InstanceStats(c=reference))
+            obs = stats.add(el.mean, el.std)
+            count += 1
+            if obs.floored:
+                notes.add("a std below 0.1 % of the value (or 0) was raised to 0.1 %")
+            if obs.assumed:
+                notes.add("an estimate without a std was taken with a relative std of 25 %")
+    return instances, notes, count
+
+
+def instance_belief(
+    store: GraphStore, object_id: str, property_name: str, element: str | None = None
+) -> PriorAnswer:
+    """What is believed about one instance's property.
+
+    Its category's robust prior, computed without the instance itself, updated with the
+    instance's own estimates (a conjugate update of each mixture component in log space). An
+    instance of unknown category gets the prior of every instance measured (the root).
+    Continuous properties only, this round; NotFound for an unknown object or property.
+    """
+    (obj,) = store.get_object_instances([object_id])
+    if obj is None:
+        raise NotFound(f"no object instance {object_id!r}")
+    prop = store.vocabulary().resolve(property_name)
+    if prop is None:
+        raise NotFound(f"no property {property_name!r}")
+    if prop.kind != "continuous":
+        raise DocumentError(
+            [FieldError("property", "beliefs of categorical properties are not available yet")]
+        )
+    elements = prop.elements or (prop.name,)
+    element = element or (elements[0] if len(elements) == 1 else None)
+    if element not in elements:
+        raise DocumentError(
+            [FieldError("element", f"{prop.name} has elements {list(elements)}: name one")]
+        )
+    evidence = _gather(store, obj.category, prop)
+    instances, notes, _ = _log_stats(evidence, element)
+    own = instances.pop(object_id, None)
+    sources = tuple(sorted({_source(m, e) for m, e in evidence.measurements}))
+    answer = PriorAnswer(
+        obj.category or "(every category)",
+        prop.name,
+        element,
+        "lognormal-mixture",
+        prop.unit,
+        len(instances),
+        own.n if own else 0,
+        True,
+        sources=sources,
+        notes=tuple(sorted(notes)),
+    )
+    components: tuple[npt.NDArray[np.float64], ...] | None = None
+    flagged: list[tuple[Hashable, str]] = []
+    if instances:
+        keys = sorted(instances)
+        grid = CategoryGrid.from_instances(
+            instances[keys[0]].c, [instances[k].y for k in keys], [instances[k].v for k in keys]
+        )
+        prior, flagged = robust_predictive(
+            grid, [(instances[k].y, instances[k].v, k) for k in keys]
+        )
+        components = (prior.weights, prior.means, prior.sds)
+    if own is not None and own.n > 0:
+        x, v = own.c + own.y, own.v
+        if components is None:
+            components = (np.ones(1), np.array([x]), np.array([math.sqrt(v)]))
+        else:
+            w, mu, sd = components
+            var = sd**2
+            post_var = 1.0 / (1.0 / var + 1.0 / v)
+            post_mean = post_var * (mu / var + x / v)
+            log_w = np.log(w) - 0.5 * np.log(var + v) - 0.5 * (x - mu) ** 2 / (var + v)
+            components = (np.exp(log_w - log_w.max()), post_mean, np.sqrt(post_var))
+    if components is None:
+        return answer
+    dist = PredictiveDistribution(*components)
+    quantiles = tuple(zip(QUANTILES, dist.quantiles(QUANTILES), strict=True))
+    return replace(
+        answer,
+        no_data=False,
+        mean=dist.mean(),
+        std=dist.std(),
+        quantiles=quantiles,
+        flagged=tuple((str(k), r) for k, r in flagged),
     )

@@ -7,8 +7,8 @@ from datetime import datetime
 import strawberry
 from starlette.concurrency import run_in_threadpool
 
-from ipalm.priors.lookup import PriorAnswer, category_prior
-from ipalm.schema.ids import to_global_id
+from ipalm.priors.lookup import PriorAnswer, category_prior, instance_belief
+from ipalm.schema.ids import expect_global_id, to_global_id
 from ipalm.schema.types import Ctx
 
 
@@ -100,4 +100,13 @@ async def resolve_prior(
     answer = await run_in_threadpool(
         category_prior, info.context.store, category, property, element
     )
+    return prior_type(answer)
+
+
+async def resolve_belief(
+    info: Ctx, object_instance: strawberry.ID, property: str, element: str | None = None
+) -> Prior:
+    """An instance's belief: its category's prior updated with its own estimates."""
+    raw = expect_global_id(object_instance, "ObjectInstance", "objectInstance")
+    answer = await run_in_threadpool(instance_belief, info.context.store, raw, property, element)
     return prior_type(answer)

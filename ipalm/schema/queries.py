@@ -10,7 +10,7 @@ from starlette.concurrency import run_in_threadpool
 from ipalm.graph.errors import NotFound
 from ipalm.graph.model import MeasurementFilter, ObjectFilter
 from ipalm.schema.ids import expect_global_id, parse_global_id
-from ipalm.schema.priors import Prior, resolve_prior
+from ipalm.schema.priors import Prior, resolve_belief, resolve_prior
 from ipalm.schema.types import (
     Category,
     Connection,
@@ -216,6 +216,17 @@ class Query:
     ) -> Prior:
         """Computed from the category's measurements (and those of the categories below it)."""
         return await resolve_prior(info, category, property, element)
+
+    @strawberry.field(
+        description="What is believed about one instance's property: its"
+        " category's prior (without it) updated with its own estimates. Its"
+        " measurementCount is the instance's; instanceCount, the prior's."
+    )
+    async def belief(
+        self, info: Ctx, object_instance: strawberry.ID, property: str, element: str | None = None
+    ) -> Prior:
+        """An instance's belief (continuous properties)."""
+        return await resolve_belief(info, object_instance, property, element)
 
     @strawberry.field(description="The signed-in user (null when anonymous).")
     def me(self, info: Ctx) -> User | None:
