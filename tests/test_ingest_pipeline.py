@@ -100,7 +100,7 @@ def test_legacy_documents_import_through_a_real_server(
             lenient = prepare(paths, skip_invalid_estimates=True)
             summary = uploader.upload(lenient.documents)
         assert summary.ok and summary.count("accepted") == 3
-    measurements = bare_store.list_measurements(first=10).items
+    measurements = bare_store.list_measurements(MeasurementFilter(owner="lab"), first=10).items
     assert len(measurements) == 3
     assert {m.object_instance.dataset_id for m in measurements} == {"011_banana"}
     # The server seeded the YCB objects on the empty store: the uploads found the seeded

@@ -181,3 +181,19 @@ def test_beliefs_combine_the_category_prior_and_the_instance(api: Api) -> None:
     assert nothing["noData"] and nothing["median"] is None
     missing = api.error(BELIEF, {"o": to_global_id("ObjectInstance", "nope"), "p": "mass"})
     assert missing["extensions"]["code"] == "NOT_FOUND"
+
+
+def test_the_seeded_mug_mass_prior_is_near_the_ycb_mug(bare_store: GraphStore) -> None:
+    from ipalm.priors.lookup import category_prior
+    from ipalm.priors.seed import seed_reference_data
+
+    report = seed_reference_data(bare_store)
+    assert report.observations.created == 74
+    assert seed_reference_data(bare_store).observations.present == 74
+    mug = category_prior(bare_store, "mug", "mass")
+    assert mug.instance_count == 1 and not mug.no_data
+    median = dict(mug.quantiles)[0.5]
+    assert abs(median / 0.118 - 1) < 0.2
+    fruit = category_prior(bare_store, "fruit", "mass")
+    assert fruit.instance_count >= 5
+    assert any("reference:ycb" in s for s in fruit.sources)

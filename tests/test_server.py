@@ -52,8 +52,14 @@ def test_serve_seeds_an_empty_store_and_answers(bare_store: GraphStore, tmp_path
         doc = legacy_shaped_document(3)
         uploaded = gql(client, UPLOAD, {"document": doc}, token)
         assert uploaded["uploadMeasurement"]["accepted"] is True  # type: ignore[index]
-        page = gql(client, "{ measurements { totalCount edges { node { uploadId } } } }")
+        page = gql(client, '{ measurements(filter: {owner: "alice"}) { totalCount } }')
         assert page["measurements"]["totalCount"] == 1  # type: ignore[index]
+        reference = gql(
+            client, '{ measurements(filter: {owner: "ipalm", groundTruth: true}) { totalCount } }'
+        )
+        assert reference["measurements"]["totalCount"] == 74  # type: ignore[index]
+        mug = gql(client, '{ prior(category: "mug", property: "mass") { median instanceCount } }')
+        assert abs(mug["prior"]["median"] / 0.118 - 1) < 0.2  # type: ignore[index]
         refused = client.post("/graphql", json={"query": "mutation { revokeToken }"})
         assert refused.json()["errors"][0]["extensions"]["code"] == "UNAUTHENTICATED"
         assert "server" not in {k.lower() for k in client.get("/healthz").headers}

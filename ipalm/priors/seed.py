@@ -12,9 +12,10 @@ Stored values that differ from the reference data (a curator's edit) are kept an
 
 Provenance: seeded categories and materials are introduced by the system account ``ipalm``,
 which also owns the YCB objects; each object's ``other`` carries its CSV sources and notes; the
-reason for every mapping is in the data files. The YCB masses and sizes are not measurements yet:
-``ycb_reference_rows()`` returns them, unit-converted, for the step that turns them into
-reference observations.
+reason for every mapping is in the data files. The YCB masses and sizes become reference
+observations: one ground-truth measurement per object (setup ``reference/ycb-object-table``,
+method ``reference:ycb``) with a declared relative uncertainty (``REFERENCE_MASS_REL_STD``,
+``REFERENCE_SIZE_REL_STD``) and the row's sources, so each enters the priors as one instance.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from typing import Any
 
 from ipalm.graph.errors import DocumentError
 from ipalm.graph.model import JsonObject, LabelKind
-from ipalm.graph.store import GraphStore
+from ipalm.graph.store import GraphStore, UploadItem
 
 SYSTEM_USER = "ipalm"
 SYSTEM_EMAIL = "ipalm@localhost"
@@ -467,6 +468,7 @@ class SeedReport:
     material_parents: SeedCounts
     aliases: SeedCounts
     objects: SeedCounts
+    observations: SeedCounts = SeedCounts()
     warnings: tuple[str, ...] = ()
 
     @property
@@ -481,6 +483,7 @@ class SeedReport:
                 self.material_parents,
                 self.aliases,
                 self.objects,
+                self.observations,
             )
         )
 
@@ -603,6 +606,80 @@ def _seed_ycb_objects(store: GraphStore, rows: Sequence[YcbRow], warnings: list[
     return SeedCounts(created, present)
 
 
+REFERENCE_MASS_REL_STD = 0.02
+"""Declared relative uncertainty of a YCB reference mass (the table's grams, scale precision)."""
+
+REFERENCE_SIZE_REL_STD = 0.05
+"""Declared relative uncertainty of a YCB reference size (the table's axes are not defined)."""
+
+REFERENCE_SETUP = {
+    "type": "reference",
+    "name": "ycb-object-table",
+    "parameters": {
+        "source": "Calli et al., The YCB Object and Model Set (2015),"
+        " as compiled in ipalm/priors/data/ycb_objects.csv"
+    },
+}
+
+
+def reference_observation(row: YcbRow) -> dict[str, Any] | None:
+    """The YCB table's mass and size of one object as a ground-truth measurement document.
+
+    Each fact is one observation of one instance, with the declared uncertainty above and its
+    source in ``other``, so the priors treat it like any other instance (and screen it).
+    None when the table has neither a mass nor a size for the object.
+    """
+    estimates: list[dict[str, Any]] = []
+    provenance = {"source": row.source or "ycb_objects.csv", "reference": "ycb"}
+    if row.mass_kg is not None:
+        estimates.append(
+            {
+                "property": "mass",
+                "ground_truth": True,
+                "method": "reference:ycb",
+                "elements": [
+                    {"mean": row.mass_kg, "std": row.mass_kg * REFERENCE_MASS_REL_STD, "unit": "kg"}
+                ],
+                "other": {**provenance, "declared_relative_std": REFERENCE_MASS_REL_STD},
+            }
+        )
+    if row.size_m is not None:
+        estimates.append(
+            {
+                "property": "size",
+                "ground_truth": True,
+                "method": "reference:ycb",
+                "elements": [
+                    {
+                        "name": axis,
+                        "mean": value,
+                        "std": value * REFERENCE_SIZE_REL_STD,
+                        "unit": "m",
+                    }
+                    for axis, value in zip("xyz", row.size_m, strict=True)
+                ],
+                "other": {**provenance, "declared_relative_std": REFERENCE_SIZE_REL_STD},
+            }
+        )
+    if not estimates:
+        return None
+    return {
+        "upload_id": f"ycb-reference-{row.ycb_id}",
+        "object_instance": {"dataset": YCB_DATASET, "dataset_id": row.ycb_id},
+        "setup": [REFERENCE_SETUP],
+        "ground_truth": True,
+        "method": "reference:ycb",
+        "estimates": estimates,
+    }
+
+
+def _seed_reference_observations(store: GraphStore, rows: Sequence[YcbRow]) -> SeedCounts:
+    documents = [doc for doc in map(reference_observation, rows) if doc is not None]
+    results = store.write_measurements([UploadItem(d) for d in documents], SYSTEM_USER)
+    created = sum(r.created for r in results)
+    return SeedCounts(created, len(results) - created)
+
+
 def seed_reference_data(store: GraphStore) -> SeedReport:
     """Load the reference data into a set-up store; idempotent.
 
@@ -621,6 +698,7 @@ def seed_reference_data(store: GraphStore) -> SeedReport:
     categories, category_links = _seed_categories(store, vocabulary.categories, warnings)
     aliases = _seed_aliases(store, vocabulary.aliases, warnings)
     objects = _seed_ycb_objects(store, rows, warnings)
+    observations = _seed_reference_observations(store, rows)
     return SeedReport(
         user_created=user_created,
         categories=categories,
@@ -629,6 +707,7 @@ def seed_reference_data(store: GraphStore) -> SeedReport:
         material_parents=material_parents,
         aliases=aliases,
         objects=objects,
+        observations=observations,
         warnings=tuple(warnings),
     )
 
