@@ -9,8 +9,12 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ipalm import __version__
+
+if TYPE_CHECKING:
+    from ipalm.graph.store import GraphStore
 
 
 def _store_arg(parser: argparse.ArgumentParser) -> None:
@@ -123,6 +127,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     upload.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    priors = commands.add_parser("priors", help="category priors")
+    priors_commands = priors.add_subparsers(dest="priors_command", metavar="ACTION", required=True)
+    show = priors_commands.add_parser("show", help="print a category's prior of every property")
+    show.add_argument("category")
+    _store_arg(show)
+
     store = commands.add_parser("store", help="set up or inspect the store")
     store_commands = store.add_subparsers(dest="store_command", metavar="ACTION", required=True)
     setup = store_commands.add_parser("setup", help="create or migrate the schema (idempotent)")
@@ -188,6 +198,35 @@ def _upload(args: argparse.Namespace) -> int:
     return 0 if summary.ok else 1
 
 
+def _show_priors(store: GraphStore, category: str) -> None:
+    from ipalm.priors.lookup import category_prior
+
+    for prop in store.properties():
+        elements = prop.elements if prop.kind == "continuous" else (None,)
+        for element in elements or (None,):
+            answer = category_prior(store, category, prop.name, element)
+            label = prop.name if element in (None, prop.name) else f"{prop.name}.{element}"
+            if answer.no_data:
+                print(f"{label:14} no data")
+            elif answer.family == "dirichlet":
+                top = sorted(answer.probabilities, key=lambda x: -x.p)[:4]
+                shown = ", ".join(
+                    f"{x.label} {x.p:.2f} [{x.lower:.2f}, {x.upper:.2f}]" for x in top
+                )
+                print(
+                    f"{label:14} {shown}  ({answer.instance_count} instances,"
+                    f" {answer.measurement_count} measurements)"
+                )
+            else:
+                q = dict(answer.quantiles)
+                print(
+                    f"{label:14} median {q[0.5]:.4g} {answer.unit}, 90 % of new instances in"
+                    f" [{q[0.05]:.4g}, {q[0.95]:.4g}]  ({answer.instance_count} instances,"
+                    f" {answer.measurement_count} measurements, {len(answer.flagged)}"
+                    " flagged)"
+                )
+
+
 def _read_password(from_stdin: bool) -> str:
     if from_stdin:
         return sys.stdin.readline().rstrip("\n")
@@ -240,6 +279,8 @@ def _store_command(args: argparse.Namespace) -> int:
             print(
                 f"{args.name} is {'active' if args.user_command == 'activate' else 'deactivated'}"
             )
+        elif args.command == "priors":
+            _show_priors(store, args.category)
         elif args.command == "token":
             token = auth.new_token()
             store.create_token(args.name, auth.token_hash(token), args.label)

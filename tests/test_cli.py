@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 
 def ipalm(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
@@ -97,3 +99,16 @@ def test_a_bad_store_url_is_a_clear_error() -> None:
     result = ipalm("store", "setup", "--store", "mysql://x")
     assert result.returncode == 1
     assert "unsupported store URL" in result.stderr
+
+
+def test_priors_show(tmp_path: Path) -> None:
+    common = ["--store", f"sqlite:///{tmp_path}/cli.db", "--files", str(tmp_path / "files")]
+    assert ipalm("seed", *common).returncode == 0
+    shown = ipalm("priors", "show", "mug", *common)
+    assert shown.returncode == 0, shown.stderr
+    mass = next(line for line in shown.stdout.splitlines() if line.startswith("mass "))
+    assert "(1 instances, 1 measurements, 0 flagged)" in mass
+    assert float(mass.split()[2]) == pytest.approx(0.118, rel=0.2)
+    assert "elasticity     no data" in shown.stdout
+    unknown = ipalm("priors", "show", "teapot", *common)
+    assert unknown.returncode == 1 and "no category 'teapot'" in unknown.stderr
