@@ -486,6 +486,20 @@ class Neo4jStore(GraphStore):
             raise NotFound(f"no user {username!r}")
         return user.id
 
+    def _refuse_cycle(
+        self, tx: ManagedTransaction, label: str, name: str, parent: str, path: str
+    ) -> None:
+        """DocumentError if ``name`` is-a ``parent`` would close a cycle of ``label`` nodes."""
+        cycle = parent == name or self._run(
+            tx,
+            f"MATCH (:{label} {{name: $parent}})-[:IS_A*1..]->(:{label} {{name: $name}})"
+            " RETURN 1 LIMIT 1",
+            parent=parent,
+            name=name,
+        )
+        if cycle:
+            raise DocumentError([FieldError(path, f"{name!r} is-a {parent!r} would make a cycle")])
+
     def upsert_category(
         self, name: str, parents: Sequence[str] = (), introduced_by: str | None = None
     ) -> None:
@@ -494,17 +508,7 @@ class Neo4jStore(GraphStore):
 
         def work(tx: ManagedTransaction) -> None:
             for parent in parents:
-                cycle = parent == name or self._run(
-                    tx,
-                    "MATCH (:Category {name: $parent})-[:IS_A*1..]->(:Category {name: $name})"
-                    " RETURN 1 LIMIT 1",
-                    parent=parent,
-                    name=name,
-                )
-                if cycle:
-                    raise DocumentError(
-                        [FieldError("parents", f"{name!r} is-a {parent!r} would make a cycle")]
-                    )
+                self._refuse_cycle(tx, "Category", name, parent, "parents")
             self._run(
                 tx,
                 "UNWIND $names AS n MERGE (c:Category {name: n})"
@@ -541,17 +545,7 @@ class Neo4jStore(GraphStore):
 
         def work(tx: ManagedTransaction) -> None:
             if parent is not None:
-                cycle = parent == name or self._run(
-                    tx,
-                    "MATCH (:Material {name: $parent})-[:IS_A*1..]->(:Material {name: $name})"
-                    " RETURN 1 LIMIT 1",
-                    parent=parent,
-                    name=name,
-                )
-                if cycle:
-                    raise DocumentError(
-                        [FieldError("parent", f"{name!r} is-a {parent!r} would make a cycle")]
-                    )
+                self._refuse_cycle(tx, "Material", name, parent, "parent")
             names = [name] + ([parent] if parent else [])
             self._run(
                 tx,
