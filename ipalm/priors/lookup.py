@@ -86,6 +86,29 @@ def _gather(store: GraphStore, category: str | None, prop: PropertyDef) -> _Evid
         after = page.end_cursor
 
 
+def _element(prop: PropertyDef, element: str | None) -> str:
+    """The element of a continuous property asked for (the only one when there is one)."""
+    elements = prop.elements or (prop.name,)
+    if element is None and len(elements) == 1:
+        return elements[0]
+    if element not in elements:
+        raise DocumentError(
+            [FieldError("element", f"{prop.name} has elements {list(elements)}: name one")]
+        )
+    return element
+
+
+def _robust(
+    instances: dict[str, InstanceStats],
+) -> tuple[PredictiveDistribution, list[tuple[Hashable, str]]]:
+    """The robust predictive of a new instance from these instances (keyed by object id)."""
+    keys = sorted(instances)
+    grid = CategoryGrid.from_instances(
+        instances[keys[0]].c, [instances[k].y for k in keys], [instances[k].v for k in keys]
+    )
+    return robust_predictive(grid, [(instances[k].y, instances[k].v, k) for k in keys])
+
+
 def _source(m: MeasurementRecord, e: EstimateRecord) -> str:
     algorithm = e.algorithm.repository if e.algorithm else None
     parts = [f"setup {m.setup.id}", f"method {e.method or e.property}"]
@@ -109,13 +132,7 @@ def category_prior(
     if category not in {c.name for c in store.categories()}:
         raise NotFound(f"no category {category!r}")
     if prop.kind == "continuous":
-        elements = prop.elements or (prop.name,)
-        if element is None and len(elements) == 1:
-            element = elements[0]
-        if element not in elements:
-            raise DocumentError(
-                [FieldError("element", f"{prop.name} has elements {list(elements)}: name one")]
-            )
+        element = _element(prop, element)
     evidence = _gather(store, category, prop)
     sources = tuple(sorted({_source(m, e) for m, e in evidence.measurements}))
     updated = max((m.created for m, _ in evidence.measurements), default=None)
@@ -145,12 +162,8 @@ def _continuous(
     )
     if not instances:
         return empty
-    keys = sorted(instances)
-    grid = CategoryGrid.from_instances(
-        instances[keys[0]].c, [instances[k].y for k in keys], [instances[k].v for k in keys]
-    )
     try:
-        dist, flagged = robust_predictive(grid, [(instances[k].y, instances[k].v, k) for k in keys])
+        dist, flagged = _robust(instances)
     except NoData:
         return empty
     quantiles = tuple(zip(QUANTILES, dist.quantiles(QUANTILES), strict=True))
@@ -259,12 +272,7 @@ def instance_belief(
         raise DocumentError(
             [FieldError("property", "beliefs of categorical properties are not available yet")]
         )
-    elements = prop.elements or (prop.name,)
-    element = element or (elements[0] if len(elements) == 1 else None)
-    if element not in elements:
-        raise DocumentError(
-            [FieldError("element", f"{prop.name} has elements {list(elements)}: name one")]
-        )
+    element = _element(prop, element)
     evidence = _gather(store, obj.category, prop)
     instances, notes, _ = _log_stats(evidence, element)
     own = instances.pop(object_id, None)
@@ -284,13 +292,7 @@ def instance_belief(
     components: tuple[npt.NDArray[np.float64], ...] | None = None
     flagged: list[tuple[Hashable, str]] = []
     if instances:
-        keys = sorted(instances)
-        grid = CategoryGrid.from_instances(
-            instances[keys[0]].c, [instances[k].y for k in keys], [instances[k].v for k in keys]
-        )
-        prior, flagged = robust_predictive(
-            grid, [(instances[k].y, instances[k].v, k) for k in keys]
-        )
+        prior, flagged = _robust(instances)
         components = (prior.weights, prior.means, prior.sds)
     if own is not None and own.n > 0:
         x, v = own.c + own.y, own.v
