@@ -478,14 +478,6 @@ class Neo4jStore(GraphStore):
         )
         self._vocabulary = None
 
-    def _user_id(self, username: str | None) -> str | None:
-        if username is None:
-            return None
-        user = self.get_user(username)
-        if user is None:
-            raise NotFound(f"no user {username!r}")
-        return user.id
-
     def _refuse_cycle(
         self, tx: ManagedTransaction, label: str, name: str, parent: str, path: str
     ) -> None:
@@ -1059,9 +1051,7 @@ class Neo4jStore(GraphStore):
     ) -> tuple[ObjectInstanceRecord, bool, list[str]]:
         """Find or create an object instance from an ``object_instance`` document part."""
         spec = plan_object_instance(ref, self.vocabulary())
-        user = self.get_user(owner)
-        if user is None:
-            raise NotFound(f"no user {owner!r}")
+        user = self.require_user(owner)
         from ipalm.graph.normalize import MeasurementPlan, SetupSpec
 
         plan = MeasurementPlan(

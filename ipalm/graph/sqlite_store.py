@@ -389,9 +389,7 @@ class SQLiteStore(GraphStore):
 
     def create_token(self, username: str, token_hash: str, name: str | None = None) -> TokenRecord:
         """Store a new token's hash for a user."""
-        user = self.get_user(username)
-        if user is None:
-            raise NotFound(f"no user {username!r}")
+        user = self.require_user(username)
         record = TokenRecord(new_id(), username, name, utc_now(), None)
         with self._write():
             self._q(
@@ -475,14 +473,6 @@ class SQLiteStore(GraphStore):
                 " introduced_in, created) VALUES (?, NULL, ?, ?, ?)",
                 [(n, introduced_by, introduced_in, now) for n in new],
             )
-
-    def _user_id(self, username: str | None) -> str | None:
-        if username is None:
-            return None
-        user = self.get_user(username)
-        if user is None:
-            raise NotFound(f"no user {username!r}")
-        return user.id
 
     def upsert_category(
         self, name: str, parents: Sequence[str] = (), introduced_by: str | None = None
@@ -1035,9 +1025,7 @@ class SQLiteStore(GraphStore):
     ) -> tuple[ObjectInstanceRecord, bool, list[str]]:
         """Find or create an object instance from an ``object_instance`` document part."""
         spec = plan_object_instance(ref, self.vocabulary())
-        user = self.get_user(owner)
-        if user is None:
-            raise NotFound(f"no user {owner!r}")
+        user = self.require_user(owner)
         warnings: list[str] = []
         errors: list[FieldError] = []
         with self._write():

@@ -199,6 +199,17 @@ class GraphStore(ABC):
     def get_user(self, username: str) -> UserRecord | None:
         """The user with this username, if any."""
 
+    def require_user(self, username: str) -> UserRecord:
+        """The user with this username; NotFound if there is none."""
+        user = self.get_user(username)
+        if user is None:
+            raise NotFound(f"no user {username!r}")
+        return user
+
+    def _user_id(self, username: str | None) -> str | None:
+        """The store id of a username (None for None); NotFound for an unknown one."""
+        return None if username is None else self.require_user(username).id
+
     @abstractmethod
     def get_users(self, usernames: Sequence[str]) -> list[UserRecord | None]:
         """Users by username, in the order asked (None where unknown), in one round trip."""
@@ -300,9 +311,7 @@ class GraphStore(ABC):
         A repeated upload id (already stored, or earlier in the batch) writes nothing and
         returns the existing measurement with ``created=False``.
         """
-        user = owner if isinstance(owner, UserRecord) else self.get_user(owner)
-        if user is None:
-            raise NotFound(f"no user {owner!r}")
+        user = owner if isinstance(owner, UserRecord) else self.require_user(owner)
         vocabulary = self.vocabulary()
         plans: list[MeasurementPlan] = []
         errors: list[FieldError] = []
