@@ -17,7 +17,13 @@ from urllib.parse import parse_qs, unquote, urlsplit
 
 import neo4j
 from neo4j import GraphDatabase, ManagedTransaction
-from neo4j.exceptions import ConstraintError, Neo4jError, ServiceUnavailable, SessionExpired
+from neo4j.exceptions import (
+    ConstraintError,
+    Neo4jError,
+    ResultFailedError,
+    ServiceUnavailable,
+    SessionExpired,
+)
 
 from ipalm.graph.errors import Conflict, DocumentError, FieldError, NotFound, StoreUnavailable
 from ipalm.graph.files import FileStore
@@ -252,7 +258,8 @@ class Neo4jStore(GraphStore):
             uri,
             auth=auth,
             max_transaction_retry_time=max_retry_time,
-            connection_acquisition_timeout=10.0,
+            # The driver's default; a pooled connection's reset can wait on a busy server.
+            connection_acquisition_timeout=60.0,
             connection_timeout=5.0,
             notifications_min_severity="OFF",
         )
@@ -605,9 +612,11 @@ class Neo4jStore(GraphStore):
             try:
                 results = self._write(work)
                 break
-            except ConstraintError:
+            except (ConstraintError, ResultFailedError):
                 # A concurrent writer created the same upload id, object or vocabulary node
-                # first; running again finds it instead of creating it.
+                # first, or the connection died under the transaction (which then rolled
+                # back): running again finds what exists instead of creating it, and the
+                # upload ids make a second run of a committed batch write nothing.
                 if attempt == 2:
                     raise
         self._known_setups.update(pending.setups)
