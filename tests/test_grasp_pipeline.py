@@ -38,6 +38,15 @@ def test_proposals_are_stored_ranked_and_evaluated(seeded: GraphStore) -> None:
     assert len(scores) == len(report.stored) and scores == sorted(scores, reverse=True)
     evaluated = [g for g in page.items if g.outcome is not None]
     assert len(evaluated) == 2 == len(report.outcomes)
+    for proposal in evaluated:
+        assert proposal.measurement_id is not None and proposal.outcome is not None
+        (measurement,) = seeded.get_measurements([proposal.measurement_id])
+        assert measurement is not None and measurement.object_instance.id == report.object_id
+        assert measurement.grasp is not None
+        assert measurement.grasp.grasped is proposal.outcome.success
+        lifted = {o.quantity: o.values for o in measurement.sensor_outputs}["lifted_height"]
+        assert lifted is not None
+        assert list(lifted) == pytest.approx([proposal.outcome.lifted_height])
     assert all(g.assumed_properties["grip_force"]["value"] > 0 for g in page.items)
     assert {"cloud", "sampling", "scoring", "execution"} <= report.seconds.keys()
 

@@ -38,6 +38,7 @@ This module imports neither torch nor pybullet at import time.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -65,9 +66,12 @@ __all__ = [
     "GraspDataset",
     "SceneResult",
     "camera_poses",
+    "drop_and_settle",
     "generate",
     "label_scene",
     "observe",
+    "render_views",
+    "run_pinned",
     "scalar_features",
     "scene_seeds",
     "source_digests",
@@ -367,16 +371,38 @@ def camera_poses(
     return poses
 
 
-def observe(scene: Scene, body: int, views: int, rng: np.random.Generator) -> ObjectCloud:
-    """Render ``views`` noisy depth frames aimed at the body's centre of mass and build its
-    cloud (``build_cloud`` with that point as the target)."""
-    from ipalm.grasping.cloud import build_cloud
+def render_views(
+    scene: Scene, body: int, views: int, rng: np.random.Generator
+) -> tuple[list[Any], np.ndarray]:
+    """``views`` noisy depth frames aimed at the body's centre of mass (``camera_poses``),
+    and that point."""
     from ipalm.sim.camera import Camera, DepthNoise
 
     target = scene.center_of_mass(body)
     camera = Camera(noise=DepthNoise(rng), segmentation=False)
-    frames = [camera.render(scene, pose) for pose in camera_poses(target, views, rng)]
+    return [camera.render(scene, pose) for pose in camera_poses(target, views, rng)], target
+
+
+def observe(scene: Scene, body: int, views: int, rng: np.random.Generator) -> ObjectCloud:
+    """Render ``views`` noisy depth frames aimed at the body's centre of mass and build its
+    cloud (``build_cloud`` with that point as the target)."""
+    from ipalm.grasping.cloud import build_cloud
+
+    frames, target = render_views(scene, body, views, rng)
     return build_cloud(frames, target=target)
+
+
+def drop_and_settle(scene: Scene, model: Any) -> tuple[int, str | None]:
+    """Add the table, drop the model in a random orientation and let it settle: its body and
+    None, or the reason the pose is unusable (fell off the table, still moving)."""
+    scene.add_table()
+    body = scene.drop(model)
+    scene.settle()
+    if not scene.on_table(body):
+        return body, "fell off the table"
+    if not scene.last_settled:
+        return body, f"still moving after {scene.last_settle_steps} steps"
+    return body, None
 
 
 @dataclass
@@ -430,13 +456,9 @@ def label_scene(
         mass_kg=model.true_mass_kg, source="truth" if model.mass_known else "default"
     )
     with Scene(scene_seed, renderer="tiny") as scene:
-        scene.add_table()
-        body = scene.drop(model)
-        scene.settle()
-        if not scene.on_table(body):
-            return skip("fell off the table")
-        if not scene.last_settled:
-            return skip(f"still moving after {scene.last_settle_steps} steps")
+        body, unusable = drop_and_settle(scene, model)
+        if unusable is not None:
+            return skip(unusable)
         t_obs = time.perf_counter()
         cloud = observe(scene, body, views, scene.rng)
         summary["cloud_points"] = len(cloud)
@@ -499,6 +521,33 @@ def _pin_worker(counter: Any, cpus: list[int]) -> None:
         os.sched_setaffinity(0, {cpus[index % len(cpus)]})
 
 
+def run_pinned(
+    function: Callable[..., Any],
+    jobs: Sequence[tuple[Any, ...]],
+    workers: int,
+    on_result: Callable[[tuple[Any, ...], Any], None],
+) -> None:
+    """Call ``function(*job)`` for every job, in ``workers`` spawned processes each pinned to
+    one CPU (0: in this process), and ``on_result(job, result)`` here as each one finishes
+    (in completion order). Pinning is what makes Open3D's RANSAC reproducible (module
+    docstring)."""
+    if workers <= 0:
+        for job in jobs:
+            on_result(job, function(*job))
+        return
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    counter = ctx.Value("i", 0)
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=ctx, initializer=_pin_worker, initargs=(counter, cpus)
+    ) as pool:
+        futures = {pool.submit(function, *job): job for job in jobs}
+        for fut in as_completed(futures):
+            on_result(futures[fut], fut.result())
+
+
 def _stderr(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
@@ -543,29 +592,13 @@ def generate(
             f" ({s.get('seconds', 0):.1f} s; {time.perf_counter() - t0:.0f} s elapsed)"
         )
 
-    kwargs = {"views": views, "per_scene": per_scene, "n_points": n_points}
-    if workers <= 0:
-        for name, s in jobs:
-            res = label_scene(name, s, **kwargs)
-            results[(name, s)] = res
-            report(res)
-    else:
-        import multiprocessing as mp
+    label = functools.partial(label_scene, views=views, per_scene=per_scene, n_points=n_points)
 
-        ctx = mp.get_context("spawn")
-        counter = ctx.Value("i", 0)
-        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        with ProcessPoolExecutor(
-            max_workers=workers,
-            mp_context=ctx,
-            initializer=_pin_worker,
-            initargs=(counter, cpus),
-        ) as pool:
-            futures = {pool.submit(label_scene, name, s, **kwargs): (name, s) for name, s in jobs}
-            for fut in as_completed(futures):
-                res = fut.result()
-                results[futures[fut]] = res
-                report(res)
+    def collect(job: tuple[str, int], res: SceneResult) -> None:
+        results[job] = res
+        report(res)
+
+    run_pinned(label, jobs, workers, collect)
     parts = []
     skipped: list[tuple[str, int, str]] = []
     scenes = []

@@ -10,7 +10,8 @@
 5. the best ``keep`` candidates stored as ``GraspProposal`` nodes in the object's frame, with the
    scores, the algorithm and version, the assumed properties;
 6. with ``evaluate``, the top ``top_k`` executed in the same scene (its state restored between
-   tries) and their outcomes recorded on the proposals.
+   tries), each execution uploaded as a measurement of the object (``executed_grasp_document``)
+   and its outcome recorded on the proposal with a link to that measurement.
 
 Nothing here raises for an object that cannot be grasped: the report says why.
 """
@@ -116,6 +117,52 @@ def _object_frame(
     return translation.tolist(), rotation.tolist(), approach.tolist()
 
 
+def executed_grasp_document(
+    object_id: str, proposal_id: str, candidate: Any, outcome: Any
+) -> dict[str, Any]:
+    """The upload document of one grasp executed in simulation: the simulated lab's arm and
+    gripper, the grasp in the world frame (held or not, the grip force), the object's rise and
+    the jaw width once closed as sensor outputs. Its upload id derives from the proposal, so
+    recording the same execution twice stores one measurement."""
+    from ipalm.sim.lab import SETUP
+
+    outputs: list[dict[str, Any]] = [
+        {
+            "sensor": SETUP["arm"],
+            "quantity": "lifted_height",
+            "values": [float(outcome.lifted_m)],
+            "unit": "m",
+        }
+    ]
+    if outcome.width_closed_m is not None:
+        outputs.append(
+            {
+                "sensor": SETUP["gripper"],
+                "quantity": "jaw_width",
+                "values": [float(outcome.width_closed_m)],
+                "unit": "m",
+            }
+        )
+    return {
+        "upload_id": f"sim-grasp-{proposal_id}",
+        "object_instance": {"id": object_id},
+        "setup": [
+            {"type": "arm", "name": SETUP["arm"]},
+            {"type": "gripper", "name": SETUP["gripper"]},
+            {"type": "camera", "name": SETUP["camera"]},
+        ],
+        "method": "grasp",
+        "grasp": {
+            "translation": [float(x) for x in candidate.position],
+            "rotation": {"quaternion": [float(q) for q in candidate.orientation]},
+            "grasped": bool(outcome.success),
+            "max_effort": float(outcome.grip_force),
+            "effort_unit": "N",
+        },
+        "sensor_outputs": outputs,
+    }
+
+
 def propose_for_object(
     store: GraphStore,
     ref: str,
@@ -213,10 +260,13 @@ def propose_for_object(
             for candidate, proposal in zip(chosen[:top_k], stored[:top_k], strict=False):
                 p.restoreState(stateId=state, physicsClientId=scene.client)
                 outcome = execute(scene, body, candidate, grip_force=result.grip_force)
+                written = store.write_measurement(
+                    executed_grasp_document(obj.id, proposal.id, candidate, outcome), owner
+                )
                 store.record_grasp_outcome(
                     proposal.id,
                     GraspOutcome(outcome.success, outcome.lifted_m, outcome.reason),
-                    None,
+                    written.measurement_id,
                     owner,
                 )
                 report.outcomes.append((proposal.id, outcome.success, outcome.reason))

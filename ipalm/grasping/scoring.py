@@ -209,7 +209,8 @@ def closing_region_batch(
         stop = min(k, start + chunk)
         rot = candidates.rotation[start:stop]
         pos = candidates.position[start:stop]
-        local = np.einsum("kji,knj->kni", rot, pts[None, :, :] - pos[:, None, :])
+        # (p - t) R for every candidate: a batched matmul (several times faster than einsum).
+        local = (pts[None, :, :] - pos[:, None, :]) @ rot
         mask = _region_mask(
             local, candidates.opening[start:stop], g.pad_width, g.pad_length, margin
         )

@@ -1,0 +1,192 @@
+"""The grasp benchmark in simulation: success of each scorer with 1 and 3 views, and speed.
+
+The 30 objects of ``ipalm.grasping.learned.EVALUATION_OBJECTS`` (fixed before any result was
+looked at: the 17 objects of the reference probe plus 13 more that fit the stroke somewhere;
+the learned scorer never trained or validated on them), ``--poses`` (10) usable seeded poses
+each, from seed 0 on (a pose whose object falls off the table or keeps moving is replaced by
+the next seed; seeds 100-103, where the geometric weights were calibrated, are never reached).
+Each pose is evaluated with 1 and with 3 depth views by ``ipalm.grasping.evaluation``: the
+same candidates ranked by random (among the collision-free candidates), geometric and learned
+scores, and the union of their top 5 executed in PyBullet (approach, close, lift 20 cm,
+shake). A scene with no candidate is a failure.
+
+Printed: top-1 and any-of-top-5 success with 95 % Wilson intervals per scorer and number of
+views, the scenes without a candidate, and the seconds per object pose of rendering, cloud
+processing, sampling, scoring (vectorised, per scorer) and execution (per executed grasp),
+with the proposing time (cloud + sampling + scoring, rendering excluded) per view.
+
+Each object's results are appended to ``--out`` (JSON lines) as it finishes; ``--resume``
+skips the objects already there, so an interrupted run can go on.
+
+    python bench/grasp.py [--objects 025_mug ...] [--poses 10] [--workers 2] [--out F]
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from ipalm.grasping.dataset import run_pinned
+from ipalm.grasping.evaluation import (
+    SCORER_NAMES,
+    ObjectEvaluation,
+    SceneEvaluation,
+    evaluate_object,
+    wilson_interval,
+)
+from ipalm.grasping.learned import EVALUATION_OBJECTS
+
+TARGETS = (
+    "learned top-1 >= 70 % (1 view), >= 85 % (3 views); learned >= geometric (+5 stretch);"
+    " geometric >= random + 15; proposing <= 0.5 s per object per view (rendering excluded)"
+)
+
+
+def _load(path: Path) -> dict[str, dict[str, Any]]:
+    done: dict[str, dict[str, Any]] = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                row = json.loads(line)
+                done[row["request"]] = row
+    return done
+
+
+def _row(request: str, evaluation: ObjectEvaluation) -> dict[str, Any]:
+    return {
+        "request": request,
+        "object": evaluation.object_name,
+        "skipped": evaluation.skipped,
+        "scenes": [s.to_dict() for s in evaluation.scenes],
+    }
+
+
+def _rate(hits: list[bool]) -> str:
+    n, k = len(hits), sum(hits)
+    if n == 0:
+        return "-"
+    low, high = wilson_interval(k, n)
+    return f"{k}/{n} {100 * k / n:5.1f} % [{100 * low:4.1f}, {100 * high:4.1f}]"
+
+
+def print_table(rows: list[dict[str, Any]], top_k: int) -> None:
+    """The success table and the seconds per stage."""
+    scenes = [SceneEvaluation(**s) for row in rows for s in row["scenes"]]
+    views = sorted({s.views for s in scenes})
+    objects = len(rows)
+    poses = len([s for s in scenes if s.views == views[0]]) if views else 0
+    replaced = sum(len(row["skipped"]) for row in rows)
+    print(f"\n{objects} objects, {poses} poses ({replaced} seeds replaced: unusable poses)")
+    header = f"| scorer | views | top-1 (95 % CI) | any of top-{top_k} (95 % CI) |"
+    print("\n" + header)
+    print("| --- | --- | --- | --- |")
+    for v in views:
+        these = [s for s in scenes if s.views == v]
+        for name in SCORER_NAMES:
+            if not any(name in s.outcomes for s in these if s.outcomes):
+                continue
+            top1 = [s.top1(name) for s in these]
+            anyk = [s.any_of_top(name, top_k) for s in these]
+            print(f"| {name} | {v} | {_rate(top1)} | {_rate(anyk)} |")
+    for v in views:
+        none = [s for s in scenes if s.views == v and s.candidates == 0]
+        print(f"\n{v} view(s): {len(none)} scenes without a candidate", end="")
+        reasons: dict[str, int] = {}
+        for s in none:
+            key = (s.reason or "?").removeprefix("no candidate: ")
+            reasons[key] = reasons.get(key, 0) + 1
+        if reasons:
+            print(" (" + "; ".join(f"{k}: {n}" for k, n in sorted(reasons.items())) + ")", end="")
+    columns = " | ".join(f"{v} view(s)" for v in views)
+    print(f"\n\n| seconds (mean per object pose) | {columns} |")
+    print("| --- |" + " --- |" * len(views))
+    stages = ["render", "cloud", "sampling", *[f"scoring_{n}" for n in SCORER_NAMES]]
+    for stage in stages:
+        cells = []
+        for v in views:
+            values = [s.seconds[stage] for s in scenes if s.views == v and stage in s.seconds]
+            cells.append(f"{statistics.fmean(values):.3f}" if values else "-")
+        print(f"| {stage} | " + " | ".join(cells) + " |")
+    for name in ("geometric", "learned"):
+        cells = []
+        for v in views:
+            values = [
+                (s.seconds["cloud"] + s.seconds["sampling"] + s.seconds[f"scoring_{name}"]) / v
+                for s in scenes
+                if s.views == v and f"scoring_{name}" in s.seconds
+            ]
+            if values:
+                p95 = sorted(values)[int(0.95 * (len(values) - 1))]
+                cells.append(f"{statistics.fmean(values):.3f} (p95 {p95:.3f})")
+            else:
+                cells.append("-")
+        print(f"| proposing with {name}, per view | " + " | ".join(cells) + " |")
+    cells = []
+    for v in views:
+        executed = [s for s in scenes if s.views == v and s.seconds.get("executed")]
+        total = sum(s.seconds["execution"] for s in executed)
+        count = sum(s.seconds["executed"] for s in executed)
+        cells.append(f"{total / count:.3f} ({count:.0f} grasps)" if count else "-")
+    print("| execution, per grasp | " + " | ".join(cells) + " |")
+    print(f"\ntargets: {TARGETS}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run (or resume) the benchmark and print its table."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--objects", nargs="+", default=list(EVALUATION_OBJECTS))
+    parser.add_argument("--poses", type=int, default=10)
+    parser.add_argument("--views", type=int, nargs="+", default=[1, 3])
+    parser.add_argument("--top-k", type=int, default=5)
+    parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=2, help="processes, one CPU each")
+    parser.add_argument("--out", type=Path, default=Path("bench-results/grasp.jsonl"))
+    parser.add_argument("--resume", action="store_true", help="skip objects already in --out")
+    parser.add_argument("--table-only", action="store_true", help="print --out's table only")
+    args = parser.parse_args(argv)
+
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    done = _load(args.out) if (args.resume or args.table_only) else {}
+    if not args.resume and not args.table_only:
+        args.out.write_text("")
+    todo = [o for o in args.objects if o not in done]
+    t0 = time.perf_counter()
+    if not args.table_only and todo:
+        evaluate = functools.partial(
+            evaluate_object,
+            poses=args.poses,
+            views=tuple(args.views),
+            first_seed=args.first_seed,
+            top_k=args.top_k,
+        )
+
+        def collect(job: tuple[Any, ...], evaluation: ObjectEvaluation) -> None:
+            row = _row(job[0], evaluation)
+            done[job[0]] = row
+            with args.out.open("a") as fh:
+                fh.write(json.dumps(row) + "\n")
+            held = sum(s.top1("learned") for s in evaluation.scenes)
+            print(
+                f"[{len(done)}/{len(args.objects)}] {evaluation.object_name}:"
+                f" learned top-1 {held}/{len(evaluation.scenes)}"
+                f" ({time.perf_counter() - t0:.0f} s elapsed)",
+                file=sys.stderr,
+                flush=True,
+            )
+
+        run_pinned(evaluate, [(o,) for o in todo], args.workers, collect)
+    rows = [done[o] for o in args.objects if o in done]
+    print_table(rows, args.top_k)
+    if todo and not args.table_only:
+        print(f"wall time {time.perf_counter() - t0:.0f} s with {args.workers} workers")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
