@@ -148,6 +148,17 @@ class LabelStat:
         self.total = {str(k): float(v) for k, v in data["total"].items()}
 
 
+def hard_label_counts(rows: Iterable[LabelStat]) -> dict[str, dict[str, int]]:
+    """Per instance, its ground-truth label counts summed over every source (instances
+    without a ground-truth label are absent)."""
+    counts: dict[str, dict[str, int]] = {}
+    for row in rows:
+        for label, n in row.hard.items():
+            by_label = counts.setdefault(row.object_id, {})
+            by_label[label] = by_label.get(label, 0) + n
+    return counts
+
+
 def continuous_key(object_id: str, property: str, element: str, source: str) -> str:
     """The key of a :class:`ContinuousStat` row."""
     return _key(object_id, property, element, source)

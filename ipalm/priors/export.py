@@ -28,7 +28,6 @@ import json
 import math
 import os
 import tempfile
-from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -42,7 +41,7 @@ from ipalm.graph.errors import DocumentError, FieldError, NotFound
 from ipalm.graph.model import ObjectFilter
 from ipalm.graph.store import GraphStore
 from ipalm.priors import actsel
-from ipalm.priors.evidence import LabelStat
+from ipalm.priors.evidence import LabelStat, hard_label_counts
 from ipalm.priors.lookup import (
     PriorAnswer,
     categorical_prior,
@@ -207,11 +206,8 @@ def _volumes(store: GraphStore, notes: list[str]) -> actsel.ActselGaussians:
 
 def _hard_labels(rows: Sequence[LabelStat]) -> dict[str, str]:
     """The instances whose label is settled by ground truth (one label), with that label."""
-    by: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
-    for r in rows:
-        for label, n in r.hard.items():
-            by[r.object_id][label] += n
-    return {oid: next(iter(labels)) for oid, labels in by.items() if len(labels) == 1}
+    counts = hard_label_counts(rows)
+    return {oid: next(iter(labels)) for oid, labels in counts.items() if len(labels) == 1}
 
 
 def _confusion(store: GraphStore, sensor: str, setup: str | None, notes: list[str]) -> FloatArray:

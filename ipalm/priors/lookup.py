@@ -40,7 +40,7 @@ from ipalm.priors.continuous import (
     robust_predictive,
     with_parent,
 )
-from ipalm.priors.evidence import ContinuousStat, LabelStat
+from ipalm.priors.evidence import ContinuousStat, LabelStat, hard_label_counts
 
 QUANTILES = (0.05, 0.5, 0.95)
 #: Names of the reference tables the seed writes (``ipalm.priors.seed``).
@@ -386,13 +386,9 @@ def _lognormal_from_moments(mean: float, std: float) -> tuple[float, float]:
 
 def _hard_materials(store: GraphStore) -> dict[str, dict[str, float]]:
     """Per instance with ground-truth material labels: each label's share (summing to 1)."""
-    counts: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
-    for row in store.label_stats("material"):
-        for label, n in row.hard.items():
-            counts[row.object_id][label] += n
     return {
         oid: {label: n / sum(by_label.values()) for label, n in by_label.items()}
-        for oid, by_label in counts.items()
+        for oid, by_label in hard_label_counts(store.label_stats("material")).items()
     }
 
 
@@ -568,11 +564,8 @@ def _dirichlet(
     count = 0
     for oid in sorted(by_object):
         object_rows = by_object[oid]
-        hard: dict[str, int] = defaultdict(int)
-        for row in object_rows:
-            for label, n in row.hard.items():
-                hard[label] += n
-            count += sum(row.hard.values()) + row.n
+        hard = hard_label_counts(object_rows).get(oid, {})
+        count += sum(sum(row.hard.values()) + row.n for row in object_rows)
         if hard:
             total = sum(hard.values())
             for label in sorted(hard):
