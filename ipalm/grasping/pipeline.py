@@ -201,10 +201,7 @@ def propose_for_object(
     start = time.perf_counter()
     with Scene(seed) as scene:
         scene.add_table()
-        body = scene.drop(model, random_orientation=False)
-        yaw = float(scene.rng.uniform(0.0, 2.0 * math.pi))
-        position, _ = scene.pose(body)
-        scene.set_pose(body, position, (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
+        body = scene.drop(model, random_orientation=False, random_yaw=True)
         scene.settle()
         if not scene.on_table(body):
             report.reason = f"{model.name} fell off the table"

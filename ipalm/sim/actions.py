@@ -28,7 +28,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import resources
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 import pybullet as p
@@ -141,33 +141,36 @@ class ActionResult:
 
 
 @dataclass(kw_only=True)
-class MassResult(ActionResult):
-    """``weigh``'s result: the mass (kg) and its standard deviation."""
+class ScalarResult(ActionResult):
+    """A result with one continuous estimate and its standard deviation, scored against the
+    simulated truth under ``TRUTH_KEY``."""
 
+    TRUTH_KEY: ClassVar[str] = ""
     estimate: float
     std: float
-    unit: str = "kg"
+    unit: str = ""
 
     @property
     def z_score(self) -> float | None:
-        """``(estimate - truth) / std`` against the simulated mass (None without a truth)."""
-        truth = self.ground_truth.get("mass")
+        """``(estimate - truth) / std`` against the simulated truth (None without one)."""
+        truth = self.ground_truth.get(self.TRUTH_KEY)
         return None if truth is None else (self.estimate - float(truth)) / self.std
 
 
 @dataclass(kw_only=True)
-class StiffnessResult(ActionResult):
-    """``squeeze``'s result: the squeeze stiffness (N/m) and its standard deviation."""
+class MassResult(ScalarResult):
+    """``weigh``'s result: the mass (kg) and its standard deviation."""
 
-    estimate: float
-    std: float
+    TRUTH_KEY: ClassVar[str] = "mass"
+    unit: str = "kg"
+
+
+@dataclass(kw_only=True)
+class StiffnessResult(ScalarResult):
+    """``squeeze``'s result: the squeeze stiffness (N/m) against the configured stiffness."""
+
+    TRUTH_KEY: ClassVar[str] = "stiffness"
     unit: str = "N/m"
-
-    @property
-    def z_score(self) -> float | None:
-        """``(estimate - truth) / std`` against the configured stiffness (None without one)."""
-        truth = self.ground_truth.get("stiffness")
-        return None if truth is None else (self.estimate - float(truth)) / self.std
 
 
 @dataclass(kw_only=True)

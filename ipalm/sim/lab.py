@@ -21,7 +21,6 @@ import functools
 import hashlib
 import io
 import json
-import math
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -211,10 +210,7 @@ def _act(action: str, model: Any, seed: int) -> tuple[list[tuple[str, Any]], dic
         scene.add_table()
         # Upright (the scan's own pose) with a random yaw: dropped in any orientation, lying
         # cans roll off the table and boxes on end do not fit the gripper's stroke.
-        body = scene.drop(model, random_orientation=False)
-        yaw = float(scene.rng.uniform(0.0, 2.0 * math.pi))
-        position, _ = scene.pose(body)
-        scene.set_pose(body, position, (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
+        body = scene.drop(model, random_orientation=False, random_yaw=True)
         if action == "squeeze":
             # Soft contacts only for the squeeze: under a 20 N grip the pads would sink
             # centimetres into a foam object and bias the wrist reading of a weigh.

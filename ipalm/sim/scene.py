@@ -299,16 +299,24 @@ class Scene:
         xy: tuple[float, float] = (0.0, 0.0),
         *,
         random_orientation: bool = True,
+        random_yaw: bool = False,
         clearance: float = 0.01,
     ) -> int:
         """Load ``model`` above the table at ``xy`` and let go; its body id.
 
-        The orientation is drawn uniformly with ``rng`` (or the scan's own, upright, when
-        ``random_orientation`` is False). The centre of mass starts ``bounding_radius_m +
-        clearance`` above the table top (z = 0 without a table), so no orientation starts in
-        contact. Call ``settle`` to let it come to rest.
+        The orientation is drawn uniformly with ``rng``; or, when ``random_orientation`` is
+        False, it is the scan's own (upright), turned about the vertical by a yaw drawn
+        uniformly with ``rng`` when ``random_yaw``. The centre of mass starts
+        ``bounding_radius_m + clearance`` above the table top (z = 0 without a table), so no
+        orientation starts in contact. Call ``settle`` to let it come to rest.
         """
-        orientation = self.random_orientation() if random_orientation else (0.0, 0.0, 0.0, 1.0)
+        if random_orientation:
+            orientation = self.random_orientation()
+        elif random_yaw:
+            yaw = float(self.rng.uniform(0.0, 2.0 * math.pi))
+            orientation = (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+        else:
+            orientation = (0.0, 0.0, 0.0, 1.0)
         z = self.table_top + model.bounding_radius_m + clearance
         return self.add(model, (xy[0], xy[1], z), orientation)
 
