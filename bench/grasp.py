@@ -95,14 +95,19 @@ def print_table(rows: list[dict[str, Any]], top_k: int) -> None:
             anyk = [s.any_of_top(name, top_k) for s in these]
             print(f"| {name} | {v} | {_rate(top1)} | {_rate(anyk)} |")
     for v in views:
+        held = [any(any(o) for o in s.outcomes.values()) for s in scenes if s.views == v]
+        print(
+            f"\n{v} view(s), any executed grasp held (the ceiling of the candidates): {_rate(held)}"
+        )
+    for v in views:
         none = [s for s in scenes if s.views == v and s.candidates == 0]
-        print(f"\n{v} view(s): {len(none)} scenes without a candidate", end="")
         reasons: dict[str, int] = {}
         for s in none:
-            key = (s.reason or "?").removeprefix("no candidate: ")
+            key = (s.reason or "?").removeprefix("no candidate: ").split(" (")[0]
             reasons[key] = reasons.get(key, 0) + 1
-        if reasons:
-            print(" (" + "; ".join(f"{k}: {n}" for k, n in sorted(reasons.items())) + ")", end="")
+        listed = "; ".join(f"{k}: {n}" for k, n in sorted(reasons.items()))
+        print(f"\n{v} view(s): {len(none)} scenes without a candidate ({listed})", end="")
+    print_per_object(scenes, views, top_k)
     columns = " | ".join(f"{v} view(s)" for v in views)
     print(f"\n\n| seconds (mean per object pose) | {columns} |")
     print("| --- |" + " --- |" * len(views))
@@ -135,6 +140,26 @@ def print_table(rows: list[dict[str, Any]], top_k: int) -> None:
         cells.append(f"{total / count:.3f} ({count:.0f} grasps)" if count else "-")
     print("| execution, per grasp | " + " | ".join(cells) + " |")
     print(f"\ntargets: {TARGETS}")
+
+
+def print_per_object(scenes: list[SceneEvaluation], views: list[int], top_k: int) -> None:
+    """Learned top-1 and any-of-top-k per object and number of views, with the scenes that
+    had candidates."""
+    print(
+        "\n\n| object | "
+        + " | ".join(f"{v} view(s): learned top-1 / top-{top_k} / with candidates" for v in views)
+        + " |"
+    )
+    print("| --- |" + " --- |" * len(views))
+    for name in dict.fromkeys(s.object_name for s in scenes):
+        cells = []
+        for v in views:
+            these = [s for s in scenes if s.object_name == name and s.views == v]
+            top1 = sum(s.top1("learned") for s in these)
+            anyk = sum(s.any_of_top("learned", top_k) for s in these)
+            found = sum(s.candidates > 0 for s in these)
+            cells.append(f"{top1} / {anyk} / {found} of {len(these)}")
+        print(f"| {name} | " + " | ".join(cells) + " |")
 
 
 def main(argv: list[str] | None = None) -> int:
