@@ -1,1 +1,21 @@
-"""The property-estimation benchmark: built in the benchmark issue."""
+"""The property-estimation benchmark: tasks with ground truth, metrics, submissions,
+leaderboards (``docs/benchmark.md``)."""
+
+from __future__ import annotations
+
+from ipalm.graph.store import GraphStore
+
+
+def seed_benchmark(store: GraphStore) -> dict[str, int]:
+    """The first entries: the YCB tasks, their baselines and the entries derived from the
+    graph's estimates. Idempotent; returns how many of each were stored now."""
+    from ipalm.benchmark.baselines import submit_baseline
+    from ipalm.benchmark.derive import submit_derived
+    from ipalm.benchmark.tasks import BenchmarkTask, install_tasks
+
+    counts = {"tasks": len(install_tasks(store)), "baselines": 0, "derived": 0}
+    for record in store.benchmark_tasks():
+        task = BenchmarkTask.from_record(record)
+        counts["baselines"] += int(submit_baseline(store, task)[1])
+        counts["derived"] += sum(created for _, created in submit_derived(store, task))
+    return counts

@@ -415,25 +415,38 @@ class GraspProposalRecord:
 
 @dataclass(frozen=True, slots=True)
 class BenchmarkTaskRecord:
-    """A benchmark task: a property, a set of instances, a ground-truth source, a modality."""
+    """A benchmark task as stored: its name, property, kind and the whole definition as JSON
+    (objects with their ground truth, unit, element; see ``ipalm.benchmark.tasks``)."""
 
-    id: str
     name: str
     property: str
-    modality: str | None
-    ground_truth_source: str
-    object_instance_ids: tuple[str, ...]
-    description: str
+    kind: str
+    body: JsonObject
+    created: datetime
 
 
 @dataclass(frozen=True, slots=True)
 class SubmissionRecord:
-    """A benchmark submission and its scores (metric name to value)."""
+    """A benchmark submission with its score, as stored.
+
+    ``key`` makes writing it idempotent; ``setup`` is the setup's name as the submitter gave
+    it and ``setup_id`` the graph's Setup when known; ``algorithm`` the algorithm's URL.
+    ``estimates`` (the accepted rows, as JSON) is None when read without them.
+    ``rejected`` lists the refused rows ({line, path, message}); ``score`` holds the metrics.
+    """
 
     id: str
-    task_id: str
-    owner: str
+    key: str
+    task: str
+    setup: str
     setup_id: str | None
-    algorithm: AlgorithmRecord | None
+    algorithm: str
+    version: str | None
+    modality: str
+    baseline: bool
+    source: str
+    owner: str | None
     created: datetime
-    scores: dict[str, float]
+    rejected: tuple[JsonObject, ...]
+    score: JsonObject
+    estimates: tuple[JsonObject, ...] | None = None

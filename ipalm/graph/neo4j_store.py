@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime
 from functools import partial
 from typing import Any, TypeVar
@@ -30,6 +30,7 @@ from ipalm.graph.errors import Conflict, DocumentError, FieldError, NotFound, St
 from ipalm.graph.files import FileStore
 from ipalm.graph.model import (
     AlgorithmRecord,
+    BenchmarkTaskRecord,
     CategoryRecord,
     EstimateElementRecord,
     EstimateRecord,
@@ -52,6 +53,7 @@ from ipalm.graph.model import (
     SetupElementRecord,
     SetupRecord,
     SortOrder,
+    SubmissionRecord,
     TokenRecord,
     UserRecord,
     WriteResult,
@@ -77,8 +79,11 @@ from ipalm.graph.store import (
 from ipalm.priors.evidence import ContinuousStat, EvidenceDelta, LabelStat, apply_delta
 
 T = TypeVar("T")
-#: Version 2 added the priors' statistics (PriorEvidence, LabelEvidence, ReferenceTable).
-SCHEMA_VERSION = 2
+#: Version 2 added the priors' statistics (PriorEvidence, LabelEvidence, ReferenceTable);
+#: version 3 the benchmark (BenchmarkTask, Submission, Score; constraints only).
+SCHEMA_VERSION = 3
+#: Stores older than this have measurements without statistics: setup rebuilds them.
+_PRIORS_SCHEMA_VERSION = 2
 
 _UNIQUE = [
     ("User", "id"),
@@ -110,6 +115,8 @@ _UNIQUE = [
     ("BenchmarkTask", "id"),
     ("BenchmarkTask", "name"),
     ("Submission", "id"),
+    ("Submission", "key"),
+    ("Score", "submission_id"),
     ("ApiToken", "token_hash"),
     ("SchemaVersion", "version"),
 ]
@@ -121,6 +128,7 @@ _INDEXES = [
     ("PriorEvidence", "property"),
     ("LabelEvidence", "object_id"),
     ("LabelEvidence", "property"),
+    ("Submission", "task"),
 ]
 _COUNTED = {
     "users": "User",
@@ -141,6 +149,8 @@ _COUNTED = {
     "continuousEvidence": "PriorEvidence",
     "labelEvidence": "LabelEvidence",
     "referenceTables": "ReferenceTable",
+    "benchmarkTasks": "BenchmarkTask",
+    "submissions": "Submission",
 }
 
 
@@ -341,7 +351,7 @@ class Neo4jStore(GraphStore):
             self._query(
                 "MATCH (v:SchemaVersion) WITH max(v.version) AS v"
                 " WHERE v < $version AND EXISTS { MATCH (:Measurement) } RETURN v",
-                version=SCHEMA_VERSION,
+                version=_PRIORS_SCHEMA_VERSION,
             )
         )
         props = [
@@ -1297,6 +1307,144 @@ class Neo4jStore(GraphStore):
             )
             for r in self._query("MATCH (t:ReferenceTable) RETURN t {.*} AS t ORDER BY t.name")
         ]
+
+    # -- the benchmark ---------------------------------------------------------------------
+
+    def put_benchmark_task(self, task: BenchmarkTaskRecord) -> bool:
+        """Store a task unless one of that name exists."""
+        rows = self._write(
+            lambda tx: self._run(
+                tx,
+                "MERGE (t:BenchmarkTask {name: $name}) ON CREATE SET t.property = $property,"
+                " t.kind = $kind, t.body = $body, t.created = $created, t.new = true"
+                " WITH t, coalesce(t.new, false) AS created REMOVE t.new RETURN created",
+                name=task.name,
+                property=task.property,
+                kind=task.kind,
+                body=canonical_json(task.body),
+                created=format_time(task.created),
+            )
+        )
+        return bool(rows[0]["created"])
+
+    def benchmark_tasks(self) -> list[BenchmarkTaskRecord]:
+        """Every task, by name."""
+        return [
+            BenchmarkTaskRecord(
+                r["name"], r["property"], r["kind"], json.loads(r["body"]), parse_time(r["created"])
+            )
+            for r in self._query(
+                "MATCH (t:BenchmarkTask) RETURN t.name AS name, t.property AS property,"
+                " t.kind AS kind, t.body AS body, t.created AS created ORDER BY name"
+            )
+        ]
+
+    _SUBMISSION_RETURN = (
+        " OPTIONAL MATCH (s)-[:SUBMITTED_BY]->(u:User) OPTIONAL MATCH (s)-[:ON]->(setup:Setup)"
+        " RETURN s {.id, .key, .task, .setup, .algorithm, .version, .modality, .baseline,"
+        " .source, .created, .rejected} AS s, c.metrics AS metrics, u.username AS owner,"
+        " setup.id AS setup_id, {estimates} AS estimates"
+    )
+
+    @staticmethod
+    def _submission_record(r: neo4j.Record) -> SubmissionRecord:
+        s = r["s"]
+        return SubmissionRecord(
+            id=s["id"],
+            key=s["key"],
+            task=s["task"],
+            setup=s["setup"],
+            setup_id=r["setup_id"],
+            algorithm=s["algorithm"],
+            version=s["version"],
+            modality=s["modality"],
+            baseline=bool(s["baseline"]),
+            source=s["source"],
+            owner=r["owner"],
+            created=parse_time(s["created"]),
+            rejected=tuple(json.loads(s["rejected"])),
+            score=json.loads(r["metrics"]),
+            estimates=None if r["estimates"] is None else tuple(json.loads(r["estimates"])),
+        )
+
+    def write_submission(self, submission: SubmissionRecord) -> tuple[SubmissionRecord, bool]:
+        """Create the Submission and its Score in one transaction (idempotent by key)."""
+        ret = self._SUBMISSION_RETURN.format(estimates="null")
+
+        def work(tx: ManagedTransaction) -> tuple[SubmissionRecord, bool]:
+            existing = self._run(
+                tx, "MATCH (s:Submission {key: $key})-[:HAS_SCORE]->(c:Score)" + ret,
+                key=submission.key,
+            )
+            if existing:
+                return self._submission_record(existing[0]), False
+            rows = self._run(
+                tx,
+                "MATCH (t:BenchmarkTask {name: $task})"
+                " OPTIONAL MATCH (u:User {username: $owner})"
+                " OPTIONAL MATCH (setup:Setup {id: $setup_id})"
+                " RETURN u IS NOT NULL AS user, setup IS NOT NULL AS setup",
+                task=submission.task,
+                owner=submission.owner,
+                setup_id=submission.setup_id,
+            )
+            if not rows:
+                raise NotFound(f"no benchmark task {submission.task!r}")
+            if submission.owner is not None and not rows[0]["user"]:
+                raise NotFound(f"no user {submission.owner!r}")
+            setup_id = submission.setup_id if rows[0]["setup"] else None
+            self._run(
+                tx,
+                "MATCH (t:BenchmarkTask {name: $task})"
+                " CREATE (s:Submission {id: $id, key: $key, task: $task, setup: $setup,"
+                " algorithm: $algorithm, version: $version, modality: $modality,"
+                " baseline: $baseline, source: $source, created: $created,"
+                " rejected: $rejected, estimates: $estimates})-[:FOR]->(t)"
+                " CREATE (s)-[:HAS_SCORE]->(:Score {submission_id: $id, metrics: $metrics,"
+                " scored: $now})"
+                " WITH s OPTIONAL MATCH (u:User {username: $owner})"
+                " FOREACH (x IN CASE WHEN u IS NULL THEN [] ELSE [u] END |"
+                " CREATE (s)-[:SUBMITTED_BY]->(x))"
+                " WITH s OPTIONAL MATCH (setup:Setup {id: $setup_id})"
+                " FOREACH (x IN CASE WHEN setup IS NULL THEN [] ELSE [setup] END |"
+                " CREATE (s)-[:ON]->(x))",
+                task=submission.task,
+                id=submission.id,
+                key=submission.key,
+                setup=submission.setup,
+                algorithm=submission.algorithm,
+                version=submission.version,
+                modality=submission.modality,
+                baseline=submission.baseline,
+                source=submission.source,
+                created=format_time(submission.created),
+                rejected=canonical_json(list(submission.rejected)),
+                estimates=canonical_json(list(submission.estimates or ())),
+                metrics=canonical_json(submission.score),
+                now=format_time(utc_now()),
+                owner=submission.owner,
+                setup_id=setup_id,
+            )
+            return replace(submission, setup_id=setup_id), True
+
+        return self._write(work)
+
+    def submissions(
+        self, task: str, modality: str | None = None, with_estimates: bool = False
+    ) -> list[SubmissionRecord]:
+        """A task's submissions, oldest first (one query)."""
+        ret = self._SUBMISSION_RETURN.format(
+            estimates="s.estimates" if with_estimates else "null"
+        )
+        rows = self._query(
+            "MATCH (s:Submission {task: $task})-[:HAS_SCORE]->(c:Score)"
+            " WHERE $modality IS NULL OR s.modality = $modality"
+            + ret
+            + " ORDER BY s.created, s.id",
+            task=task,
+            modality=modality,
+        )
+        return [self._submission_record(r) for r in rows]
 
     # -- objects ---------------------------------------------------------------------------
 

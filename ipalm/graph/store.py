@@ -31,6 +31,7 @@ from ipalm.graph.errors import DocumentError, FieldError, IpalmError, NotFound, 
 from ipalm.graph.files import DEFAULT_MAX_FILE_BYTES, FileStore
 from ipalm.graph.model import (
     AlgorithmRecord,
+    BenchmarkTaskRecord,
     CategoryRecord,
     FileRecord,
     GraspOutcome,
@@ -48,6 +49,7 @@ from ipalm.graph.model import (
     ReferenceTableRecord,
     SetupRecord,
     SortOrder,
+    SubmissionRecord,
     TokenRecord,
     UserRecord,
     WriteResult,
@@ -858,6 +860,40 @@ class GraphStore(ABC):
         user: UserRecord,
     ) -> GraspProposalRecord:
         """The backend's half of ``record_grasp_outcome``: check and write in one transaction."""
+
+    # -- the benchmark ---------------------------------------------------------------------
+
+    @abstractmethod
+    def put_benchmark_task(self, task: BenchmarkTaskRecord) -> bool:
+        """Store a benchmark task unless one of that name exists; True if it was stored.
+
+        A task's definition (its objects and their ground truth) never changes once stored,
+        so that every score of it stays comparable; a new definition is a new task name.
+        """
+
+    @abstractmethod
+    def benchmark_tasks(self) -> list[BenchmarkTaskRecord]:
+        """Every benchmark task, by name."""
+
+    def benchmark_task(self, name: str) -> BenchmarkTaskRecord | None:
+        """The task of that name, if any."""
+        return next((t for t in self.benchmark_tasks() if t.name == name), None)
+
+    @abstractmethod
+    def write_submission(self, submission: SubmissionRecord) -> tuple[SubmissionRecord, bool]:
+        """Store a scored submission in one transaction; idempotent by ``key``.
+
+        Returns the stored record and whether it was created (False: a submission with this
+        key exists and is returned unchanged). NotFound (nothing stored) for an unknown task
+        or owner; a ``setup_id`` that names no Setup is stored as None.
+        """
+
+    @abstractmethod
+    def submissions(
+        self, task: str, modality: str | None = None, with_estimates: bool = False
+    ) -> list[SubmissionRecord]:
+        """The submissions of a task (of one modality, if given), oldest first, ties by id;
+        their estimates only ``with_estimates`` (one query either way)."""
 
     # -- the priors' sufficient statistics ---------------------------------------------------
 

@@ -1,0 +1,159 @@
+"""Ground truth of the benchmark, each value labelled by its source.
+
+Three sources count (``docs/benchmark.md``): the YCB reference table (mass, size, category,
+material) with the uncertainty the protocol assigns it, measurements in the graph flagged as
+ground truth (a professional device; their own std), and the simulated lab's true values
+(``truth.json`` beside each experiment folder; exact, std 0).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from ipalm.graph.model import JsonObject
+
+#: Source labels.
+YCB_REFERENCE = "ycb-reference"
+MEASURED = "measured"
+SIMULATION = "simulation"
+SOURCES = (YCB_REFERENCE, MEASURED, SIMULATION)
+
+
+@dataclass(frozen=True, slots=True)
+class GroundTruth:
+    """The true value of one object's property: ``value`` (SI unit) with its ``std``, or a
+    ``label``; ``source`` one of SOURCES, ``reference`` where it comes from."""
+
+    dataset: str
+    dataset_id: str
+    source: str
+    value: float | None = None
+    std: float = 0.0
+    label: str | None = None
+    category: str | None = None
+    reference: str | None = None
+
+    @property
+    def key(self) -> tuple[str, str]:
+        """(dataset, dataset id): how a submission row names the object."""
+        return (self.dataset, self.dataset_id)
+
+    def to_json(self) -> JsonObject:
+        """As stored in a task's definition."""
+        out: JsonObject = {"dataset": self.dataset, "dataset_id": self.dataset_id}
+        out["source"] = self.source
+        if self.value is not None:
+            out["value"] = self.value
+            out["std"] = self.std
+        if self.label is not None:
+            out["label"] = self.label
+        if self.category is not None:
+            out["category"] = self.category
+        if self.reference is not None:
+            out["reference"] = self.reference
+        return out
+
+    @classmethod
+    def from_json(cls, data: JsonObject) -> GroundTruth:
+        """The inverse of ``to_json``."""
+        return cls(
+            data["dataset"],
+            data["dataset_id"],
+            data["source"],
+            data.get("value"),
+            float(data.get("std", 0.0)),
+            data.get("label"),
+            data.get("category"),
+            data.get("reference"),
+        )
+
+
+def ycb_reference(property_name: str) -> list[GroundTruth]:
+    """The YCB table's values of ``mass`` (kg), ``size`` (the longest side, m), ``category``
+    or ``material``; the protocol's uncertainty is the one the reference seeding declares
+    (2 % of a mass, 5 % of a side)."""
+    from ipalm.priors.seed import (
+        REFERENCE_MASS_REL_STD,
+        REFERENCE_SIZE_REL_STD,
+        YCB_DATASET,
+        reference_vocabulary,
+        ycb_reference_rows,
+    )
+
+    vocabulary = reference_vocabulary()
+    out: list[GroundTruth] = []
+    for row in ycb_reference_rows():
+        ref = row.sources[0] if row.sources else "ycb_objects.csv"
+        common = {"category": row.category, "reference": ref}
+        if property_name == "mass" and row.mass_kg is not None:
+            std = row.mass_kg * REFERENCE_MASS_REL_STD
+            out.append(
+                GroundTruth(YCB_DATASET, row.ycb_id, YCB_REFERENCE, row.mass_kg, std, **common)
+            )
+        elif property_name == "size" and row.size_m is not None:
+            side = max(row.size_m)
+            std = side * REFERENCE_SIZE_REL_STD
+            out.append(GroundTruth(YCB_DATASET, row.ycb_id, YCB_REFERENCE, side, std, **common))
+        elif property_name == "category":
+            out.append(GroundTruth(YCB_DATASET, row.ycb_id, YCB_REFERENCE, label=row.category))
+        elif property_name == "material" and row.material is not None:
+            label = vocabulary.resolve("material", row.material) or row.material
+            out.append(GroundTruth(YCB_DATASET, row.ycb_id, YCB_REFERENCE, label=label, **common))
+    return out
+
+
+#: The simulated lab's truth.json keys of each property (value, SI unit).
+_SIM_KEYS = {"mass": "mass_kg", "stiffness": "stiffness_n_per_m"}
+
+
+def simulation(truth_documents: Iterable[JsonObject], property_name: str) -> list[GroundTruth]:
+    """The simulated lab's true values (``truth.json`` documents), one per object, exact.
+
+    ``size`` is the longest side of the object's extents; ``category`` and ``material`` the
+    labels the scene was built with. Objects appear once (the first truth of each).
+    """
+    from ipalm.priors.seed import YCB_DATASET, ycb_reference_rows
+
+    ids = {row.name: row.ycb_id for row in ycb_reference_rows()}
+    ids.update({row.ycb_id: row.ycb_id for row in ycb_reference_rows()})
+    seen: dict[str, GroundTruth] = {}
+    for doc in truth_documents:
+        name = str(doc.get("object"))
+        dataset_id = ids.get(name, name)
+        for truth in doc.get("truth", []):
+            if dataset_id in seen:
+                break
+            item = _sim_item(truth, property_name, YCB_DATASET, dataset_id)
+            if item is not None:
+                seen[dataset_id] = item
+    return sorted(seen.values(), key=lambda g: g.key)
+
+
+def _sim_item(truth: JsonObject, prop: str, dataset: str, dataset_id: str) -> GroundTruth | None:
+    category = truth.get("category")
+    if prop in _SIM_KEYS:
+        value = truth.get(_SIM_KEYS[prop])
+        if value is None:
+            return None
+        return GroundTruth(dataset, dataset_id, SIMULATION, float(value), 0.0, category=category)
+    if prop == "size" and truth.get("extents_m"):
+        side = max(float(v) for v in truth["extents_m"])
+        return GroundTruth(dataset, dataset_id, SIMULATION, side, 0.0, category=category)
+    if prop in ("category", "material") and truth.get(prop):
+        return GroundTruth(dataset, dataset_id, SIMULATION, label=str(truth[prop]))
+    return None
+
+
+def read_truths(experiment_dirs: Sequence[Path]) -> list[JsonObject]:
+    """The ``truth.json`` of each experiment folder that has one."""
+    out: list[JsonObject] = []
+    for folder in experiment_dirs:
+        path = Path(folder) / "truth.json"
+        if path.is_file():
+            data: Any = json.loads(path.read_text("utf-8"))
+            out.append(data)
+    return out

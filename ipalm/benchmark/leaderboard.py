@@ -1,0 +1,121 @@
+"""Leaderboards: a task's scored submissions, ordered by a metric, grouped by modality and
+setup, with ranks (ties share one) and baselines flagged."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from ipalm.benchmark.metrics import DEFAULT_METRIC, MetricInfo, metric_infos
+from ipalm.graph.errors import DocumentError, FieldError
+from ipalm.graph.model import JsonObject, SubmissionRecord
+
+#: Metric values equal to this many significant digits tie.
+TIE_DIGITS = 12
+#: The keys of an entry's metrics, by task kind (the JSON of ``ipalm bench leaderboard``).
+METRIC_KEYS = {
+    "continuous": ("mae", "rmse", "mre", "nll", "crps", "coverage68", "coverage95"),
+    "categorical": ("accuracy", "log_loss", "brier", "ece"),
+}
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One ranked submission."""
+
+    rank: int
+    submission: SubmissionRecord
+
+    def metric(self, key: str) -> float | None:
+        """A metric's value (None where undefined)."""
+        value = self.submission.score.get(key)
+        return None if value is None else float(value)
+
+    def to_json(self) -> JsonObject:
+        """The entry as ``ipalm bench leaderboard --json`` prints it."""
+        s = self.submission
+        kind = s.score.get("kind", "continuous")
+        out: JsonObject = {"rank": self.rank}
+        out.update({key: s.score.get(key) for key in METRIC_KEYS[kind]})
+        out.update(
+            {
+                "n": s.score.get("n"),
+                "rejected": s.score.get("rejected"),
+                "missing": s.score.get("missing"),
+                "point_only": s.score.get("point_only"),
+                "time_per_estimate": s.score.get("time_per_estimate"),
+                "ci": s.score.get("ci"),
+                "setup": s.setup,
+                "setup_id": s.setup_id,
+                "algorithm": s.algorithm,
+                "version": s.version,
+                "modality": s.modality,
+                "baseline": s.baseline,
+                "source": s.source,
+                "submission": s.id,
+                "created": s.created.isoformat(),
+            }
+        )
+        return out
+
+
+def metric_info(kind: str, key: str | None, path: str = "orderBy") -> MetricInfo:
+    """The metric to order by (default: the task kind's); DocumentError for an unknown one."""
+    key = key or DEFAULT_METRIC[kind]
+    for info in metric_infos(kind):
+        if info.key == key:
+            return info
+    known = ", ".join(i.key for i in metric_infos(kind))
+    raise DocumentError([FieldError(path, f"unknown metric {key!r} for this task ({known})")])
+
+
+def _sort_key(value: float | None, info: MetricInfo) -> tuple[int, float]:
+    if value is None or math.isnan(value):
+        return (1, 0.0)
+    rounded = float(f"{value:.{TIE_DIGITS}g}")
+    return (0, rounded if info.lower_is_better else -rounded)
+
+
+def rank(submissions: Sequence[SubmissionRecord], info: MetricInfo) -> list[Entry]:
+    """Order by the metric (its direction); entries without it last. Equal values share a
+    rank (1, 2, 2, 4) and are listed oldest first; entries without the metric are unranked
+    (rank 0)."""
+    ordered = sorted(
+        submissions,
+        key=lambda s: (_sort_key(s.score.get(info.key), info), s.created, s.id),
+    )
+    out: list[Entry] = []
+    previous: tuple[int, float] | None = None
+    current = 0
+    for position, s in enumerate(ordered, start=1):
+        key = _sort_key(s.score.get(info.key), info)
+        if key[0] == 1:
+            out.append(Entry(0, s))
+            continue
+        if key != previous:
+            current = position
+            previous = key
+        out.append(Entry(current, s))
+    return out
+
+
+@dataclass(frozen=True)
+class Group:
+    """The entries of one modality and setup, ranked among themselves."""
+
+    modality: str
+    setup: str
+    entries: tuple[Entry, ...]
+
+
+def groups(entries: Sequence[Entry], info: MetricInfo) -> list[Group]:
+    """Entries grouped by (modality, setup), ranked again within each group; groups sorted by
+    modality then setup."""
+    by_key: dict[tuple[str, str], list[SubmissionRecord]] = {}
+    for e in entries:
+        by_key.setdefault((e.submission.modality, e.submission.setup), []).append(e.submission)
+    return [
+        Group(modality, setup, tuple(rank(items, info)))
+        for (modality, setup), items in sorted(by_key.items())
+    ]

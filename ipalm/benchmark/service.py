@@ -1,0 +1,134 @@
+"""Submitting to the benchmark: validate, score and store one submission atomically."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from ipalm.benchmark.scoring import score
+from ipalm.benchmark.submissions import ParsedSubmission, parse_submission
+from ipalm.benchmark.tasks import BenchmarkTask, load_task, resolve_modality
+from ipalm.graph.errors import DocumentError, FieldError
+from ipalm.graph.model import JsonObject, LabelKind, SubmissionRecord
+from ipalm.graph.normalize import canonical_json
+from ipalm.graph.store import GraphStore, new_id, utc_now
+
+
+@dataclass(frozen=True)
+class SubmitResult:
+    """A stored submission, whether it is new, and the rows it refused."""
+
+    submission: SubmissionRecord
+    created: bool
+    parsed: ParsedSubmission | None
+
+
+def _text(value: str | None, path: str, errors: list[FieldError]) -> str:
+    if value is None or not value.strip():
+        errors.append(FieldError(path, "must not be empty"))
+        return ""
+    return value.strip()
+
+
+def label_aliases(store: GraphStore, task: BenchmarkTask) -> dict[str, str]:
+    """The alias table of a categorical task's labels (category or material)."""
+    if task.property not in ("category", "material"):
+        return {}
+    kind: LabelKind = "category" if task.property == "category" else "material"
+    return store.label_aliases(kind)
+
+
+def submit_estimates(
+    store: GraphStore,
+    task: BenchmarkTask,
+    estimates: Sequence[JsonObject],
+    *,
+    setup: str,
+    algorithm: str,
+    version: str | None,
+    modality: str,
+    owner: str | None,
+    source: str,
+    key: str,
+    baseline: bool = False,
+    setup_id: str | None = None,
+    rejected: Sequence[JsonObject] = (),
+) -> tuple[SubmissionRecord, bool]:
+    """Score already validated estimates and store them (idempotent by ``key``)."""
+    record = SubmissionRecord(
+        id=new_id(),
+        key=key,
+        task=task.name,
+        setup=setup,
+        setup_id=setup_id,
+        algorithm=algorithm,
+        version=version,
+        modality=modality,
+        baseline=baseline,
+        source=source,
+        owner=owner,
+        created=utc_now(),
+        rejected=tuple(rejected),
+        score=score(task, estimates, rejected=len(rejected)),
+        estimates=tuple(estimates),
+    )
+    return store.write_submission(record)
+
+
+def submit_file(
+    store: GraphStore,
+    *,
+    task: str,
+    setup: str,
+    algorithm: str,
+    modality: str,
+    text: str,
+    owner: str,
+    version: str | None = None,
+    setup_id: str | None = None,
+) -> SubmitResult:
+    """Validate a CSV submission, score it and store it in one transaction.
+
+    DocumentError (nothing stored) for an unknown task or modality, an empty setup or
+    algorithm, a file that is not a submission of the task, or one whose every row is refused
+    (each with its path ``file.line N.column``). Otherwise refused rows are stored and counted
+    and the rest is scored. Submitting the same file with the same details again returns the
+    stored submission.
+    """
+    errors: list[FieldError] = []
+    setup = _text(setup, "setup", errors)
+    algorithm = _text(algorithm, "algorithm", errors)
+    the_task: BenchmarkTask | None = None
+    try:
+        the_task = load_task(store, task)
+    except DocumentError as exc:
+        errors.extend(exc.errors)
+    try:
+        modality = resolve_modality(modality)
+    except DocumentError as exc:
+        errors.extend(exc.errors)
+    if errors or the_task is None:
+        raise DocumentError(errors)
+    parsed = parse_submission(text, the_task, label_aliases(store, the_task))
+    if not parsed.estimates:
+        problems = [FieldError(f"file.{e.path}", e.message) for e in parsed.rejected]
+        raise DocumentError(problems or [FieldError("file", "the file has no estimates")])
+    digest = hashlib.sha256(
+        canonical_json([task, setup, algorithm, version, modality, owner, text]).encode()
+    ).hexdigest()
+    record, created = submit_estimates(
+        store,
+        the_task,
+        parsed.estimates,
+        setup=setup,
+        algorithm=algorithm,
+        version=version,
+        modality=modality,
+        owner=owner,
+        source="file",
+        key=f"file:{digest}",
+        setup_id=setup_id,
+        rejected=[e.to_json() for e in parsed.rejected],
+    )
+    return SubmitResult(record, created, parsed)
