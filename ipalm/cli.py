@@ -171,6 +171,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     upload.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    from ipalm.benchmark.commands import add_parser as add_bench_parser
+
+    add_bench_parser(commands, _store_arg)
+
     priors = commands.add_parser("priors", help="category priors")
     priors_commands = priors.add_subparsers(dest="priors_command", metavar="ACTION", required=True)
     show = priors_commands.add_parser("show", help="print a category's prior of every property")
@@ -454,13 +458,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _upload(args)
     if args.command == "demo":
         return _demo(args)
+    from ipalm.graph import IpalmError
+
+    if args.command == "bench":
+        from ipalm.benchmark.commands import run as run_bench
+
+        try:
+            return run_bench(args)
+        except (IpalmError, ValueError, OSError) as exc:
+            print(f"ipalm bench: {exc}", file=sys.stderr)
+            return 1
     if args.command == "schema":
         from ipalm.schema.schema import schema_sdl
 
         sys.stdout.write(schema_sdl())
         return 0
-    from ipalm.graph import IpalmError
-
     try:
         return _store_command(args)
     except (IpalmError, ValueError) as exc:

@@ -17,6 +17,7 @@ from ipalm.graph.model import UserRecord, WriteResult
 from ipalm.graph.store import UploadItem
 from ipalm.schema import auth
 from ipalm.schema.errors import Forbidden, RateLimited, Unauthenticated
+from ipalm.schema.benchmark import SubmitBenchmarkPayload, resolve_submit_benchmark
 from ipalm.schema.grasps import GraspProposal, resolve_record_grasp_outcome
 from ipalm.schema.ids import expect_global_id, to_global_id
 from ipalm.schema.scalars import JSONObject
@@ -193,6 +194,27 @@ def _split_by_document(errors: tuple[FieldError, ...]) -> dict[int, list[FieldEr
 @strawberry.type
 class Mutation:
     """Everything that changes the graph."""
+
+    @strawberry.mutation(
+        description="Submit a benchmark entry: a CSV file (multipart upload) or its text (csv)."
+        " Refused rows are reported with their line numbers and not scored; the rest is."
+    )
+    async def submit_benchmark(
+        self,
+        info: Ctx,
+        task: str,
+        setup: str,
+        algorithm: str,
+        modality: str,
+        version: str | None = None,
+        file: Upload | None = None,
+        csv: str | None = None,
+    ) -> SubmitBenchmarkPayload:
+        """Validate, score and store a submission; BAD_USER_INPUT (nothing stored) for an
+        unknown task or modality or a file with no acceptable row."""
+        return await resolve_submit_benchmark(
+            info, task, setup, algorithm, modality, version, file, csv
+        )
 
     @strawberry.mutation(description="Create an account (then log in to get a token).")
     async def register(self, info: Ctx, input: RegisterInput) -> User:

@@ -9,6 +9,12 @@ from starlette.concurrency import run_in_threadpool
 
 from ipalm.graph.errors import NotFound
 from ipalm.graph.model import MeasurementFilter, ObjectFilter
+from ipalm.schema.benchmark import (
+    BenchmarkTask_,
+    Leaderboard,
+    resolve_benchmark_tasks,
+    resolve_leaderboard,
+)
 from ipalm.schema.grasps import GraspProposal, load_grasp_proposal, resolve_grasp_proposals
 from ipalm.schema.ids import expect_global_id, parse_global_id
 from ipalm.schema.priors import (
@@ -193,6 +199,25 @@ class Query:
         """A page of setups."""
         page = await run_in_threadpool(info.context.store.list_setups, first, after)
         return connection(page, [setup_type(s) for s in page.items], after)
+
+    @strawberry.field(description="The benchmark's tasks.")
+    async def benchmark_tasks(self, info: Ctx) -> list[BenchmarkTask_]:
+        """Every benchmark task, by name."""
+        return await resolve_benchmark_tasks(info)
+
+    @strawberry.field(
+        description="A task's entries, ordered by a metric (default: crps or log_loss) in its"
+        " direction, of one input modality if given, with their groups by modality and setup."
+    )
+    async def leaderboard(
+        self,
+        info: Ctx,
+        task: str,
+        modality: str | None = None,
+        order_by: str | None = None,
+    ) -> Leaderboard:
+        """A leaderboard; BAD_USER_INPUT for an unknown task, modality or metric."""
+        return await resolve_leaderboard(info, task, modality, order_by)
 
     @strawberry.field(description="Measurements, filtered, sorted and paginated.")
     async def measurements(

@@ -1,0 +1,7 @@
+"""``python -m ipalm``: the ``ipalm`` command."""
+
+import sys
+
+from ipalm.cli import main
+
+sys.exit(main())
