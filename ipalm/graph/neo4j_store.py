@@ -1343,7 +1343,7 @@ class Neo4jStore(GraphStore):
         " OPTIONAL MATCH (s)-[:SUBMITTED_BY]->(u:User) OPTIONAL MATCH (s)-[:ON]->(setup:Setup)"
         " RETURN s {.id, .key, .task, .setup, .algorithm, .version, .modality, .baseline,"
         " .source, .created, .rejected} AS s, c.metrics AS metrics, u.username AS owner,"
-        " setup.id AS setup_id, {estimates} AS estimates"
+        " setup.id AS setup_id, $ESTIMATES AS estimates"
     )
 
     @staticmethod
@@ -1369,7 +1369,7 @@ class Neo4jStore(GraphStore):
 
     def write_submission(self, submission: SubmissionRecord) -> tuple[SubmissionRecord, bool]:
         """Create the Submission and its Score in one transaction (idempotent by key)."""
-        ret = self._SUBMISSION_RETURN.format(estimates="null")
+        ret = self._SUBMISSION_RETURN.replace("$ESTIMATES", "null")
 
         def work(tx: ManagedTransaction) -> tuple[SubmissionRecord, bool]:
             existing = self._run(
@@ -1433,8 +1433,8 @@ class Neo4jStore(GraphStore):
         self, task: str, modality: str | None = None, with_estimates: bool = False
     ) -> list[SubmissionRecord]:
         """A task's submissions, oldest first (one query)."""
-        ret = self._SUBMISSION_RETURN.format(
-            estimates="s.estimates" if with_estimates else "null"
+        ret = self._SUBMISSION_RETURN.replace(
+            "$ESTIMATES", "s.estimates" if with_estimates else "null"
         )
         rows = self._query(
             "MATCH (s:Submission {task: $task})-[:HAS_SCORE]->(c:Score)"
