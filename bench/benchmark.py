@@ -1,0 +1,84 @@
+"""Speed of the benchmark: scoring a task of 10,000 estimates with 1,000 bootstrap resamples
+(target <= 2 s) and a leaderboard query over HTTP (target p50 <= 20 ms), on SQLite.
+
+Run: ``python bench/benchmark.py``. Prints its figures.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from ipalm.benchmark.ground_truth import GroundTruth
+from ipalm.benchmark.scoring import score
+from ipalm.benchmark.service import submit_estimates
+from ipalm.benchmark.tasks import BenchmarkTask, install_tasks
+from ipalm.graph import open_store
+from ipalm.schema.launch import serve
+
+N = 10_000
+BOARD = """query { leaderboard(task: "bench-mass") { orderBy entries { rank setup algorithm
+  modality n rejected mae rmse mre nll crps coverage68 coverage95 baseline } } }"""
+
+
+def main() -> None:
+    """Time the scoring and the leaderboard query; print the figures."""
+    rng = np.random.default_rng(0)
+    truth = rng.lognormal(-1.0, 1.0, N)
+    objects = tuple(
+        GroundTruth("bench", f"o{i:05d}", "simulation", float(v), 0.0)
+        for i, v in enumerate(truth)
+    )
+    task = BenchmarkTask("bench-mass", "mass", "continuous", "kg", None, "", "simulation", objects)
+    estimates = [
+        {
+            "dataset": "bench",
+            "dataset_id": o.dataset_id,
+            "trial": 0,
+            "mean": float(o.value or 0.0) * (1 + 0.1 * rng.normal()),
+            "std": float(o.value or 0.0) * 0.1,
+            "time_s": 0.01,
+        }
+        for o in objects
+    ]
+    times = []
+    for _ in range(3):
+        start = time.perf_counter()
+        result = score(task, estimates, resamples=1000)
+        times.append(time.perf_counter() - start)
+    print(f"scoring {N} estimates, 1000 bootstrap resamples of 7 metrics: best {min(times):.3f} s,"
+          f" worst {max(times):.3f} s (target <= 2 s); crps {result['crps']:.4g}")
+    with tempfile.TemporaryDirectory() as tmp:
+        url = f"sqlite:///{tmp}/ipalm.db"
+        files = Path(tmp) / "files"
+        store = open_store(url, str(files))
+        store.setup()
+        install_tasks(store, [task])
+        for k in range(20):
+            submit_estimates(
+                store, task, estimates[: 500 * (k + 1)], setup=f"setup {k}",
+                algorithm=f"https://example.org/{k}", version="1", modality="rgb", owner=None,
+                source="file", key=f"bench-{k}",
+            )
+        store.close()
+        with serve(url, files) as base, httpx.Client(base_url=base) as client:
+            for _ in range(20):
+                client.post("/graphql", json={"query": BOARD}).raise_for_status()
+            samples = []
+            for _ in range(200):
+                start = time.perf_counter()
+                response = client.post("/graphql", json={"query": BOARD})
+                samples.append((time.perf_counter() - start) * 1000)
+                assert "errors" not in response.json()
+            samples.sort()
+            print(f"leaderboard of 20 entries over HTTP: p50 {statistics.median(samples):.1f} ms,"
+                  f" p95 {samples[int(0.95 * len(samples))]:.1f} ms (target p50 <= 20 ms)")
+
+
+if __name__ == "__main__":
+    main()
