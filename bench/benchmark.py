@@ -31,8 +31,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     truth = rng.lognormal(-1.0, 1.0, N)
     objects = tuple(
-        GroundTruth("bench", f"o{i:05d}", "simulation", float(v), 0.0)
-        for i, v in enumerate(truth)
+        GroundTruth("bench", f"o{i:05d}", "simulation", float(v), 0.0) for i, v in enumerate(truth)
     )
     task = BenchmarkTask("bench-mass", "mass", "continuous", "kg", None, "", "simulation", objects)
     estimates = [
@@ -51,8 +50,10 @@ def main() -> None:
         start = time.perf_counter()
         result = score(task, estimates, resamples=1000)
         times.append(time.perf_counter() - start)
-    print(f"scoring {N} estimates, 1000 bootstrap resamples of 7 metrics: best {min(times):.3f} s,"
-          f" worst {max(times):.3f} s (target <= 2 s); crps {result['crps']:.4g}")
+    print(
+        f"scoring {N} estimates, 1000 bootstrap resamples of 7 metrics: best {min(times):.3f} s,"
+        f" worst {max(times):.3f} s (target <= 2 s); crps {result['crps']:.4g}"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         url = f"sqlite:///{tmp}/ipalm.db"
         files = Path(tmp) / "files"
@@ -61,9 +62,16 @@ def main() -> None:
         install_tasks(store, [task])
         for k in range(20):
             submit_estimates(
-                store, task, estimates[: 500 * (k + 1)], setup=f"setup {k}",
-                algorithm=f"https://example.org/{k}", version="1", modality="rgb", owner=None,
-                source="file", key=f"bench-{k}",
+                store,
+                task,
+                estimates[: 500 * (k + 1)],
+                setup=f"setup {k}",
+                algorithm=f"https://example.org/{k}",
+                version="1",
+                modality="rgb",
+                owner=None,
+                source="file",
+                key=f"bench-{k}",
             )
         store.close()
         with serve(url, files) as base, httpx.Client(base_url=base) as client:
@@ -76,8 +84,10 @@ def main() -> None:
                 samples.append((time.perf_counter() - start) * 1000)
                 assert "errors" not in response.json()
             samples.sort()
-            print(f"leaderboard of 20 entries over HTTP: p50 {statistics.median(samples):.1f} ms,"
-                  f" p95 {samples[int(0.95 * len(samples))]:.1f} ms (target p50 <= 20 ms)")
+            print(
+                f"leaderboard of 20 entries over HTTP: p50 {statistics.median(samples):.1f} ms,"
+                f" p95 {samples[int(0.95 * len(samples))]:.1f} ms (target p50 <= 20 ms)"
+            )
 
 
 if __name__ == "__main__":

@@ -51,10 +51,10 @@ def test_calibrated_and_over_confident_estimators_are_told_apart() -> None:
     rng = np.random.default_rng(1)
     y = rng.normal(0.0, 1.0, 20_000)
     mu = y + rng.normal(0.0, 0.3, y.size)  # errors of sd 0.3
-    calibrated = metrics.summarise(
+    calibrated: dict[str, float] = metrics.summarise(  # type: ignore[assignment]
         metrics.continuous_losses(y, np.zeros(y.size), mu, np.full(y.size, 0.3))
     )
-    confident = metrics.summarise(
+    confident: dict[str, float] = metrics.summarise(  # type: ignore[assignment]
         metrics.continuous_losses(y, np.zeros(y.size), mu, np.full(y.size, 0.05))
     )
     assert calibrated["mae"] == confident["mae"]
@@ -70,9 +70,7 @@ def test_categorical_losses_by_hand() -> None:
     truth = np.array([0, 1, 0])
     losses = metrics.categorical_losses(probs, truth)
     assert losses["log_loss"] == pytest.approx([-math.log(0.7), -math.log(0.5), -math.log(0.1)])
-    assert losses["brier"] == pytest.approx(
-        [0.09 + 0.04 + 0.01, 0.25 + 0.25, 0.81 + 0.01 + 0.64]
-    )
+    assert losses["brier"] == pytest.approx([0.09 + 0.04 + 0.01, 0.25 + 0.25, 0.81 + 0.01 + 0.64])
     assert losses["accuracy"] == pytest.approx([1.0, 0.5, 0.0])  # a two-way tie: half
     ece = metrics.expected_calibration_error(losses["confidence"], losses["accuracy"])
     # bins: 0.7 -> (0.6, 0.7] acc 1; 0.5 -> (0.4, 0.5] acc 0.5; 0.8 -> (0.7, 0.8] acc 0
@@ -89,6 +87,7 @@ def test_the_bootstrap_is_seeded_and_brackets_the_mean() -> None:
 
 
 def _task(kind: str = "continuous") -> BenchmarkTask:
+    objects: tuple[GroundTruth, ...]
     if kind == "continuous":
         objects = (
             GroundTruth("ycb", "a", "simulation", 1.0, 0.0),

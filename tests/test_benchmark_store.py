@@ -183,7 +183,9 @@ def test_graphql_errors_name_the_field(api: Api) -> None:
     bad = api.error(SUBMIT, {"task": "nope", "modality": "smell", "csv": GOOD}, token)
     assert bad["extensions"]["code"] == "BAD_USER_INPUT"
     assert {f["path"] for f in bad["extensions"]["fields"]} == {"task", "modality"}
-    rows = api.error(SUBMIT, {"task": "ycb-mass", "modality": "rgb", "csv": HEADER + "a,b,c\n"}, token)
+    rows = api.error(
+        SUBMIT, {"task": "ycb-mass", "modality": "rgb", "csv": HEADER + "a,b,c\n"}, token
+    )
     assert rows["extensions"]["fields"][0]["path"] == "file.line 2"
     metric = api.error(BOARD, {"task": "ycb-mass", "o": "bogus"})
     assert metric["extensions"]["fields"][0]["path"] == "orderBy"
@@ -208,8 +210,20 @@ def test_the_cli_scores_submits_and_prints_the_leaderboard(
     assert scored["n"] == 2 and [e["line"] for e in scored["errors"]] == [4, 5]
     assert main(["bench", "leaderboard", "--task", "ycb-mass", "--json", *where]) == 0
     (entry,) = json.loads(capsys.readouterr().out)
-    for key in ("mae", "rmse", "mre", "nll", "crps", "coverage68", "coverage95", "n",
-                "rejected", "setup", "algorithm", "modality"):
+    for key in (
+        "mae",
+        "rmse",
+        "mre",
+        "nll",
+        "crps",
+        "coverage68",
+        "coverage95",
+        "n",
+        "rejected",
+        "setup",
+        "algorithm",
+        "modality",
+    ):
         assert key in entry
     assert entry["baseline"] is True
     assert main(["bench", "leaderboard", "--task", "ycb-category", "--json", *where]) == 0
@@ -220,7 +234,10 @@ def test_the_cli_scores_submits_and_prints_the_leaderboard(
     assert main([*submit, str(path), *where]) == 1  # stored, with rows refused
     stored = json.loads(capsys.readouterr().out)
     assert stored["created"] and stored["entry"]["rejected"] == 2
-    assert main(["bench", "leaderboard", "--task", "ycb-mass", "--modality", "rgb", "--json", *where]) == 0
+    assert (
+        main(["bench", "leaderboard", "--task", "ycb-mass", "--modality", "rgb", "--json", *where])
+        == 0
+    )
     assert [e["setup"] for e in json.loads(capsys.readouterr().out)] == ["lab"]
     assert main(["bench", "tasks", "--json", *where]) == 0
     assert len(json.loads(capsys.readouterr().out)) == 4

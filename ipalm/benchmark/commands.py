@@ -115,7 +115,9 @@ def run(args: argparse.Namespace) -> int:
                 print(json.dumps(rows, indent=1))
             else:
                 for r in rows:
-                    print(f"{r['name']:14} {r['kind']:11} {r['objects']:4} objects  {r['description']}")
+                    print(
+                        f"{r['name']:14} {r['kind']:11} {r['objects']:4} objects  {r['description']}"
+                    )
             return 0
         if args.bench_command == "seed":
             print(json.dumps(seed_benchmark(store)))

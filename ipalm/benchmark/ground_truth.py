@@ -102,7 +102,16 @@ def ycb_reference(property_name: str) -> list[GroundTruth]:
             out.append(GroundTruth(YCB_DATASET, row.ycb_id, YCB_REFERENCE, label=row.category))
         elif property_name == "material" and row.material is not None:
             label = vocabulary.resolve("material", row.material) or row.material
-            out.append(GroundTruth(YCB_DATASET, row.ycb_id, YCB_REFERENCE, label=label, **common))
+            out.append(
+                GroundTruth(
+                    YCB_DATASET,
+                    row.ycb_id,
+                    YCB_REFERENCE,
+                    label=label,
+                    category=row.category,
+                    reference=ref,
+                )
+            )
     return out
 
 

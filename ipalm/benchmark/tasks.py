@@ -73,7 +73,6 @@ class BenchmarkTask:
     ground_truth_source: str
     objects: tuple[GroundTruth, ...]
 
-    @property
     def labels(self) -> tuple[str, ...]:
         """The true labels of a categorical task, sorted."""
         return tuple(sorted({o.label for o in self.objects if o.label is not None}))

@@ -76,7 +76,7 @@ def task_type(task: BenchmarkTask) -> BenchmarkTask_:
         description=task.description,
         ground_truth_source=task.ground_truth_source,
         object_count=len(task.objects),
-        labels=list(task.labels),
+        labels=list(task.labels()),
         columns=list(columns(task)),
         metrics=[
             BenchmarkMetric(key=i.key, lower_is_better=i.lower_is_better, description=i.description)
@@ -174,7 +174,7 @@ def entry_type(entry: lb.Entry) -> LeaderboardEntry:
         brier=f("brier"),
         ece=f("ece"),
         time_per_estimate=f("time_per_estimate"),
-        ci=score.get("ci") or {},
+        ci=cast(JSONObject, score.get("ci") or {}),
         row_problems=[
             RowProblem(line=int(r["line"]), path=str(r["path"]), message=str(r["message"]))
             for r in s.rejected

@@ -16,8 +16,8 @@ from ipalm.graph.errors import DocumentError, FieldError, NotFound, PayloadTooLa
 from ipalm.graph.model import UserRecord, WriteResult
 from ipalm.graph.store import UploadItem
 from ipalm.schema import auth
-from ipalm.schema.errors import Forbidden, RateLimited, Unauthenticated
 from ipalm.schema.benchmark import SubmitBenchmarkPayload, resolve_submit_benchmark
+from ipalm.schema.errors import Forbidden, RateLimited, Unauthenticated
 from ipalm.schema.grasps import GraspProposal, resolve_record_grasp_outcome
 from ipalm.schema.ids import expect_global_id, to_global_id
 from ipalm.schema.scalars import JSONObject
