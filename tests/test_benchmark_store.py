@@ -97,7 +97,7 @@ def test_leaderboards_order_group_and_flag_baselines(store: GraphStore) -> None:
     task = load_task(store, "ycb-mass")
     info = lb.metric_info("continuous", None)
     entries = lb.rank(store.submissions("ycb-mass"), info)
-    assert [e.submission.setup for e in entries][0] == "good"
+    assert entries[0].submission.setup == "good"
     assert [e.rank for e in entries] == [1, 2, 3]
     crps = [e.metric("crps") for e in entries]
     assert crps == sorted(crps)  # type: ignore[type-var]

@@ -116,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
             else:
                 for r in rows:
                     print(
-                        f"{r['name']:14} {r['kind']:11} {r['objects']:4} objects  {r['description']}"
+                        f"{r['name']:14} {r['kind']:11} {r['objects']:4} objects"
+                        f"  {r['description']}"
                     )
             return 0
         if args.bench_command == "seed":

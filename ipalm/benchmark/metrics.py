@@ -72,15 +72,16 @@ def metric_infos(kind: str) -> tuple[MetricInfo, ...]:
 
 
 def gaussian_nll(y: FloatArray, mu: FloatArray, sigma: FloatArray) -> FloatArray:
-    """½ log(2π σ²) + (y − μ)² / (2σ²), per estimate."""
+    """½ log(2pi sigma²) + (y - mu)² / (2sigma²), per estimate."""
     var = sigma**2
     return 0.5 * np.log(2.0 * np.pi * var) + (y - mu) ** 2 / (2.0 * var)
 
 
 def gaussian_crps(y: FloatArray, mu: FloatArray, sigma: FloatArray) -> FloatArray:
-    """CRPS of N(μ, σ²) at y: σ [z(2Φ(z) − 1) + 2φ(z) − 1/√π], z = (y − μ)/σ (Gneiting 2007).
+    """CRPS of N(mu, sigma^2) at y: sigma [z(2 Phi(z) - 1) + 2 phi(z) - 1/sqrt(pi)],
+    z = (y - mu)/sigma (Gneiting & Raftery 2007).
 
-    σ = 0 gives |y − μ|, the CRPS of a point forecast.
+    sigma = 0 gives |y - mu|, the CRPS of a point forecast.
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         z = (y - mu) / sigma
@@ -136,13 +137,12 @@ def categorical_losses(probs: FloatArray, truth: NDArray[np.int64]) -> dict[str,
 
 
 def expected_calibration_error(confidence: FloatArray, correct: FloatArray) -> float | None:
-    """ECE of the top label: Σ_b |B_b|/n · |accuracy(B_b) − confidence(B_b)| over
+    """ECE of the top label: sum_b |B_b|/n · |accuracy(B_b) - confidence(B_b)| over
     ``ECE_BINS`` equal-width bins of the confidence ((0, 0.1], ..., (0.9, 1]; 0 in the first)."""
     n = confidence.size
     if n == 0:
         return None
     bins = np.clip(np.ceil(confidence * ECE_BINS).astype(np.int64) - 1, 0, ECE_BINS - 1)
-    counts = np.bincount(bins, minlength=ECE_BINS)
     conf_sum = np.bincount(bins, weights=confidence, minlength=ECE_BINS)
     acc_sum = np.bincount(bins, weights=correct, minlength=ECE_BINS)
     return float(np.abs(acc_sum - conf_sum).sum() / n)
