@@ -1,5 +1,5 @@
 """The HTTP app: GraphQL at /graphql, /healthz, /files/{sha256}, /export/actsel/*.json, the
-playground's assets."""
+playground's assets, and the explorer's pages (``ipalm.explorer``) at /."""
 
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ from strawberry.asgi import GraphQL
 from strawberry.http import GraphQLHTTPResponse
 from strawberry.types import ExecutionResult
 
+from ipalm.explorer import explorer_routes
 from ipalm.graph.errors import StoreUnavailable
 from ipalm.graph.files import is_sha256
 from ipalm.graph.model import UserRecord
@@ -270,7 +271,12 @@ def create_app(
             Route("/healthz", healthz, methods=["GET"]),
             Route("/files/{sha256}", serve_file, methods=["GET"]),
             Route("/export/actsel/{name}.json", export_actsel, methods=["GET"]),
-            Mount("/static", StaticFiles(packages=[("ipalm.schema", "static")]), name="static"),
+            *explorer_routes(),
+            Mount(
+                "/static",
+                StaticFiles(packages=[("ipalm.schema", "static"), ("ipalm.explorer", "static")]),
+                name="static",
+            ),
         ],
         middleware=middleware,
         lifespan=lifespan,
