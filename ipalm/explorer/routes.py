@@ -16,7 +16,7 @@ from jinja2 import Environment, PackageLoader, select_autoescape
 from markupsafe import Markup
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
-from starlette.responses import HTMLResponse
+from starlette.responses import HTMLResponse, JSONResponse, Response
 from starlette.routing import BaseRoute, Route
 
 from ipalm.explorer import leaderboard
@@ -193,6 +193,16 @@ async def benchmark_task(request: Request) -> HTMLResponse:
     if board is None:
         return not_found(f"There is no benchmark task “{task}”.", "/benchmark", "the benchmark")
     return render("leaderboard.html", board=board)
+
+
+async def page_not_found(request: Request, exc: Exception) -> Response:
+    """The app's handler of unmatched paths: the 404 page (JSON for clients asking for JSON)."""
+    if "application/json" in request.headers.get("accept", ""):
+        return JSONResponse(
+            {"errors": [{"message": "no such path", "extensions": {"code": "NOT_FOUND"}}]},
+            status_code=404,
+        )
+    return not_found("There is no page at this address.", "/", "the home page")
 
 
 def explorer_routes() -> list[BaseRoute]:

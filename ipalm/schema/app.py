@@ -25,7 +25,7 @@ from strawberry.asgi import GraphQL
 from strawberry.http import GraphQLHTTPResponse
 from strawberry.types import ExecutionResult
 
-from ipalm.explorer import explorer_routes
+from ipalm.explorer import explorer_routes, page_not_found
 from ipalm.graph.errors import StoreUnavailable
 from ipalm.graph.files import is_sha256
 from ipalm.graph.model import UserRecord
@@ -280,6 +280,7 @@ def create_app(
         ],
         middleware=middleware,
         lifespan=lifespan,
+        exception_handlers={404: page_not_found},
     )
     app.state.store = store
     app.state.settings = settings
