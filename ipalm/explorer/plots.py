@@ -212,7 +212,11 @@ def probability_bars(
         },
         {
             "mark": {"type": "rule", "color": POINT_COLOUR},
-            "encoding": {**layer_enc, "x": {"field": "lower"}, "x2": {"field": "upper"}},
+            "encoding": {
+                **layer_enc,
+                "x": {"field": "lower", "type": "quantitative"},
+                "x2": {"field": "upper"},
+            },
         },
     ]
     top = sorted(bars, key=lambda b: -b[1])[:3]
