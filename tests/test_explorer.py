@@ -212,3 +212,18 @@ def test_an_object_with_1000_measurements_pages(tmp_path: Path) -> None:
             path = nxt.group(1).replace("&amp;", "&") if nxt else ""
         assert (seen, pages) == (1000, 40)
     store.close()
+
+
+def test_the_leaderboard_template_renders_a_board_given_at_its_boundary() -> None:
+    # The data here only exercises the template; the pages show none until the boundary
+    # (ipalm.explorer.leaderboard) is wired to ipalm.benchmark.
+    from ipalm.explorer.leaderboard import Leaderboard, LeaderboardRow, TaskSummary
+    from ipalm.explorer.routes import ENV
+
+    task = TaskSummary("mass-ycb", "mass", "<i>Estimate</i> mass", ("vision", "arm torque"))
+    row = LeaderboardRow(1, "s1", "setup <1>", "algo", "alice", 0.12, 0.1, 0.15, {"mae": 0.2})
+    board = Leaderboard(task, "vision", "log-error", True, (row,), ("mae",))
+    html = ENV.get_template("leaderboard.html").render(board=board)
+    assert "&lt;i&gt;Estimate&lt;/i&gt;" in html and "setup &lt;1&gt;" in html
+    assert 'aria-current="page">vision</a>' in html
+    assert "0.1\u20130.15" in html and "<td>0.2</td>" in html
