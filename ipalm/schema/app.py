@@ -30,7 +30,7 @@ from ipalm.graph.files import is_sha256
 from ipalm.graph.model import UserRecord
 from ipalm.graph.store import GraphStore, open_store
 from ipalm.priors.cache import PriorCache
-from ipalm.schema import auth
+from ipalm.schema import auth, jsonbody
 from ipalm.schema.context import Context, Loaders
 from ipalm.schema.errors import format_error
 from ipalm.schema.export_routes import export_actsel
@@ -40,10 +40,15 @@ from ipalm.schema.settings import Settings
 log = logging.getLogger("ipalm.app")
 
 
-def error_response(status: int, code: str, message: str) -> JSONResponse:
+def error_response(
+    status: int, code: str, message: str, fields: list[dict[str, str]] | None = None
+) -> JSONResponse:
     """A GraphQL-shaped error body for failures outside GraphQL execution."""
+    extensions: dict[str, Any] = {"code": code}
+    if fields:
+        extensions["fields"] = fields
     return JSONResponse(
-        {"errors": [{"message": message, "extensions": {"code": code}}]}, status_code=status
+        {"errors": [{"message": message, "extensions": extensions}]}, status_code=status
     )
 
 
@@ -137,6 +142,9 @@ class IpalmGraphQL(GraphQL[Context, None]):
                 response = await self.run(request)
             except StrawberryHTTPException as exc:
                 response = error_response(exc.status_code, "BAD_REQUEST", exc.reason)
+            except jsonbody.JSONBodyError as exc:
+                fields = [{"path": exc.path, "message": exc.message}] if exc.path else None
+                response = error_response(400, exc.code, str(exc), fields)
             except StoreUnavailable as exc:
                 response = error_response(503, "STORE_UNAVAILABLE", str(exc))
         await response(scope, receive, send)
@@ -180,6 +188,13 @@ class IpalmGraphQL(GraphQL[Context, None]):
         if result.errors:
             data["errors"] = [format_error(e) for e in result.errors]
         return data
+
+    def parse_json(self, data: str | bytes) -> Any:
+        """A request body (or its multipart ``operations``/``map``): strict JSON, an object."""
+        value = jsonbody.loads(data)
+        if not isinstance(value, dict | list):
+            raise jsonbody.JSONBodyError("BAD_REQUEST", "the request body must be a JSON object")
+        return value
 
     def encode_json(self, data: object) -> bytes:
         """JSON with orjson (fast for long float arrays)."""
