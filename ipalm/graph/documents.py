@@ -45,8 +45,13 @@ QUATERNION_TOLERANCE = 1e-3
 """How far from 1 a rotation quaternion's norm may be."""
 
 
-Number = Annotated[StrictFloat, AllowInfNan(False)]
-"""A finite JSON number (an int or a float, never a string, a bool, NaN or infinity)."""
+MAX_MAGNITUDE = 1e100
+"""Largest absolute value of any number in a document: its square (in variances and the
+priors' sums of squares) stays finite. 2022 accepted 1e308, whose square is infinite."""
+
+Number = Annotated[StrictFloat, AllowInfNan(False), Field(ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE)]
+"""A finite JSON number within ±MAX_MAGNITUDE (an int or a float, never a string, a bool, NaN
+or infinity)."""
 
 
 def _non_negative(value: float) -> float:
@@ -318,7 +323,9 @@ class MeasurementDocument(Document):
 def format_location(location: tuple[int | str, ...]) -> str:
     """Turn a pydantic error location into a field path such as ``estimates[0].mean``."""
     path = ""
-    for part in location:
+    for part, previous in zip(location, (None, *location), strict=False):
+        if part in ("quaternion", "euler") and previous == part:
+            continue  # the key after the union's tag of the same name: "rotation.quaternion[0]"
         if isinstance(part, int):
             path += f"[{part}]"
         elif part in ("QuaternionRotation", "EulerRotation") or str(part).startswith(

@@ -30,6 +30,8 @@ def parse_unit(text: str) -> pint.Unit:
         TypeError,
         AttributeError,
         AssertionError,
+        ArithmeticError,  # "1/0" divides by zero, "m**1e999" overflows
+        RecursionError,
     ) as exc:
         raise UnitError(f"unknown unit {text!r}") from exc
     return unit

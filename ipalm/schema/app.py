@@ -11,6 +11,7 @@ from importlib import resources
 from typing import Any
 
 import orjson
+from cross_web import FormData, StarletteRequestAdapter
 from cross_web import HTTPException as StrawberryHTTPException
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
@@ -104,8 +105,22 @@ def playground_html() -> str:
     return resources.files("ipalm.schema").joinpath("static/graphiql/index.html").read_text("utf-8")
 
 
+class RequestAdapter(StarletteRequestAdapter):
+    """Strawberry's request adapter, with multipart text parts (``operations``) allowed up to
+    the body limit (Starlette's default of 1 MiB refused documents of a few 100,000 samples)."""
+
+    async def get_form_data(self) -> FormData:
+        """The multipart parts, each text part up to the app's body limit."""
+        settings = getattr(self._request.app.state, "settings", None)
+        limit = settings.max_body_bytes if settings is not None else 1024 * 1024
+        data = await self._request.form(max_part_size=limit)
+        return FormData(files=data, form=data)
+
+
 class IpalmGraphQL(GraphQL[Context, None]):
     """Strawberry's ASGI view with ipalm's auth, error format and playground."""
+
+    request_adapter_class = RequestAdapter
 
     def __init__(self, store: GraphStore, settings: Settings) -> None:
         super().__init__(

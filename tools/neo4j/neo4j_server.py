@@ -325,15 +325,16 @@ def _java() -> str:
     return java
 
 
-def _prepare_data_dir(data_dir: Path) -> None:
-    """Create ``data_dir`` or wipe the database files of a previous run in it."""
+def _prepare_data_dir(data_dir: Path, keep: bool = False) -> None:
+    """Create ``data_dir`` or wipe the database files of a previous run in it (unless
+    ``keep``: then the database of the previous run is opened again)."""
     if data_dir.exists() and any(data_dir.iterdir()) and not (data_dir / DATA_DIR_MARKER).exists():
         raise Neo4jServerError(
             f"{data_dir} is not empty and was not made by this tool; refusing to wipe it"
         )
     data_dir.mkdir(parents=True, exist_ok=True)
     (data_dir / DATA_DIR_MARKER).touch()
-    for name in (HOME_NAME, TMP_NAME):
+    for name in (HOME_NAME, TMP_NAME) if not keep else ():
         shutil.rmtree(data_dir / name, ignore_errors=True)
     for name in (LOG_NAME, SERVER_JSON):
         (data_dir / name).unlink(missing_ok=True)
@@ -444,11 +445,14 @@ def start(
     data_dir: str | os.PathLike[str] | None = None,
     port: int | None = None,
     timeout: float = READY_TIMEOUT,
+    keep: bool = False,
 ) -> ServerInfo:
     """Start an empty server in ``data_dir`` and return it once it answers Bolt.
 
     Fetches the jars if needed. A server already recorded in ``data_dir`` is stopped
-    first, and the database files of earlier runs are wiped, so every start is empty.
+    first, and the database files of earlier runs are wiped, so every start is empty;
+    with ``keep``, they are kept and the server opens the previous run's database (to
+    restart a server after a stop, on the same ``port``, as after an outage).
     With no ``port``, a free one is picked (and re-picked if it is taken in the
     meantime). The process is detached (own session) and outlives the caller; stop
     it with :func:`stop`.
@@ -457,7 +461,7 @@ def start(
     lib = fetch()
     if stop(path):
         _log(f"stopped the server previously running in {path}")
-    _prepare_data_dir(path)
+    _prepare_data_dir(path, keep)
     attempts = 1 if port is not None else 3
     for attempt in range(1, attempts + 1):
         chosen = port if port is not None else free_port()
@@ -467,7 +471,8 @@ def start(
             raced = "Address already in use" in str(exc) or "BindException" in str(exc)
             if port is None and raced and attempt < attempts:
                 _log(f"port {chosen} was taken meanwhile; retrying with another")
-                shutil.rmtree(path / HOME_NAME, ignore_errors=True)
+                if not keep:
+                    shutil.rmtree(path / HOME_NAME, ignore_errors=True)
                 continue
             raise
         info = ServerInfo(
@@ -501,6 +506,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     start_cmd.add_argument(
         "--timeout", type=float, default=READY_TIMEOUT, help="seconds to wait for READY"
     )
+    start_cmd.add_argument(
+        "--keep",
+        action="store_true",
+        help="keep the database of the previous run in the data dir (default: wipe it)",
+    )
     for name, text in (("stop", "stop the server"), ("status", "print the URI if running")):
         commands.add_parser(name, help=text).add_argument("--data-dir", help=data_dir_help)
     args = parser.parse_args(argv)
@@ -509,7 +519,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "fetch":
             print(fetch())
         elif args.command == "start":
-            print(start(args.data_dir, args.port, args.timeout).uri, flush=True)
+            print(start(args.data_dir, args.port, args.timeout, args.keep).uri, flush=True)
         elif args.command == "stop":
             stop(args.data_dir)
         else:
