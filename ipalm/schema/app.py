@@ -162,6 +162,10 @@ class IpalmGraphQL(GraphQL[Context, None]):
                 response = error_response(400, exc.code, str(exc), fields)
             except StoreUnavailable as exc:
                 response = error_response(503, "STORE_UNAVAILABLE", str(exc))
+            if getattr(request.state, "store_unavailable", False):
+                response.status_code = 503  # a resolver could not reach the store: retryable
+        if response.status_code == 503:
+            response.headers["Retry-After"] = "1"
         await response(scope, receive, send)
 
     async def authenticate(self, request: Request) -> tuple[UserRecord | None, str | None]:
@@ -202,6 +206,8 @@ class IpalmGraphQL(GraphQL[Context, None]):
         data: GraphQLHTTPResponse = {"data": result.data}
         if result.errors:
             data["errors"] = [format_error(e) for e in result.errors]
+            if any(isinstance(e.original_error, StoreUnavailable) for e in result.errors):
+                request.state.store_unavailable = True
         return data
 
     def parse_json(self, data: str | bytes) -> Any:
@@ -223,7 +229,9 @@ async def healthz(request: Request) -> JSONResponse:
         await run_in_threadpool(store.ping)
     except StoreUnavailable as exc:
         return JSONResponse(
-            {"status": "unavailable", "store": store.backend, "error": str(exc)}, status_code=503
+            {"status": "unavailable", "store": store.backend, "error": str(exc)},
+            status_code=503,
+            headers={"Retry-After": "1"},
         )
     return JSONResponse({"status": "ok", "store": store.backend})
 
