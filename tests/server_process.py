@@ -1,4 +1,5 @@
-"""``ipalm serve`` (``python -m ipalm.cli serve``) as a subprocess that a test may SIGKILL and restart on the same port."""
+"""``ipalm serve`` (``python -m ipalm.cli serve``) as a subprocess that a test may SIGKILL
+and restart on the same port."""
 
 from __future__ import annotations
 

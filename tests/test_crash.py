@@ -91,7 +91,9 @@ def test_sigkill_loses_no_acknowledged_upload(bare_store: GraphStore, tmp_path: 
                     return
                 summary = up.upload(docs[start : start + 3])
                 acknowledged.update(
-                    o.upload_id for o in summary.outcomes if o.status in ("accepted", "present")
+                    o.upload_id
+                    for o in summary.outcomes
+                    if o.status in ("accepted", "present") and o.upload_id is not None
                 )
 
     thread = threading.Thread(target=client)

@@ -27,7 +27,7 @@ from tests.server_process import ROOT, ServerProcess
 from tests.test_crash import prepared
 
 sys.path.insert(0, str(ROOT / "tools" / "neo4j"))
-import neo4j_server  # noqa: E402
+import neo4j_server
 
 pytestmark = pytest.mark.skipif(
     not NEO4J_URI or shutil.which("java") is None,

@@ -70,9 +70,10 @@ def _check(value: Any) -> None:
                 f"the key {key!r} appears more than once in one object",
                 _child(path, key),
             )
-        items = node.items() if isinstance(node, dict) else enumerate(node)
-        for key, child in items:
-            stack.append((child, _child(path, key), depth + 1))
+        if isinstance(node, dict):
+            stack += [(child, _child(path, k), depth + 1) for k, child in node.items()]
+        else:
+            stack += [(child, _child(path, i), depth + 1) for i, child in enumerate(node)]
 
 
 def loads(data: str | bytes) -> Any:

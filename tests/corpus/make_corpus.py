@@ -3,14 +3,15 @@
 Run ``python tests/corpus/make_corpus.py`` after changing it; the JSONL files are committed so
 that a case is reviewable data, not code. Each line is one case::
 
-    {"id": ..., "about": ..., "request": {...}, "expect": {"status": ..., "code": ..., "field": ...}}
+    {"id": ..., "about": ..., "request": {...},
+     "expect": {"status": ..., "code": ..., "field": ...}}
 
 ``request.kind`` is ``upload`` (``document`` sent to ``uploadMeasurement``, or with ``batch`` to
 ``uploadMeasurements``; ``files`` maps names to text content), ``graphql`` (a query and its
 variables), ``raw`` (a body sent as it is, ``body`` text or ``body_hex`` bytes) or ``multipart``
-(``operations``, ``map`` and ``files`` as the GraphQL multipart spec sends them). A ``{"$repeat": v, "$times": n}`` object
-stands for a list of ``n`` copies of ``v`` (huge arrays stay small on disk); ``pad_to_limit`` pads
-a raw body past the server's size limit. ``token`` is
+(``operations``, ``map`` and ``files`` as the GraphQL multipart spec sends them). A
+``{"$repeat": v, "$times": n}`` object stands for a list of ``n`` copies of ``v`` (huge
+arrays stay small on disk); ``pad_to_limit`` pads a raw body past the server's size limit. ``token`` is
 ``valid`` (the default), ``none`` or a literal ``Authorization`` header. ``expect.field`` is the
 field path that ``extensions.fields`` must name (BAD_USER_INPUT) or, for other codes, a phrase
 the message must contain.
@@ -18,7 +19,6 @@ the message must contain.
 
 from __future__ import annotations
 
-import copy
 import json
 from pathlib import Path
 from typing import Any
@@ -140,7 +140,9 @@ def bad_doc(group: str, cid: str, about: str, doc: Any, field: str, **extra: Any
 def legacy_2022() -> None:
     """Each crash case and silent acceptance of seed-systems §2, in ipalm's API."""
     g = "crash2022"
-    legacy = {"measurement": {"setup": [], "sensor_outputs": {}, "object_instance": {}}}
+    legacy: dict[str, Any] = {
+        "measurement": {"setup": [], "sensor_outputs": {}, "object_instance": {}}
+    }
     bad_doc(g, "no-measurement", "2022: no `measurement` part (IndexError)", {}, "object_instance")
     bad_doc(g, "legacy-shape", "2022: the nested 2022 payload as a document", legacy, "measurement")
     case(
@@ -332,7 +334,9 @@ def legacy_2022() -> None:
     )
     doc = base()
     doc["grasp"] = {"position": [0, 0, 0.05], "rotation": {"quaternion": [0, 0, 0, 1]}}
-    bad_doc(g, "grasp-position", "2022 dropped: a grasp given with `position`", doc, "grasp.position")
+    bad_doc(
+        g, "grasp-position", "2022 dropped: a grasp given with `position`", doc, "grasp.position"
+    )
     for where in ("", "object_instance", "setup[0]", "estimates[0]", "estimates[0].elements[0]"):
         doc = base()
         target: Any = doc
@@ -406,7 +410,9 @@ def paths() -> None:
             f"files.{name}",
             files={**BASE_FILES, name: "x"},
         )
-    bad_doc(g, "missing", "a referenced file not supplied", base(), "sensor_outputs[1].file", files={})
+    bad_doc(
+        g, "missing", "a referenced file not supplied", base(), "sensor_outputs[1].file", files={}
+    )
     doc = base()
     doc["sensor_outputs"][1]["file"] = ""
     bad_doc(g, "empty-name", "an empty file name", doc, "sensor_outputs[1].file")
@@ -415,7 +421,9 @@ def paths() -> None:
     bad_doc(g, "long-name", "a file name of 300 characters", doc, "sensor_outputs[1].file")
     doc = base()
     doc["sensor_outputs"][1]["values"] = [1.0]
-    bad_doc(g, "file-and-values", "a sensor output with a file and values", doc, "sensor_outputs[1]")
+    bad_doc(
+        g, "file-and-values", "a sensor output with a file and values", doc, "sensor_outputs[1]"
+    )
     doc = base()
     del doc["sensor_outputs"][0]["values"]
     bad_doc(g, "neither", "a sensor output with neither file nor values", doc, "sensor_outputs[0]")
@@ -435,7 +443,12 @@ def paths() -> None:
             g,
             cid,
             "a multipart upload with a broken map",
-            {"kind": "multipart", "operations": ops, "map": mapping, "files": {"0": ["img.png", "x"]}},
+            {
+                "kind": "multipart",
+                "operations": ops,
+                "map": mapping,
+                "files": {"0": ["img.png", "x"]},
+            },
             400,
             "BAD_REQUEST",
             field,
@@ -482,7 +495,9 @@ def paths() -> None:
 def units() -> None:
     """Units that do not fit the property, or are not units at all."""
     g = "units"
-    for i, unit in enumerate(["m", "s", "N", "kg/m^3", "parsec", "furlong", "", "kgg", "1/0", "kg**kg", "K", "Pa"]):
+    for i, unit in enumerate(
+        ["m", "s", "N", "kg/m^3", "parsec", "furlong", "", "kgg", "1/0", "kg**kg", "K", "Pa"]
+    ):
         bad_doc(
             g,
             f"mass-{i}",
@@ -500,8 +515,13 @@ def units() -> None:
             "sensor_outputs[0].unit",
         )
     doc = base()
-    doc["estimates"][0] = {"property": "size", "elements": [{"name": "w", "mean": 0.1, "std": 0.01, "unit": "m"}]}
-    bad_doc(g, "size-element-name", "a size element not x, y or z", doc, "estimates[0].elements[0].name")
+    doc["estimates"][0] = {
+        "property": "size",
+        "elements": [{"name": "w", "mean": 0.1, "std": 0.01, "unit": "m"}],
+    }
+    bad_doc(
+        g, "size-element-name", "a size element not x, y or z", doc, "estimates[0].elements[0].name"
+    )
     doc = base()
     doc["estimates"][0]["elements"][0]["mean"] = -0.3
     bad_doc(g, "mass-negative", "a negative mass", doc, "estimates[0].elements[0].mean")
@@ -580,7 +600,13 @@ def sizes() -> None:
         broken(["setup", 2, "name"], "n" * 10_000),
         "setup[2].name",
     )
-    bad_doc(g, "long-upload-id", "an upload id of 100,000 characters", broken(["upload_id"], "u" * 100_000), "upload_id")
+    bad_doc(
+        g,
+        "long-upload-id",
+        "an upload id of 100,000 characters",
+        broken(["upload_id"], "u" * 100_000),
+        "upload_id",
+    )
     bad_doc(g, "empty-setup", "an empty setup", broken(["setup"], []), "setup")
     for depth in (65, 100, 400):
         nested: Any = 1
@@ -631,7 +657,9 @@ def encodings() -> None:
     """Bodies that are not UTF-8, duplicate keys, wrong top-level shapes."""
     g = "json"
     good = json.dumps({"query": UPLOAD, "variables": {"document": base()}}).encode()
-    for i, junk in enumerate([b"\xff", b"\xc3\x28", b"\xed\xa0\x80", b"\xf8\x88\x80\x80\x80", b"\x80"]):
+    for i, junk in enumerate(
+        [b"\xff", b"\xc3\x28", b"\xed\xa0\x80", b"\xf8\x88\x80\x80\x80", b"\x80"]
+    ):
         body = good.replace(b"corpus mug", b"corpus " + junk + b" mug")
         case(
             g,
@@ -646,19 +674,43 @@ def encodings() -> None:
         g,
         "latin1",
         "a body in Latin-1",
-        {"kind": "raw", "content_type": "application/json", "body_hex": good.replace(b"mug", "müg".encode("latin-1")).hex()},
+        {
+            "kind": "raw",
+            "content_type": "application/json",
+            "body_hex": good.replace(b"mug", "müg".encode("latin-1")).hex(),
+        },
         400,
         "BAD_REQUEST",
         "UTF-8",
     )
     text = good.decode()
     for cid, old, new, field in [
-        ("top", '"upload_id": "corpus-base"', '"upload_id": "a", "upload_id": "b"', "variables.document.upload_id"),
-        ("mean", '"mean": 0.3', '"mean": 0.3, "mean": "heavy"', "variables.document.estimates[0].elements[0].mean"),
-        ("object", '"category": "mug"', '"category": "mug", "category": "bowl"', "variables.document.object_instance.category"),
+        (
+            "top",
+            '"upload_id": "corpus-base"',
+            '"upload_id": "a", "upload_id": "b"',
+            "variables.document.upload_id",
+        ),
+        (
+            "mean",
+            '"mean": 0.3',
+            '"mean": 0.3, "mean": "heavy"',
+            "variables.document.estimates[0].elements[0].mean",
+        ),
+        (
+            "object",
+            '"category": "mug"',
+            '"category": "mug", "category": "bowl"',
+            "variables.document.object_instance.category",
+        ),
         ("query", '{"query": ', '{"query": "{ me { username } }", "query": ', "query"),
         ("variables", '"variables": {', '"variables": {}, "variables": {', "variables"),
-        ("p", '"p": 0.7', '"p": 0.7, "p": 0.3', "variables.document.estimates[1].probabilities[0].p"),
+        (
+            "p",
+            '"p": 0.7',
+            '"p": 0.7, "p": 0.3',
+            "variables.document.estimates[1].probabilities[0].p",
+        ),
     ]:
         assert old in text, old
         case(
@@ -670,7 +722,7 @@ def encodings() -> None:
             "BAD_USER_INPUT",
             field,
         )
-    for cid, body, field in [
+    for cid, text_body, field in [
         ("string", '"x"', "JSON object"),
         ("number", "42", "JSON object"),
         ("null", "null", "JSON object"),
@@ -685,7 +737,7 @@ def encodings() -> None:
             g,
             f"body-{cid}",
             f"a body that is {cid}",
-            {"kind": "raw", "content_type": "application/json", "body": body},
+            {"kind": "raw", "content_type": "application/json", "body": text_body},
             400,
             "BAD_REQUEST",
             field,
@@ -703,7 +755,11 @@ def encodings() -> None:
         g,
         "variables-string",
         "variables as a string",
-        {"kind": "raw", "content_type": "application/json", "body": json.dumps({"query": UPLOAD, "variables": "x"})},
+        {
+            "kind": "raw",
+            "content_type": "application/json",
+            "body": json.dumps({"query": UPLOAD, "variables": "x"}),
+        },
         400,
         "BAD_REQUEST",
         "variables",
@@ -719,7 +775,12 @@ def graphql() -> None:
         ("missing-variable", UPLOAD, "BAD_USER_INPUT", "$document"),
         ("page-size", "{ measurements(first: 100000) { totalCount } }", "BAD_USER_INPUT", "first"),
         ("page-size-0", "{ measurements(first: 0) { totalCount } }", "BAD_USER_INPUT", "first"),
-        ("bad-cursor", '{ measurements(after: "garbage") { totalCount } }', "BAD_USER_INPUT", "after"),
+        (
+            "bad-cursor",
+            '{ measurements(after: "garbage") { totalCount } }',
+            "BAD_USER_INPUT",
+            "after",
+        ),
         ("bad-id", '{ node(id: "garbage") { id } }', "BAD_USER_INPUT", "id"),
         ("subscription", "subscription { x }", "GRAPHQL_VALIDATION_FAILED", "Subscription"),
     ]:
@@ -740,12 +801,20 @@ def graphql() -> None:
             "BAD_USER_INPUT",
             field,
         )
-    batch = "mutation B($uploads: [UploadInput!]!) { uploadMeasurements(uploads: $uploads) { accepted } }"
+    batch = (
+        "mutation B($uploads: [UploadInput!]!)"
+        " { uploadMeasurements(uploads: $uploads) { accepted } }"
+    )
     case(
         g,
         "batch-unauthenticated",
         "a batch upload without a token",
-        {"kind": "graphql", "query": batch, "variables": {"uploads": [{"document": base()}]}, "token": "none"},
+        {
+            "kind": "graphql",
+            "query": batch,
+            "variables": {"uploads": [{"document": base()}]},
+            "token": "none",
+        },
         200,
         "UNAUTHENTICATED",
         "token",
@@ -754,7 +823,11 @@ def graphql() -> None:
         g,
         "delete-unauthenticated",
         "a delete without a token",
-        {"kind": "graphql", "query": 'mutation { deleteMeasurement(id: "TWVhc3VyZW1lbnQ6MQ==") { deleted } }', "token": "none"},
+        {
+            "kind": "graphql",
+            "query": 'mutation { deleteMeasurement(id: "TWVhc3VyZW1lbnQ6MQ==") { deleted } }',
+            "token": "none",
+        },
         200,
         "UNAUTHENTICATED",
         "token",
@@ -765,9 +838,21 @@ def batches() -> None:
     """Broken documents inside a batch: refused alone, reported in the result."""
     g = "batch"
     for cid, doc, field in [
-        ("mean", broken(["estimates", 0, "elements", 0, "mean"], "x"), "estimates[0].elements[0].mean"),
-        ("unit", broken(["estimates", 0, "elements", 0, "unit"], "m"), "estimates[0].elements[0].unit"),
-        ("prob", broken(["estimates", 1, "probabilities", 0, "p"], 7), "estimates[1].probabilities[0].p"),
+        (
+            "mean",
+            broken(["estimates", 0, "elements", 0, "mean"], "x"),
+            "estimates[0].elements[0].mean",
+        ),
+        (
+            "unit",
+            broken(["estimates", 0, "elements", 0, "unit"], "m"),
+            "estimates[0].elements[0].unit",
+        ),
+        (
+            "prob",
+            broken(["estimates", 1, "probabilities", 0, "p"], 7),
+            "estimates[1].probabilities[0].p",
+        ),
         ("object", broken(["object_instance"], {}), "object_instance"),
         ("sensor", broken(["sensor_outputs", 0, "sensor"], "nope"), "sensor_outputs[0].sensor"),
     ]:

@@ -1,0 +1,277 @@
+"""Load test: N concurrent clients for T seconds against ``ipalm serve`` on 127.0.0.1.
+
+Each client (its own keep-alive connection) loops until the time is up or the request budget
+is spent, mixing uploads (``uploadMeasurement`` of one 2022-shaped document, with its files as
+a multipart request when it has any), page reads (a page of 20 measurements with their
+estimates, object and setup) and prior lookups (``prior(category, property)``). It prints the
+throughput, p50/p95/p99 latency per operation and the error counts, then checks that the store
+holds exactly the uploads it acknowledged (plus the preloaded ones); the exit status is 1 when
+there was an unexpected error or the check failed.
+
+    python bench/load.py [--clients 32] [--seconds 60] [--backend sqlite|neo4j]
+    python bench/load.py --server http://127.0.0.1:8000 --token ipalm_...
+
+Without ``--server`` it fills a fresh store (SQLite in a temporary directory, or the Neo4j of
+``--neo4j-uri``/IPALM_TEST_NEO4J_URI, whose data is DELETED) with 40 documents and starts
+``ipalm serve`` on it. Retryable answers (HTTP 429/503, STORE_UNAVAILABLE) are counted apart
+and retried, as the client and the uploader do.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import random
+import statistics
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from ipalm.graph import open_store
+from ipalm.graph.samples import legacy_shaped_document, sample_files
+from ipalm.schema import auth
+from ipalm.schema.launch import serve, store_url
+
+UPLOAD = (
+    "mutation U($document: JSONObject!, $files: [FileInput!]) {"
+    " uploadMeasurement(document: $document, files: $files) { accepted created uploadId } }"
+)
+PAGE = (
+    "query P($category: String) { measurements(first: 20, filter: {category: $category}) {"
+    " totalCount edges { node { id uploadId objectInstance { commonName category { name } }"
+    " setup { elements { type name } } estimates { property { name } method } } } } }"
+)
+PRIOR = (
+    "query Q($category: String!, $property: String!) {"
+    " prior(category: $category, property: $property) { median instanceCount } }"
+)
+LIST_IDS = (
+    "query L($owner: String!, $after: String) { measurements(first: 500, after: $after,"
+    " filter: {owner: $owner}) { pageInfo { hasNextPage endCursor } edges { node { uploadId } } } }"
+)
+CATEGORIES = ("mug", "banana", "box", "sponge")
+PROPERTIES = ("density", "elasticity", "material", "mass")
+PRELOADED = 40
+RETRYABLE_CODES = {"STORE_UNAVAILABLE", "RATE_LIMITED"}
+
+
+@dataclass
+class Stats:
+    """Latencies and outcomes of every request."""
+
+    latencies: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    retryable: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    unexpected: list[str] = field(default_factory=list)
+    acknowledged: set[str] = field(default_factory=set)
+    unknown: set[str] = field(default_factory=set)
+    requests: int = 0
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The q-th percentile (0-100) of ``values``, by the nearest-rank method."""
+    ordered = sorted(values)
+    rank = max(1, round(q / 100 * len(ordered)))
+    return ordered[min(rank, len(ordered)) - 1]
+
+
+async def request(
+    client: httpx.AsyncClient, op: str, stats: Stats, **kwargs: Any
+) -> dict[str, Any] | None:
+    """POST /graphql; time it, classify the answer; the body if it succeeded."""
+    for attempt in range(10):
+        stats.requests += 1
+        started = time.perf_counter()
+        try:
+            response = await client.post("/graphql", **kwargs)
+        except httpx.TransportError as exc:
+            stats.unexpected.append(f"{op}: {type(exc).__name__}: {exc}")
+            return None
+        stats.latencies[op].append(time.perf_counter() - started)
+        try:
+            body: dict[str, Any] = response.json()
+        except ValueError:
+            stats.unexpected.append(f"{op}: HTTP {response.status_code}, not JSON")
+            return None
+        codes = {e.get("extensions", {}).get("code") for e in body.get("errors") or []}
+        if response.status_code == 200 and not codes:
+            return body
+        if response.status_code in (429, 503) or (codes and codes <= RETRYABLE_CODES):
+            stats.retryable[op] += 1
+            await asyncio.sleep(min(2.0, 0.05 * 2**attempt))
+            continue
+        stats.unexpected.append(f"{op}: HTTP {response.status_code} {json.dumps(body)[:300]}")
+        return None
+    stats.unexpected.append(f"{op}: still retryable after 10 attempts")
+    return None
+
+
+async def upload(client: httpx.AsyncClient, doc: dict[str, Any], stats: Stats) -> None:
+    """Upload one document (multipart when it has files); record its acknowledgement."""
+    files = sample_files(doc)
+    variables = {"document": doc, "files": [{"name": n, "file": None} for n in files]}
+    operations = json.dumps({"query": UPLOAD, "variables": variables})
+    if files:
+        mapping = {str(i): [f"variables.files.{i}.file"] for i in range(len(files))}
+        parts = {
+            str(i): (n, d, "application/octet-stream") for i, (n, d) in enumerate(files.items())
+        }
+        kwargs: dict[str, Any] = {
+            "data": {"operations": operations, "map": json.dumps(mapping)},
+            "files": parts,
+        }
+    else:
+        kwargs = {"content": operations, "headers": {"Content-Type": "application/json"}}
+    stats.unknown.add(doc["upload_id"])
+    body = await request(client, "upload", stats, **kwargs)
+    if body is not None and body["data"]["uploadMeasurement"]["accepted"]:
+        stats.acknowledged.add(doc["upload_id"])
+        stats.unknown.discard(doc["upload_id"])
+
+
+async def run_client(
+    number: int, base: str, token: str, deadline: float, budget: int, seed: int, stats: Stats
+) -> None:
+    """One client's loop: 30% uploads, 40% page reads, 30% prior lookups."""
+    rng = random.Random(f"{seed}:{number}")
+    headers = {"Authorization": f"Bearer {token}"}
+    async with httpx.AsyncClient(base_url=base, headers=headers, timeout=60) as client:
+        n = 0
+        while time.monotonic() < deadline and stats.requests < budget:
+            pick = rng.random()
+            if pick < 0.3:
+                doc = legacy_shaped_document(n, object_count=50, seed=seed * 1000 + number)
+                doc["upload_id"] = f"load-{seed}-{number}-{n}"
+                n += 1
+                await upload(client, doc, stats)
+            elif pick < 0.7:
+                variables = {"category": rng.choice((*CATEGORIES, None))}
+                await request(client, "page", stats, json={"query": PAGE, "variables": variables})
+            else:
+                variables = {"category": rng.choice(CATEGORIES), "property": rng.choice(PROPERTIES)}
+                await request(client, "prior", stats, json={"query": PRIOR, "variables": variables})
+
+
+def stored_upload_ids(base: str, token: str, owner: str) -> list[str]:
+    """Every upload id of ``owner``'s measurements, read through the API."""
+    ids: list[str] = []
+    after = None
+    with httpx.Client(base_url=base, timeout=120) as client:
+        while True:
+            body = client.post(
+                "/graphql",
+                json={"query": LIST_IDS, "variables": {"owner": owner, "after": after}},
+                headers={"Authorization": f"Bearer {token}"},
+            ).json()
+            page = body["data"]["measurements"]
+            ids += [e["node"]["uploadId"] for e in page["edges"]]
+            if not page["pageInfo"]["hasNextPage"]:
+                return ids
+            after = page["pageInfo"]["endCursor"]
+
+
+def report(stats: Stats, elapsed: float, clients: int) -> None:
+    """Print throughput, latency percentiles and error counts."""
+    total = sum(len(v) for v in stats.latencies.values())
+    print(f"{clients} clients, {elapsed:.1f} s, {total} requests, {total / elapsed:.1f} req/s")
+    print(
+        f"{'operation':<10}{'count':>8}{'req/s':>9}{'p50 ms':>9}{'p95 ms':>9}{'p99 ms':>9}"
+        f"{'max ms':>9}{'retried':>9}"
+    )
+    for op in ("upload", "page", "prior"):
+        values = stats.latencies.get(op) or [float("nan")]
+        print(
+            f"{op:<10}{len(stats.latencies.get(op, [])):>8}"
+            f"{len(stats.latencies.get(op, [])) / elapsed:>9.1f}"
+            f"{statistics.median(values) * 1e3:>9.1f}{percentile(values, 95) * 1e3:>9.1f}"
+            f"{percentile(values, 99) * 1e3:>9.1f}{max(values) * 1e3:>9.1f}"
+            f"{stats.retryable.get(op, 0):>9}"
+        )
+    print(f"unexpected errors: {len(stats.unexpected)}")
+    for line in stats.unexpected[:10]:
+        print(f"  {line}")
+
+
+def main() -> int:
+    """Run the load test; 0 when there was no unexpected error and the count check passed."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--clients", type=int, default=32)
+    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--max-requests", type=int, default=200_000, help="request budget")
+    parser.add_argument("--backend", choices=("sqlite", "neo4j"), default="sqlite")
+    parser.add_argument("--neo4j-uri", default=os.environ.get("IPALM_TEST_NEO4J_URI"))
+    parser.add_argument("--server", help="a running server (default: start one)")
+    parser.add_argument("--token", default=os.environ.get("IPALM_TOKEN"), help="for --server")
+    parser.add_argument("--owner", help="the token's username, for --server's count check")
+    parser.add_argument("--seed", type=int, default=int(time.time()) % 100_000)
+    args = parser.parse_args()
+    with ExitStack() as stack:
+        preloaded: set[str] = set()
+        if args.server:
+            if not (args.token and args.owner):
+                parser.error("--server needs --token (or $IPALM_TOKEN) and --owner")
+            base, token, owner = args.server.rstrip("/"), args.token, args.owner
+            preloaded = set(stored_upload_ids(base, token, owner))
+        else:
+            tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="ipalm-load-")))
+            if args.backend == "sqlite":
+                store = open_store(f"sqlite:///{tmp}/ipalm.db", str(tmp / "files"))
+            else:
+                if not args.neo4j_uri:
+                    parser.error("--backend neo4j needs --neo4j-uri or $IPALM_TEST_NEO4J_URI")
+                from ipalm.graph.files import FileStore
+                from ipalm.graph.neo4j_store import Neo4jStore
+
+                store = Neo4jStore(args.neo4j_uri, FileStore(tmp / "files"))
+                store.drop_everything()
+            stack.callback(store.close)
+            store.setup()
+            owner = "loadtest"
+            store.create_user(owner, "load@example.org", "bench")
+            token = auth.new_token()
+            store.create_token(owner, auth.token_hash(token), "load")
+            for i in range(PRELOADED):
+                doc = legacy_shaped_document(i, object_count=50, seed=args.seed)
+                store.write_measurement(doc, owner, sample_files(doc))
+                preloaded.add(doc["upload_id"])
+            base = stack.enter_context(serve(store_url(store), store.files.root))
+        stats = Stats()
+        started = time.monotonic()
+        deadline = started + args.seconds
+
+        async def everyone() -> None:
+            await asyncio.gather(
+                *(
+                    run_client(n, base, token, deadline, args.max_requests, args.seed, stats)
+                    for n in range(args.clients)
+                )
+            )
+
+        asyncio.run(everyone())
+        elapsed = time.monotonic() - started
+        report(stats, elapsed, args.clients)
+        stored = stored_upload_ids(base, token, owner)
+        expected = preloaded | stats.acknowledged
+        duplicates = len(stored) - len(set(stored))
+        missing = expected - set(stored)
+        extra = set(stored) - expected - stats.unknown
+        ok = not duplicates and not missing and not extra
+        print(
+            f"count check: stored {len(stored)}, acknowledged {len(stats.acknowledged)}"
+            f" + preloaded {len(preloaded)}; missing {len(missing)}, duplicates {duplicates},"
+            f" unacknowledged but stored {len(set(stored) & stats.unknown)}, unexplained"
+            f" {len(extra)}: {'PASS' if ok else 'FAIL'}"
+        )
+        return 0 if ok and not stats.unexpected else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
