@@ -11,10 +11,10 @@ that a case is reviewable data, not code. Each line is one case::
 variables), ``raw`` (a body sent as it is, ``body`` text or ``body_hex`` bytes) or ``multipart``
 (``operations``, ``map`` and ``files`` as the GraphQL multipart spec sends them). A
 ``{"$repeat": v, "$times": n}`` object stands for a list of ``n`` copies of ``v`` (huge
-arrays stay small on disk); ``pad_to_limit`` pads a raw body past the server's size limit. ``token`` is
-``valid`` (the default), ``none`` or a literal ``Authorization`` header. ``expect.field`` is the
-field path that ``extensions.fields`` must name (BAD_USER_INPUT) or, for other codes, a phrase
-the message must contain.
+arrays stay small on disk); ``pad_to_limit`` pads a raw body past the server's size limit.
+``token`` is ``valid`` (the default), ``none`` or a literal ``Authorization`` header.
+``expect.field`` is the field path that ``extensions.fields`` must name (BAD_USER_INPUT) or,
+for other codes, a phrase the message must contain.
 """
 
 from __future__ import annotations
