@@ -11,6 +11,7 @@ from importlib import resources
 from typing import Any
 
 import orjson
+from cross_web import FormData, StarletteRequestAdapter
 from cross_web import HTTPException as StrawberryHTTPException
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
@@ -31,7 +32,7 @@ from ipalm.graph.files import is_sha256
 from ipalm.graph.model import UserRecord
 from ipalm.graph.store import GraphStore, open_store
 from ipalm.priors.cache import PriorCache
-from ipalm.schema import auth
+from ipalm.schema import auth, jsonbody
 from ipalm.schema.context import Context, Loaders
 from ipalm.schema.errors import format_error
 from ipalm.schema.export_routes import export_actsel
@@ -41,10 +42,15 @@ from ipalm.schema.settings import Settings
 log = logging.getLogger("ipalm.app")
 
 
-def error_response(status: int, code: str, message: str) -> JSONResponse:
+def error_response(
+    status: int, code: str, message: str, fields: list[dict[str, str]] | None = None
+) -> JSONResponse:
     """A GraphQL-shaped error body for failures outside GraphQL execution."""
+    extensions: dict[str, Any] = {"code": code}
+    if fields:
+        extensions["fields"] = fields
     return JSONResponse(
-        {"errors": [{"message": message, "extensions": {"code": code}}]}, status_code=status
+        {"errors": [{"message": message, "extensions": extensions}]}, status_code=status
     )
 
 
@@ -100,8 +106,22 @@ def playground_html() -> str:
     return resources.files("ipalm.schema").joinpath("static/graphiql/index.html").read_text("utf-8")
 
 
+class RequestAdapter(StarletteRequestAdapter):
+    """Strawberry's request adapter, with multipart text parts (``operations``) allowed up to
+    the body limit (Starlette's default of 1 MiB refused documents of a few 100,000 samples)."""
+
+    async def get_form_data(self) -> FormData:
+        """The multipart parts, each text part up to the app's body limit."""
+        settings = getattr(self._request.app.state, "settings", None)
+        limit = settings.max_body_bytes if settings is not None else 1024 * 1024
+        data = await self._request.form(max_part_size=limit)
+        return FormData(files=data, form=data)
+
+
 class IpalmGraphQL(GraphQL[Context, None]):
     """Strawberry's ASGI view with ipalm's auth, error format and playground."""
+
+    request_adapter_class = RequestAdapter
 
     def __init__(self, store: GraphStore, settings: Settings) -> None:
         super().__init__(
@@ -138,8 +158,15 @@ class IpalmGraphQL(GraphQL[Context, None]):
                 response = await self.run(request)
             except StrawberryHTTPException as exc:
                 response = error_response(exc.status_code, "BAD_REQUEST", exc.reason)
+            except jsonbody.JSONBodyError as exc:
+                fields = [{"path": exc.path, "message": exc.message}] if exc.path else None
+                response = error_response(400, exc.code, str(exc), fields)
             except StoreUnavailable as exc:
                 response = error_response(503, "STORE_UNAVAILABLE", str(exc))
+            if getattr(request.state, "store_unavailable", False):
+                response.status_code = 503  # a resolver could not reach the store: retryable
+        if response.status_code == 503:
+            response.headers["Retry-After"] = "1"
         await response(scope, receive, send)
 
     async def authenticate(self, request: Request) -> tuple[UserRecord | None, str | None]:
@@ -180,7 +207,16 @@ class IpalmGraphQL(GraphQL[Context, None]):
         data: GraphQLHTTPResponse = {"data": result.data}
         if result.errors:
             data["errors"] = [format_error(e) for e in result.errors]
+            if any(isinstance(e.original_error, StoreUnavailable) for e in result.errors):
+                request.state.store_unavailable = True
         return data
+
+    def parse_json(self, data: str | bytes) -> Any:
+        """A request body (or its multipart ``operations``/``map``): strict JSON, an object."""
+        value = jsonbody.loads(data)
+        if not isinstance(value, dict | list):
+            raise jsonbody.JSONBodyError("BAD_REQUEST", "the request body must be a JSON object")
+        return value
 
     def encode_json(self, data: object) -> bytes:
         """JSON with orjson (fast for long float arrays)."""
@@ -194,7 +230,9 @@ async def healthz(request: Request) -> JSONResponse:
         await run_in_threadpool(store.ping)
     except StoreUnavailable as exc:
         return JSONResponse(
-            {"status": "unavailable", "store": store.backend, "error": str(exc)}, status_code=503
+            {"status": "unavailable", "store": store.backend, "error": str(exc)},
+            status_code=503,
+            headers={"Retry-After": "1"},
         )
     return JSONResponse({"status": "ok", "store": store.backend})
 
