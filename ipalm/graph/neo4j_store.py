@@ -290,6 +290,8 @@ class Neo4jStore(GraphStore):
             connection_timeout=5.0,
             notifications_min_severity="OFF",
         )
+        self._down = False
+        """Whether the last transaction found the server unreachable (``_check_if_down``)."""
         # Facts never deleted once committed, cached to spare queries on hot writes.
         self._known_setups: dict[str, str] = {}
         self._known_algorithms: dict[str, str] = {}
@@ -301,19 +303,38 @@ class Neo4jStore(GraphStore):
         self.round_trips += 1
         return list(tx.run(query, params))
 
+    def _check_if_down(self) -> None:
+        """Fail fast while the server is known to be down.
+
+        The driver retries a transaction on an unreachable server for ``max_retry_time``
+        (10 s), which rides out a brief restart but would make every request of an outage
+        wait that long. Once a transaction has failed so, each later one first pings the
+        server (a refused connection answers in about a millisecond) and fails at once if it
+        is still down; the first ping that succeeds ends the outage.
+        """
+        if self._down:
+            self.ping()
+            self._down = False
+
+    def _unavailable(self, exc: Exception) -> StoreUnavailable:
+        self._down = True
+        return StoreUnavailable(f"Neo4j at {self.uri} does not answer: {exc}")
+
     def _read(self, work: Callable[[ManagedTransaction], T]) -> T:
+        self._check_if_down()
         try:
             with self._driver.session(database=self.database) as session:
                 return session.execute_read(work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
-            raise StoreUnavailable(f"Neo4j at {self.uri} does not answer: {exc}") from exc
+            raise self._unavailable(exc) from exc
 
     def _write(self, work: Callable[[ManagedTransaction], T]) -> T:
+        self._check_if_down()
         try:
             with self._driver.session(database=self.database) as session:
                 result = session.execute_write(work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
-            raise StoreUnavailable(f"Neo4j at {self.uri} does not answer: {exc}") from exc
+            raise self._unavailable(exc) from exc
         self.local_writes += 1
         return result
 
