@@ -209,6 +209,9 @@ def main() -> int:
     parser.add_argument("--backend", choices=("sqlite", "neo4j"), default="sqlite")
     parser.add_argument("--neo4j-uri", default=os.environ.get("IPALM_TEST_NEO4J_URI"))
     parser.add_argument("--server", help="a running server (default: start one)")
+    parser.add_argument(
+        "--workers", type=int, default=1, help="server processes when starting one (ipalm serve)"
+    )
     parser.add_argument("--token", default=os.environ.get("IPALM_TOKEN"), help="for --server")
     parser.add_argument("--owner", help="the token's username, for --server's count check")
     parser.add_argument("--seed", type=int, default=int(time.time()) % 100_000)
@@ -242,7 +245,9 @@ def main() -> int:
                 doc = legacy_shaped_document(i, object_count=50, seed=args.seed)
                 store.write_measurement(doc, owner, sample_files(doc))
                 preloaded.add(doc["upload_id"])
-            base = stack.enter_context(serve(store_url(store), store.files.root))
+            base = stack.enter_context(
+                serve(store_url(store), store.files.root, workers=args.workers)
+            )
         stats = Stats()
         started = time.monotonic()
         deadline = started + args.seconds

@@ -36,8 +36,9 @@ def store_url(store: GraphStore) -> str:
 
 
 @contextmanager
-def serve(url: str, files: Path, timeout: float = 120.0) -> Iterator[str]:
-    """Start ``ipalm serve`` on a free port; yield its base URL; stop it afterwards."""
+def serve(url: str, files: Path, timeout: float = 120.0, workers: int = 1) -> Iterator[str]:
+    """Start ``ipalm serve`` (with ``workers`` processes) on a free port; yield its base URL;
+    stop it afterwards."""
     port = free_port()
     log = (files.parent / f"serve-{port}.log").open("w")
     process = subprocess.Popen(
@@ -56,6 +57,8 @@ def serve(url: str, files: Path, timeout: float = 120.0) -> Iterator[str]:
             str(files),
             "--log-level",
             "warning",
+            "--workers",
+            str(workers),
         ],
         stdout=log,
         stderr=subprocess.STDOUT,
