@@ -1,16 +1,40 @@
-"""The leaderboard pages' boundary: plain data structures, and the two functions that fill them.
+"""The leaderboard pages' view models, read from ``ipalm.benchmark``.
 
-The benchmark (``ipalm.benchmark``) is built separately. The pages only depend on
-``benchmark_tasks`` and ``leaderboard_view`` below, which return the dataclasses of this module;
-until they are wired to ``ipalm.benchmark`` they report that there are no tasks, and the pages
-say so. No benchmark data is made up here.
+``benchmark_tasks`` lists the stored tasks with their entry counts; ``leaderboard_view`` ranks a
+task's submissions by a metric with ``ipalm.benchmark.leaderboard`` (the same ``metric_info`` and
+``rank`` as the GraphQL ``leaderboard`` query and ``ipalm bench leaderboard``), optionally for
+one input modality, and builds the table, the modality tabs, the sortable headers and the plot
+of the ranking metric with its 95 % bootstrap intervals. Nothing here scores or stores.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections import Counter
+from dataclasses import dataclass
+from urllib.parse import quote, urlencode, urlsplit
 
+from ipalm.benchmark import leaderboard as lb
+from ipalm.benchmark.metrics import MetricInfo, metric_infos
+from ipalm.benchmark.tasks import MODALITIES, BenchmarkTask, resolve_modality
+from ipalm.explorer.plots import Plot, fmt, interval_plot
+from ipalm.graph.errors import DocumentError
+from ipalm.graph.model import SubmissionRecord
 from ipalm.graph.store import GraphStore
+
+#: What each modality key means (the tabs' titles).
+MODALITY_TEXT = dict(MODALITIES)
+#: Short column titles of the metrics that are not their key.
+METRIC_TITLES = {"log_loss": "log-loss", "time_per_estimate": "time / estimate (s)"}
+
+
+class BadParameter(Exception):
+    """A query parameter the page cannot use (a 400 page naming the valid values)."""
+
+    def __init__(self, message: str, back: str, back_label: str) -> None:
+        super().__init__(message)
+        self.message = message
+        self.back = back
+        self.back_label = back_label
 
 
 @dataclass(frozen=True)
@@ -19,49 +43,259 @@ class TaskSummary:
 
     name: str
     property: str
+    kind: str
+    unit: str | None
+    element: str | None
     description: str
+    ground_truth_source: str
+    objects: int
+    entries: int
     modalities: tuple[str, ...] = ()
-    submissions: int = 0
+
+    @property
+    def property_label(self) -> str:
+        """``size (x)``, ``mass``."""
+        return f"{self.property} ({self.element})" if self.element else self.property
+
+
+@dataclass(frozen=True)
+class Column:
+    """A metric column: its title, direction, and the link that sorts by it."""
+
+    key: str
+    title: str
+    description: str
+    lower_is_better: bool
+    href: str
+    sort: str | None  # aria-sort of the active column: "ascending" or "descending"
+
+
+@dataclass(frozen=True)
+class Tab:
+    """A modality tab: ``all`` (key None) or one modality."""
+
+    key: str | None
+    label: str
+    title: str
+    href: str
+    entries: int
+    current: bool
 
 
 @dataclass(frozen=True)
 class LeaderboardRow:
-    """One ranked entry: who (setup and algorithm), the ranking metric with its 95 % interval,
-    and the other metrics by name."""
+    """One ranked entry: who (setup, algorithm), the metrics (formatted, by key), the counts."""
 
     rank: int
     submission_id: str
     setup: str
     algorithm: str
-    owner: str
-    metric: float
-    lower: float
-    upper: float
-    metrics: dict[str, float] = field(default_factory=dict)
+    algorithm_href: str | None  # only http(s) URLs are links
+    version: str | None
+    modality: str
+    owner: str | None
+    baseline: bool
+    source: str
+    n: int
+    rejected: int
+    missing: int
+    point_only: int
+    values: dict[str, str]
+    interval: str  # the ranking metric's 95 % interval, formatted
 
 
 @dataclass(frozen=True)
 class Leaderboard:
-    """A task's leaderboard for one modality (None: all modalities)."""
+    """A task's leaderboard for one modality (None: all), ordered by ``metric``."""
 
     task: TaskSummary
     modality: str | None
     metric: str
     lower_is_better: bool
+    descending: bool
     rows: tuple[LeaderboardRow, ...]
-    metric_names: tuple[str, ...] = ()
+    columns: tuple[Column, ...]
+    tabs: tuple[Tab, ...]
+    plot: Plot | None
+    modality_text: str | None = None
 
 
 def benchmark_available() -> bool:
     """Whether the leaderboards are wired to a benchmark implementation."""
-    return False
+    return True
+
+
+def _summary(task: BenchmarkTask, submissions: list[SubmissionRecord]) -> TaskSummary:
+    present = {s.modality for s in submissions}
+    return TaskSummary(
+        name=task.name,
+        property=task.property,
+        kind=task.kind,
+        unit=task.unit,
+        element=task.element,
+        description=task.description,
+        ground_truth_source=task.ground_truth_source,
+        objects=len(task.objects),
+        entries=len(submissions),
+        modalities=tuple(k for k, _ in MODALITIES if k in present),
+    )
 
 
 def benchmark_tasks(store: GraphStore) -> list[TaskSummary]:
-    """Every benchmark task (none until wired to ``ipalm.benchmark``)."""
-    return []
+    """Every stored benchmark task with its number of entries, by name."""
+    out = []
+    for record in store.benchmark_tasks():
+        task = BenchmarkTask.from_record(record)
+        out.append(_summary(task, store.submissions(task.name)))
+    return out
 
 
-def leaderboard_view(store: GraphStore, task: str, modality: str | None) -> Leaderboard | None:
-    """The leaderboard of ``task`` for ``modality``; None for an unknown task."""
-    return None
+def _href(task: str, modality: str | None, order: str | None, direction: str | None) -> str:
+    params = {
+        k: v for k, v in (("modality", modality), ("order", order), ("dir", direction)) if v
+    }
+    base = f"/benchmark/{quote(task, safe='')}"
+    return f"{base}?{urlencode(params)}" if params else base
+
+
+def _link(url: str) -> str | None:
+    try:
+        parts = urlsplit(url)
+    except ValueError:
+        return None
+    return url if parts.scheme in ("http", "https") and parts.netloc else None
+
+
+def _row(entry: lb.Entry, keys: tuple[str, ...], info: MetricInfo) -> LeaderboardRow:
+    s = entry.submission
+    score = s.score
+    ci = (score.get("ci") or {}).get(info.key)
+    interval = f"{fmt(ci[0])}\u2013{fmt(ci[1])}" if ci else "\u2013"
+    return LeaderboardRow(
+        rank=entry.rank,
+        submission_id=s.id,
+        setup=s.setup,
+        algorithm=s.algorithm,
+        algorithm_href=_link(s.algorithm),
+        version=s.version,
+        modality=s.modality,
+        owner=s.owner,
+        baseline=s.baseline,
+        source=s.source,
+        n=int(score.get("n") or 0),
+        rejected=int(score.get("rejected") or 0),
+        missing=int(score.get("missing") or 0),
+        point_only=int(score.get("point_only") or 0),
+        values={k: fmt(entry.metric(k)) for k in keys},
+        interval=interval,
+    )
+
+
+def _entry_label(entry: lb.Entry, seen: Counter[str]) -> str:
+    """``2. lab-arm v1``: the rank and the setup; a repeated label gets ``(2)``, ``(3)``."""
+    s = entry.submission
+    version = f" v{s.version}" if s.version else ""
+    rank = str(entry.rank) if entry.rank else "\u2013"
+    label = f"{rank}. {s.setup}{version}"
+    seen[label] += 1
+    return label if seen[label] == 1 else f"{label} ({seen[label]})"
+
+
+def _plot(task: BenchmarkTask, info: MetricInfo, entries: list[lb.Entry]) -> Plot | None:
+    points = []
+    seen: Counter[str] = Counter()
+    for e in entries:
+        value = e.metric(info.key)
+        if value is None:
+            continue
+        ci = (e.submission.score.get("ci") or {}).get(info.key)
+        lower, upper = (float(ci[0]), float(ci[1])) if ci else (None, None)
+        points.append((_entry_label(e, seen), value, lower, upper, e.submission.baseline))
+    if not points:
+        return None
+    better = "lower" if info.lower_is_better else "higher"
+    unit = task.unit if info.key in ("crps", "mae", "rmse") else ""
+    title = f"{task.name}: {METRIC_TITLES.get(info.key, info.key)} ({better} is better)"
+    return interval_plot("ranking-plot", title, info.key, unit, points)
+
+
+def leaderboard_view(
+    store: GraphStore,
+    task: str,
+    modality: str | None,
+    order: str | None = None,
+    direction: str | None = None,
+) -> Leaderboard | None:
+    """The leaderboard of ``task`` for ``modality`` (a key or alias; None: all), ordered by the
+    metric ``order`` (default: the task kind's ranking metric) best first, or the other way
+    with ``direction`` (``asc``/``desc``). None for an unknown task; BadParameter for an
+    unknown modality, metric or direction."""
+    record = store.benchmark_task(task)
+    if record is None:
+        return None
+    the_task = BenchmarkTask.from_record(record)
+    back = f"/benchmark/{quote(task, safe='')}"
+    try:
+        key = None if modality is None else resolve_modality(modality)
+    except DocumentError as exc:
+        raise BadParameter(exc.errors[0].message, back, f"the {task} leaderboard") from None
+    try:
+        info = lb.metric_info(the_task.kind, order, "order")
+    except DocumentError as exc:
+        raise BadParameter(exc.errors[0].message, back, f"the {task} leaderboard") from None
+    natural = "asc" if info.lower_is_better else "desc"
+    if direction not in (None, "asc", "desc"):
+        raise BadParameter(
+            f"unknown sort direction {direction!r}: use asc or desc",
+            back,
+            f"the {task} leaderboard",
+        )
+    chosen = direction or natural
+    all_submissions = store.submissions(the_task.name)
+    summary = _summary(the_task, all_submissions)
+    shown = [s for s in all_submissions if key is None or s.modality == key]
+    entries = lb.rank(shown, info)
+    if chosen != natural:  # worst first; entries without the metric stay last
+        ranked = [e for e in entries if e.rank]
+        entries = ranked[::-1] + [e for e in entries if not e.rank]
+    keys = tuple(i.key for i in metric_infos(the_task.kind))
+    columns = []
+    for i in metric_infos(the_task.kind):
+        own = "asc" if i.lower_is_better else "desc"
+        if i.key == info.key:
+            flip = "desc" if chosen == "asc" else "asc"
+            href = _href(task, key, i.key, None if flip == own else flip)
+            sort = "ascending" if chosen == "asc" else "descending"
+        else:
+            href, sort = _href(task, key, i.key, None), None
+        columns.append(
+            Column(
+                i.key,
+                METRIC_TITLES.get(i.key, i.key),
+                i.description,
+                i.lower_is_better,
+                href,
+                sort,
+            )
+        )
+    counts = Counter(s.modality for s in all_submissions)
+    order_key = None if order is None else info.key
+    tabs = [Tab(None, "all", "every modality", _href(task, None, order_key, direction),
+                len(all_submissions), key is None)]
+    for m in (*summary.modalities, *((key,) if key and key not in summary.modalities else ())):
+        tabs.append(
+            Tab(m, m, MODALITY_TEXT.get(m, m), _href(task, m, order_key, direction), counts[m],
+                m == key)
+        )
+    return Leaderboard(
+        task=summary,
+        modality=key,
+        metric=info.key,
+        lower_is_better=info.lower_is_better,
+        descending=chosen == "desc",
+        rows=tuple(_row(e, keys, info) for e in entries),
+        columns=tuple(columns),
+        tabs=tuple(tabs),
+        plot=_plot(the_task, info, entries),
+        modality_text=None if key is None else MODALITY_TEXT.get(key),
+    )

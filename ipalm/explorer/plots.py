@@ -271,3 +271,85 @@ def count_bars(plot_id: str, title: str, counts: Sequence[tuple[str, int]], x_ti
     spec["description"] = description
     rows = tuple((k, str(v)) for k, v in counts)
     return Plot(plot_id, title, description, spec, ("label", x_title), rows)
+
+
+def interval_plot(
+    plot_id: str,
+    title: str,
+    metric: str,
+    unit: str | None,
+    entries: Sequence[tuple[str, float, float | None, float | None, bool]],
+) -> Plot:
+    """One point per entry (label, value, lower, upper, baseline) with its 95 % interval as an
+    error bar, entries top to bottom in the order given; baselines in a second colour."""
+    values = [
+        {
+            "entry": label,
+            "value": value,
+            "lower": lower,
+            "upper": upper,
+            "kind": "baseline" if baseline else "entry",
+        }
+        for label, value, lower, upper, baseline in entries
+    ]
+    order = [label for label, *_ in entries]
+    x_title = f"{metric} ({unit})" if unit else metric
+    y = {"field": "entry", "type": "nominal", "sort": order, "title": None}
+    x = {"field": "value", "type": "quantitative", "title": x_title, "scale": {"zero": False}}
+    colour = {
+        "field": "kind",
+        "type": "nominal",
+        "title": None,
+        "scale": {"domain": ["entry", "baseline"], "range": [PRIOR_COLOUR, BELIEF_COLOUR]},
+    }
+    spec = _base(title, "", height=max(60, 26 * len(entries)))
+    spec["data"] = {"values": values}
+    spec["layer"] = [
+        {
+            "transform": [{"filter": "datum.lower != null && datum.upper != null"}],
+            "mark": {"type": "errorbar", "ticks": True, "color": POINT_COLOUR},
+            "encoding": {
+                "y": y,
+                "x": {**x, "field": "lower"},
+                "x2": {"field": "upper"},
+            },
+        },
+        {
+            "mark": {"type": "point", "filled": True, "size": 70},
+            "encoding": {
+                "y": y,
+                "x": x,
+                "color": colour,
+                "shape": {
+                    "field": "kind",
+                    "type": "nominal",
+                    "title": None,
+                    "scale": {"domain": ["entry", "baseline"], "range": ["circle", "diamond"]},
+                },
+                "tooltip": [
+                    {"field": "entry"},
+                    {"field": "value", "format": ".4g", "title": metric},
+                    {"field": "lower", "format": ".4g", "title": "95 % lower"},
+                    {"field": "upper", "format": ".4g", "title": "95 % upper"},
+                ],
+            },
+        },
+    ]
+    best = entries[0]
+    with_ci = sum(1 for e in entries if e[2] is not None and e[3] is not None)
+    description = (
+        f"{title}: {len(entries)} entries, {with_ci} with a 95 % bootstrap interval; first"
+        f" {best[0]} at {fmt(best[1], unit or '')}"
+        + (f" ({fmt(best[2])} to {fmt(best[3])})" if best[2] is not None else "")
+        + "."
+    )
+    spec["description"] = description
+    rows = tuple(
+        (
+            label + (" [baseline]" if baseline else ""),
+            fmt(value, unit or ""),
+            "\u2013" if lower is None or upper is None else f"{fmt(lower)} to {fmt(upper)}",
+        )
+        for label, value, lower, upper, baseline in entries
+    )
+    return Plot(plot_id, title, description, spec, ("entry", metric, "95 % interval"), rows)

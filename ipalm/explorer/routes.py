@@ -111,6 +111,15 @@ def compute_page(request_path: str, ex: Explorer, params: dict[str, str]) -> dic
         return category_view(ex, parts[1])
     if parts[0] == "measurements":
         return measurement_view(ex, parts[1])
+    if parts == ["benchmark"]:
+        return {"tasks": leaderboard.benchmark_tasks(ex.store)}
+    if parts[0] == "benchmark":
+        board = leaderboard.leaderboard_view(
+            ex.store, parts[1], params.get("modality"), params.get("order"), params.get("dir")
+        )
+        if board is None:
+            raise PageNotFound(request_path, "/benchmark", "the benchmark")
+        return {"board": board}
     raise PageNotFound(request_path, "/", "home")
 
 
@@ -180,16 +189,39 @@ async def doc_page(request: Request) -> HTMLResponse:
 async def benchmark(request: Request) -> HTMLResponse:
     """``/benchmark``: the benchmark tasks (see ``ipalm.explorer.leaderboard``)."""
     store = request.app.state.store
-    tasks = await run_in_threadpool(leaderboard.benchmark_tasks, store)
+    try:
+        tasks = await run_in_threadpool(leaderboard.benchmark_tasks, store)
+    except StoreUnavailable as exc:
+        return render("error.html", 503, message=f"The store does not answer: {exc}")
     return render("benchmark.html", tasks=tasks, available=leaderboard.benchmark_available())
 
 
 async def benchmark_task(request: Request) -> HTMLResponse:
-    """``/benchmark/{task}``: one task's leaderboard, by modality."""
+    """``/benchmark/{task}``: one task's leaderboard, by modality, ordered by a metric
+    (``?modality=rgb&order=mae&dir=desc``)."""
     store = request.app.state.store
     task = request.path_params["task"]
-    modality = _param(request, "modality")
-    board = await run_in_threadpool(leaderboard.leaderboard_view, store, task, modality)
+    compute = partial(
+        leaderboard.leaderboard_view,
+        store,
+        task,
+        _param(request, "modality"),
+        _param(request, "order"),
+        _param(request, "dir"),
+    )
+    try:
+        board = await run_in_threadpool(compute)
+    except leaderboard.BadParameter as exc:
+        return render(
+            "error.html",
+            400,
+            heading="Bad request",
+            message=exc.message,
+            back=exc.back,
+            back_label=exc.back_label,
+        )
+    except StoreUnavailable as exc:
+        return render("error.html", 503, message=f"The store does not answer: {exc}")
     if board is None:
         return not_found(f"There is no benchmark task “{task}”.", "/benchmark", "the benchmark")
     return render("leaderboard.html", board=board)
