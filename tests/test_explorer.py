@@ -10,8 +10,13 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from markupsafe import escape
 from starlette.testclient import TestClient
 
+from ipalm.benchmark import seed_benchmark
+from ipalm.benchmark.service import submit_file
+from ipalm.benchmark.submissions import to_csv
+from ipalm.benchmark.tasks import load_task
 from ipalm.explorer.docs import doc_pages
 from ipalm.graph.samples import legacy_shaped_document
 from ipalm.graph.store import GraphStore, UploadItem
@@ -180,11 +185,6 @@ def test_docs_are_rendered_from_the_package(client: TestClient) -> None:
     assert "<table>" in client.get("/docs/store").text or "<pre>" in client.get("/docs/store").text
 
 
-def test_the_benchmark_page_says_it_is_not_wired_yet(client: TestClient) -> None:
-    html = client.get("/benchmark").text
-    assert "not available" in html
-
-
 def test_an_object_with_1000_measurements_pages(tmp_path: Path) -> None:
     from ipalm.graph.store import open_store
 
@@ -214,16 +214,198 @@ def test_an_object_with_1000_measurements_pages(tmp_path: Path) -> None:
     store.close()
 
 
-def test_the_leaderboard_template_renders_a_board_given_at_its_boundary() -> None:
-    # The data here only exercises the template; the pages show none until the boundary
-    # (ipalm.explorer.leaderboard) is wired to ipalm.benchmark.
-    from ipalm.explorer.leaderboard import Leaderboard, LeaderboardRow, TaskSummary
-    from ipalm.explorer.routes import ENV
+# -- the leaderboards --------------------------------------------------------------------------
 
-    task = TaskSummary("mass-ycb", "mass", "<i>Estimate</i> mass", ("vision", "arm torque"))
-    row = LeaderboardRow(1, "s1", "setup <1>", "algo", "alice", 0.12, 0.1, 0.15, {"mae": 0.2})
-    board = Leaderboard(task, "vision", "log-error", True, (row,), ("mae",))
-    html = ENV.get_template("leaderboard.html").render(board=board)
-    assert "&lt;i&gt;Estimate&lt;/i&gt;" in html and "setup &lt;1&gt;" in html
-    assert 'aria-current="page">vision</a>' in html
-    assert "0.1\u20130.15" in html and "<td>0.2</td>" in html
+
+def _submit_mass(
+    store: GraphStore, setup: str, modality: str, scale: float, rel_std: float, algorithm: str
+) -> None:
+    """A ycb-mass submission of the first 20 objects: each true mass times ``scale``, with a
+    std of ``rel_std`` of it, through the benchmark's own CSV path."""
+    task = load_task(store, "ycb-mass")
+    estimates = [
+        {
+            "dataset": o.dataset,
+            "dataset_id": o.dataset_id,
+            "trial": 0,
+            "mean": o.value * scale,
+            "std": o.value * rel_std,
+            "time_s": 0.5,
+        }
+        for o in task.objects[:20]
+        if o.value is not None
+    ]
+    text = to_csv(task, estimates) + "ycb,no-such-object,0,1.0,0.1,kg,\n"
+    submit_file(
+        store,
+        task="ycb-mass",
+        setup=setup,
+        algorithm=algorithm,
+        modality=modality,
+        text=text,
+        owner="alice",
+        version="2",
+    )
+
+
+@pytest.fixture
+def boards(store: GraphStore, browsed: Browsed) -> GraphStore:
+    """The seeded tasks and baselines (as ``ipalm bench seed``) and three ycb-mass entries:
+    ``exact-vague`` (the true means, a std of 50 %: the best MAE, a poor CRPS),
+    ``close-sharp`` (3 % high, a std of 3 %: the best CRPS) and ``far`` (a nasty setup name
+    and a javascript: "URL", 40 % high, std 1 %: worst)."""
+    seed_benchmark(store)
+    _submit_mass(store, "exact-vague", "rgb", 1.0, 0.5, "https://example.org/vague")
+    _submit_mass(store, "close-sharp", "force-torque", 1.03, 0.03, "https://example.org/sharp")
+    _submit_mass(store, NASTY_NAME, "rgb", 1.4, 0.01, "javascript:alert('x')")
+    return store
+
+
+def board_setups(html: str) -> list[str]:
+    body = re.search(r'<table class="leaderboard".*?<tbody>(.*?)</tbody>', html, re.S)
+    assert body, "no leaderboard table"
+    return [
+        m.strip() for m in re.findall(r"<tr[^>]*>\s*<td>[^<]*</td>\s*<td>([^<]*)", body.group(1))
+    ]
+
+
+def column(html: str, key: str, setups: list[str]) -> list[float]:
+    """The values of one metric column, in row order."""
+    heads = re.findall(r'<th scope="col"[^>]*>(?:<a [^>]*>)?([^<]+)', html)
+    index = [h.strip() for h in heads].index(key)
+    body = re.search(r'<table class="leaderboard".*?<tbody>(.*?)</tbody>', html, re.S)
+    assert body
+    cells = [re.findall(r"<td[^>]*>(.*?)</td>", row, re.S) for row in body.group(1).split("</tr>")]
+    return [float(c[index]) for c in cells if len(c) > index]
+
+
+def test_the_benchmark_page_lists_the_seeded_tasks(client: TestClient, boards: GraphStore) -> None:
+    html = client.get("/benchmark").text
+    assert rows(html, "tasks") == 4
+    for name in ("ycb-mass", "ycb-size", "ycb-material", "ycb-category"):
+        assert f'href="/benchmark/{name}"' in html
+    mass = re.search(r'href="/benchmark/ycb-mass">.*?</tr>', html, re.S)
+    assert mass
+    cells = re.findall(r"<td>(.*?)</td>", mass.group(0))
+    # property, kind, ground-truth source, objects, entries (the baseline and three), modalities
+    assert cells[:5] == ["mass (kg)", "continuous", "ycb-reference", "74", "4"]
+    assert cells[5] == "rgb, force-torque, reference"
+    size = re.search(r'href="/benchmark/ycb-size">.*?</tr>', html, re.S)
+    assert size and "<td>size (x) (m)</td>" in size.group(0) and "<td>1</td>" in size.group(0)
+
+
+def test_a_leaderboard_shows_every_metric_and_orders_by_any(
+    client: TestClient, boards: GraphStore
+) -> None:
+    html = client.get("/benchmark/ycb-mass").text
+    for key in ("mae", "rmse", "mre", "nll", "crps", "coverage68", "coverage95"):
+        assert re.search(rf'<th scope="col"[^>]*><a href="[^"]*order={key}', html), key
+    for head in ("rank", "setup", "algorithm", "modality", "n", "rejected", "missing"):
+        assert re.search(rf'<th scope="col"[^>]*>{head}</th>', html), head
+    setups = board_setups(html)
+    assert len(setups) == 4
+    # Ordered by CRPS (the default, ascending): the sharp, close entry first.
+    assert setups[0] == "close-sharp"
+    crps = column(html, "crps", setups)
+    assert crps == sorted(crps)
+    assert 'aria-sort="ascending"><a href="/benchmark/ycb-mass?order=crps&amp;dir=desc"' in html
+    # By MAE: the exact means win.
+    by_mae = client.get("/benchmark/ycb-mass?order=mae").text
+    assert board_setups(by_mae)[0] == "exact-vague"
+    mae = column(by_mae, "mae", board_setups(by_mae))
+    assert mae == sorted(mae) and mae[0] == 0.0
+    # The header again reverses; higher-is-better metrics start high.
+    reverse = client.get("/benchmark/ycb-mass?order=mae&dir=desc").text
+    assert board_setups(reverse) == board_setups(by_mae)[::-1]
+    assert 'aria-sort="descending"' in reverse and "shown worst first" in reverse
+    coverage = client.get("/benchmark/ycb-mass?order=coverage95").text
+    values = column(coverage, "coverage95", board_setups(coverage))
+    assert values == sorted(values, reverse=True)
+    # Each entry's counts: 20 scored, the unknown object's row rejected, 54 objects missing.
+    assert '<td class="num">20</td><td class="num">1</td><td class="num">54</td>' in html
+    # The plot of the ranking metric with its intervals, and its data as a table.
+    assert 'id="ranking-plot"' in html and '"errorbar"' in html
+    assert "95 % bootstrap interval" in html
+    assert re.search(r"<summary>Data \(4 rows\)</summary>", html)
+
+
+def test_the_modality_tabs_filter_and_keep_the_order(
+    client: TestClient, boards: GraphStore
+) -> None:
+    html = client.get("/benchmark/ycb-mass?order=mae").text
+    tabs = re.search(r'<nav class="tabs" aria-label="Input modality">(.*?)</nav>', html, re.S)
+    assert tabs and 'aria-current="page">all (4)</a>' in tabs.group(1)
+    assert 'href="/benchmark/ycb-mass?modality=rgb&amp;order=mae"' in tabs.group(1)
+    rgb = client.get("/benchmark/ycb-mass?modality=rgb&order=mae").text
+    assert board_setups(rgb) == [
+        "exact-vague",
+        str(escape(NASTY_NAME)),
+    ]
+    assert 'aria-current="page">rgb (2)</a>' in rgb
+    # An alias of a modality is the same tab; a modality without entries an empty board.
+    assert board_setups(client.get("/benchmark/ycb-mass?modality=vision").text) == board_setups(
+        client.get("/benchmark/ycb-mass?modality=rgb").text
+    )
+    audio = client.get("/benchmark/ycb-mass?modality=audio")
+    assert audio.status_code == 200 and "No entries for this modality yet." in audio.text
+    assert board_setups(client.get("/benchmark/ycb-mass?modality=reference").text) == [
+        "category prior (no sensing)"
+    ]
+
+
+def test_baselines_are_flagged_and_only_web_urls_are_links(
+    client: TestClient, boards: GraphStore
+) -> None:
+    html = client.get("/benchmark/ycb-mass").text
+    baseline = re.search(r'<tr class="baseline">(.*?)</tr>', html, re.S)
+    assert baseline and '<span class="tag">baseline</span>' in baseline.group(1)
+    assert html.count('<tr class="baseline">') == 1
+    assert '<a href="https://example.org/sharp">https://example.org/sharp</a>' in html
+    assert "javascript:" not in re.sub(r"<td>javascript:alert\(&#39;x&#39;\)", "", html)
+    assert 'href="javascript' not in html
+    # The nasty setup name is escaped in the table and inside the plot's JSON.
+    assert NASTY_NAME not in html and "<b>mug</b>" not in html
+    assert "\\u003cb\\u003emug" in html
+    # A categorical task's board has the categorical metrics.
+    material = client.get("/benchmark/ycb-material").text
+    for key in ("accuracy", "log-loss", "brier", "ece"):
+        assert f">{key}" in material, key
+    assert board_setups(material) == ["category prior (no sensing)"]
+    assert (
+        'aria-sort="ascending"><a href="/benchmark/ycb-material?order=log_loss&amp;dir=desc"'
+        in material
+    )
+
+
+@pytest.mark.parametrize(
+    "query",
+    [
+        {"modality": "<script>alert(1)</script>"},
+        {"order": "<script>alert(1)</script>"},
+        {"order": "accuracy"},  # a metric of the other kind of task
+        {"dir": '"><script>'},
+        {"modality": "' OR 1=1 --"},
+        {"order": "ü" * 300},
+    ],
+)
+def test_a_bad_modality_metric_or_direction_is_a_400_page(
+    client: TestClient, boards: GraphStore, query: dict[str, str]
+) -> None:
+    response = client.get("/benchmark/ycb-mass", params=query)
+    assert response.status_code == 400
+    assert response.headers["content-type"].startswith("text/html")
+    assert "<h1>Bad request</h1>" in response.text
+    assert '<a href="/benchmark/ycb-mass">Back to the ycb-mass leaderboard</a>' in response.text
+    assert "<script>" not in response.text
+
+
+def test_an_unknown_task_is_a_404_with_a_way_back(client: TestClient, boards: GraphStore) -> None:
+    response = client.get("/benchmark/<script>x", params={"order": "<b>"})
+    assert response.status_code == 404
+    assert '<a href="/benchmark">Back to the benchmark</a>' in response.text
+    assert "<script>x" not in response.text and "&lt;script&gt;x" in response.text
+
+
+def test_a_store_without_tasks_says_how_to_seed_them(client: TestClient) -> None:
+    html = client.get("/benchmark").text
+    assert "There are no benchmark tasks yet" in html and "ipalm bench seed" in html

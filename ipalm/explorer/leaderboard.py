@@ -151,9 +151,7 @@ def benchmark_tasks(store: GraphStore) -> list[TaskSummary]:
 
 
 def _href(task: str, modality: str | None, order: str | None, direction: str | None) -> str:
-    params = {
-        k: v for k, v in (("modality", modality), ("order", order), ("dir", direction)) if v
-    }
+    params = {k: v for k, v in (("modality", modality), ("order", order), ("dir", direction)) if v}
     base = f"/benchmark/{quote(task, safe='')}"
     return f"{base}?{urlencode(params)}" if params else base
 
@@ -280,12 +278,26 @@ def leaderboard_view(
         )
     counts = Counter(s.modality for s in all_submissions)
     order_key = None if order is None else info.key
-    tabs = [Tab(None, "all", "every modality", _href(task, None, order_key, direction),
-                len(all_submissions), key is None)]
+    tabs = [
+        Tab(
+            None,
+            "all",
+            "every modality",
+            _href(task, None, order_key, direction),
+            len(all_submissions),
+            key is None,
+        )
+    ]
     for m in (*summary.modalities, *((key,) if key and key not in summary.modalities else ())):
         tabs.append(
-            Tab(m, m, MODALITY_TEXT.get(m, m), _href(task, m, order_key, direction), counts[m],
-                m == key)
+            Tab(
+                m,
+                m,
+                MODALITY_TEXT.get(m, m),
+                _href(task, m, order_key, direction),
+                counts[m],
+                m == key,
+            )
         )
     return Leaderboard(
         task=summary,
