@@ -1,7 +1,8 @@
 """Server-side render time of each explorer page with N measurements in the store.
 
 Seeds the reference data, writes N documents shaped like the 2022 uploads (100 sample
-objects, 4 categories), then requests each page through the ASGI app in-process (routing,
+objects, 4 categories), seeds the benchmark (tasks, baselines) and submits 12 ycb-mass entries
+of every object, then requests each page through the ASGI app in-process (routing,
 the view model's store reads and prior fits, Jinja2 rendering; no network) and prints, per
 page, the first (cold: the priors cache empty) time and the p50/p95 of the following requests
 (the cache warm, as on a running server).
@@ -22,6 +23,10 @@ import time
 import warnings
 from pathlib import Path
 
+from ipalm.benchmark import seed_benchmark
+from ipalm.benchmark.service import submit_file
+from ipalm.benchmark.submissions import to_csv
+from ipalm.benchmark.tasks import load_task
 from ipalm.graph.model import MeasurementFilter
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.graph.store import GraphStore, UploadItem, open_store
@@ -41,6 +46,37 @@ def populate(store: GraphStore, n: int) -> None:
         items.append(UploadItem(doc, sample_files(doc), {}))
     for start in range(0, n, 200):
         store.write_measurements(items[start : start + 200], "bench")
+
+
+def submit_entries(store: GraphStore, entries: int = 12) -> None:
+    """The benchmark's tasks and baselines (``ipalm bench seed``) and ``entries`` ycb-mass
+    submissions of every object, each through the benchmark's CSV path, over 4 modalities."""
+    seed_benchmark(store)
+    task = load_task(store, "ycb-mass")
+    modalities = ("rgb", "depth", "force-torque", "gripper")
+    for k in range(entries):
+        scale, rel_std = 1.0 + 0.02 * (k - entries / 2), 0.01 + 0.01 * k
+        estimates = [
+            {
+                "dataset": o.dataset,
+                "dataset_id": o.dataset_id,
+                "trial": 0,
+                "mean": o.value * scale,
+                "std": o.value * rel_std,
+                "time_s": 0.5,
+            }
+            for o in task.objects
+            if o.value is not None
+        ]
+        submit_file(
+            store,
+            task="ycb-mass",
+            setup=f"bench setup {k}",
+            algorithm=f"https://example.org/bench/{k}",
+            modality=modalities[k % len(modalities)],
+            text=to_csv(task, estimates),
+            owner="bench",
+        )
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -77,6 +113,9 @@ def main() -> int:
         t0 = time.perf_counter()
         populate(store, args.n)
         print(f"{args.backend}: stored {args.n} measurements in {time.perf_counter() - t0:.1f} s")
+        submit_entries(store)
+        boards = {t.name: len(store.submissions(t.name)) for t in store.benchmark_tasks()}
+        print(f"benchmark entries by task: {boards}")
         banana = store.find_object_instance(dataset="ycb", dataset_id="011_banana")
         sample = store.find_object_instance(dataset="sample", dataset_id="obj_0003")
         assert banana is not None and sample is not None
@@ -97,6 +136,9 @@ def main() -> int:
             "/docs",
             "/docs/priors",
             "/benchmark",
+            "/benchmark/ycb-mass",
+            "/benchmark/ycb-mass?modality=rgb&order=mae&dir=desc",
+            "/benchmark/ycb-category",
         ]
         rows = []
         with TestClient(create_app(Settings(seed_on_empty=False), store=store)) as client:
@@ -113,7 +155,7 @@ def main() -> int:
                 rows.append((path, cold, percentile(times, 0.5), percentile(times, 0.95)))
         store.close()
     label = {banana.id: "/objects/{banana}", sample.id: "/objects/{sample obj, 20 meas.}"}
-    print(f"\n{'page':<46} {'cold ms':>8} {'p50 ms':>8} {'p95 ms':>8}  target p50 <= 100 ms")
+    print(f"\n{'page':<54} {'cold ms':>8} {'p50 ms':>8} {'p95 ms':>8}  target p50 <= 100 ms")
     worst = 0.0
     for path, cold, p50, p95 in rows:
         name = label.get(path.rsplit("/", 1)[-1], path)
@@ -121,7 +163,7 @@ def main() -> int:
             name = "/measurements/{elasticity, 3 series}"
         worst = max(worst, p50)
         ok = "ok" if p50 <= TARGET_MS else "SLOW"
-        print(f"{name:<46} {cold:8.1f} {p50:8.1f} {p95:8.1f}  {ok}")
+        print(f"{name:<54} {cold:8.1f} {p50:8.1f} {p95:8.1f}  {ok}")
     print(f"\nworst p50: {worst:.1f} ms")
     return 0 if worst <= TARGET_MS else 1
 

@@ -9,6 +9,10 @@ import wave
 import zlib
 from dataclasses import dataclass
 
+from ipalm.benchmark import seed_benchmark
+from ipalm.benchmark.service import submit_file
+from ipalm.benchmark.submissions import to_csv
+from ipalm.benchmark.tasks import load_task
 from ipalm.graph.model import GraspOutcome, GraspProposalInput
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.graph.store import GraphStore, UploadItem
@@ -108,3 +112,45 @@ def populate(store: GraphStore, uploads: int = 40, user: str = "alice") -> Brows
     ids = [r.measurement_id for r in results]
     # legacy_shaped_document cycles cat-vision (image), mat-sound (audio), density, elasticity
     return Browsed(banana.id, sample.id, nasty_obj.id, ids[0], ids[1], ids[3])
+
+
+def submit_mass(
+    store: GraphStore, setup: str, modality: str, scale: float, rel_std: float, algorithm: str
+) -> None:
+    """A ycb-mass submission of the first 20 objects: each true mass times ``scale``, with a
+    std of ``rel_std`` of it, through the benchmark's own CSV path."""
+    task = load_task(store, "ycb-mass")
+    estimates = [
+        {
+            "dataset": o.dataset,
+            "dataset_id": o.dataset_id,
+            "trial": 0,
+            "mean": o.value * scale,
+            "std": o.value * rel_std,
+            "time_s": 0.5,
+        }
+        for o in task.objects[:20]
+        if o.value is not None
+    ]
+    text = to_csv(task, estimates) + "ycb,no-such-object,0,1.0,0.1,kg,\n"
+    submit_file(
+        store,
+        task="ycb-mass",
+        setup=setup,
+        algorithm=algorithm,
+        modality=modality,
+        text=text,
+        owner="alice",
+        version="2",
+    )
+
+
+def seed_leaderboards(store: GraphStore) -> None:
+    """The seeded tasks and baselines (as ``ipalm bench seed``) and three ycb-mass entries:
+    ``exact-vague`` (rgb; the true means, a std of 50 %: the best MAE, a poor CRPS),
+    ``close-sharp`` (force-torque; 3 % high, a std of 3 %: the best CRPS) and one with the
+    nasty name and a javascript: "URL" (rgb; 40 % high, a std of 1 %)."""
+    seed_benchmark(store)
+    submit_mass(store, "exact-vague", "rgb", 1.0, 0.5, "https://example.org/vague")
+    submit_mass(store, "close-sharp", "force-torque", 1.03, 0.03, "https://example.org/sharp")
+    submit_mass(store, NASTY_NAME, "rgb", 1.4, 0.01, "javascript:alert('x')")

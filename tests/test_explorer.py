@@ -13,16 +13,12 @@ import pytest
 from markupsafe import escape
 from starlette.testclient import TestClient
 
-from ipalm.benchmark import seed_benchmark
-from ipalm.benchmark.service import submit_file
-from ipalm.benchmark.submissions import to_csv
-from ipalm.benchmark.tasks import load_task
 from ipalm.explorer.docs import doc_pages
 from ipalm.graph.samples import legacy_shaped_document
 from ipalm.graph.store import GraphStore, UploadItem
 from ipalm.schema.app import create_app
 from ipalm.schema.settings import Settings
-from tests.explorer_data import NASTY_NAME, Browsed, populate
+from tests.explorer_data import NASTY_NAME, Browsed, populate, seed_leaderboards
 
 
 @pytest.fixture
@@ -217,47 +213,10 @@ def test_an_object_with_1000_measurements_pages(tmp_path: Path) -> None:
 # -- the leaderboards --------------------------------------------------------------------------
 
 
-def _submit_mass(
-    store: GraphStore, setup: str, modality: str, scale: float, rel_std: float, algorithm: str
-) -> None:
-    """A ycb-mass submission of the first 20 objects: each true mass times ``scale``, with a
-    std of ``rel_std`` of it, through the benchmark's own CSV path."""
-    task = load_task(store, "ycb-mass")
-    estimates = [
-        {
-            "dataset": o.dataset,
-            "dataset_id": o.dataset_id,
-            "trial": 0,
-            "mean": o.value * scale,
-            "std": o.value * rel_std,
-            "time_s": 0.5,
-        }
-        for o in task.objects[:20]
-        if o.value is not None
-    ]
-    text = to_csv(task, estimates) + "ycb,no-such-object,0,1.0,0.1,kg,\n"
-    submit_file(
-        store,
-        task="ycb-mass",
-        setup=setup,
-        algorithm=algorithm,
-        modality=modality,
-        text=text,
-        owner="alice",
-        version="2",
-    )
-
-
 @pytest.fixture
 def boards(store: GraphStore, browsed: Browsed) -> GraphStore:
-    """The seeded tasks and baselines (as ``ipalm bench seed``) and three ycb-mass entries:
-    ``exact-vague`` (the true means, a std of 50 %: the best MAE, a poor CRPS),
-    ``close-sharp`` (3 % high, a std of 3 %: the best CRPS) and ``far`` (a nasty setup name
-    and a javascript: "URL", 40 % high, std 1 %: worst)."""
-    seed_benchmark(store)
-    _submit_mass(store, "exact-vague", "rgb", 1.0, 0.5, "https://example.org/vague")
-    _submit_mass(store, "close-sharp", "force-torque", 1.03, 0.03, "https://example.org/sharp")
-    _submit_mass(store, NASTY_NAME, "rgb", 1.4, 0.01, "javascript:alert('x')")
+    """The seeded tasks with their baselines and three ycb-mass entries (``seed_leaderboards``)."""
+    seed_leaderboards(store)
     return store
 
 
@@ -269,10 +228,10 @@ def board_setups(html: str) -> list[str]:
     ]
 
 
-def column(html: str, key: str, setups: list[str]) -> list[float]:
-    """The values of one metric column, in row order."""
-    heads = re.findall(r'<th scope="col"[^>]*>(?:<a [^>]*>)?([^<]+)', html)
-    index = [h.strip() for h in heads].index(key)
+def column(html: str, key: str) -> list[float]:
+    """The values of one metric column (the header that sorts by ``key``), in row order."""
+    heads = re.findall(r"<th scope=\"col\".*?</th>", html, re.S)
+    (index,) = [i for i, h in enumerate(heads) if re.search(rf"order={key}[&\"]", h)]
     body = re.search(r'<table class="leaderboard".*?<tbody>(.*?)</tbody>', html, re.S)
     assert body
     cells = [re.findall(r"<td[^>]*>(.*?)</td>", row, re.S) for row in body.group(1).split("</tr>")]
@@ -306,20 +265,20 @@ def test_a_leaderboard_shows_every_metric_and_orders_by_any(
     assert len(setups) == 4
     # Ordered by CRPS (the default, ascending): the sharp, close entry first.
     assert setups[0] == "close-sharp"
-    crps = column(html, "crps", setups)
+    crps = column(html, "crps")
     assert crps == sorted(crps)
     assert 'aria-sort="ascending"><a href="/benchmark/ycb-mass?order=crps&amp;dir=desc"' in html
     # By MAE: the exact means win.
     by_mae = client.get("/benchmark/ycb-mass?order=mae").text
     assert board_setups(by_mae)[0] == "exact-vague"
-    mae = column(by_mae, "mae", board_setups(by_mae))
+    mae = column(by_mae, "mae")
     assert mae == sorted(mae) and mae[0] == 0.0
     # The header again reverses; higher-is-better metrics start high.
     reverse = client.get("/benchmark/ycb-mass?order=mae&dir=desc").text
     assert board_setups(reverse) == board_setups(by_mae)[::-1]
     assert 'aria-sort="descending"' in reverse and "shown worst first" in reverse
     coverage = client.get("/benchmark/ycb-mass?order=coverage95").text
-    values = column(coverage, "coverage95", board_setups(coverage))
+    values = column(coverage, "coverage95")
     assert values == sorted(values, reverse=True)
     # Each entry's counts: 20 scored, the unknown object's row rejected, 54 objects missing.
     assert '<td class="num">20</td><td class="num">1</td><td class="num">54</td>' in html
@@ -360,8 +319,12 @@ def test_baselines_are_flagged_and_only_web_urls_are_links(
     baseline = re.search(r'<tr class="baseline">(.*?)</tr>', html, re.S)
     assert baseline and '<span class="tag">baseline</span>' in baseline.group(1)
     assert html.count('<tr class="baseline">') == 1
-    assert '<a href="https://example.org/sharp">https://example.org/sharp</a>' in html
-    assert "javascript:" not in re.sub(r"<td>javascript:alert\(&#39;x&#39;\)", "", html)
+    sharp = '<a href="https://example.org/sharp" title="https://example.org/sharp">'
+    assert sharp + "example.org/sharp</a>" in html
+    # A submission's "URL" that is not http(s) is shown as text, never as a link.
+    assert (
+        '<span title="javascript:alert(&#39;x&#39;)">javascript:alert(&#39;x&#39;)</span>' in html
+    )
     assert 'href="javascript' not in html
     # The nasty setup name is escaped in the table and inside the plot's JSON.
     assert NASTY_NAME not in html and "<b>mug</b>" not in html

@@ -18,7 +18,7 @@ import pytest
 
 from ipalm.graph.store import open_store
 from ipalm.schema.launch import serve
-from tests.explorer_data import Browsed, populate
+from tests.explorer_data import Browsed, populate, seed_leaderboards
 from tests.test_playground import CHROMIUM, FLAGS
 
 SCREENSHOTS = Path(__file__).resolve().parent.parent / "test-output" / "explorer"
@@ -28,12 +28,13 @@ pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no chromium (apt-get i
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Browsed]]:
-    """A served store with the reference data and uploads."""
+    """A served store with the reference data, uploads and the benchmark's tasks and entries."""
     tmp = tmp_path_factory.mktemp("explorer")
     url = f"sqlite:///{tmp}/ipalm.db"
     store = open_store(url, str(tmp / "files"))
     store.setup()
     browsed = populate(store, uploads=40)
+    seed_leaderboards(store)  # `ipalm serve` does not seed the benchmark: `ipalm bench seed` does
     store.close()
     with serve(url, tmp / "files") as base:
         yield base, browsed
@@ -183,12 +184,69 @@ def test_docs_benchmark_and_not_found(browser: Any, site: tuple[str, Browsed]) -
     page.wait_for_load_state("networkidle")
     expect(page.locator("article.doc h1")).to_have_text("The GraphQL API")
     v.shot("doc-api")
-    v.go("/benchmark", "benchmark")
-    expect(page.locator("main")).to_contain_text("not available")
     response = v.go("/objects/no-such-object", "not-found")
     assert response.status == 404
     expect(page.locator("h1")).to_have_text("Not found")
     page.get_by_role("link", name="Back to all objects").click()
     page.wait_for_load_state("networkidle")
     expect(page.locator("h1")).to_have_text("Objects")
+    v.close()
+
+
+def test_the_benchmark_and_a_leaderboard(browser: Any, site: tuple[str, Browsed]) -> None:
+    from playwright.sync_api import expect
+
+    base, _ = site
+    v = Visit(browser, base)
+    page = v.page
+    v.go("/benchmark", "benchmark")
+    expect(page.locator("table.tasks tbody tr")).to_have_count(4)
+    page.get_by_role("link", name="ycb-mass", exact=True).click()
+    page.wait_for_load_state("networkidle")
+    expect(page.locator("h1")).to_have_text("ycb-mass")
+    rows = page.locator("table.leaderboard tbody tr")
+    expect(rows).to_have_count(4)
+    expect(rows.first.locator("td").nth(1)).to_have_text("close-sharp")
+    expect(page.locator("table.leaderboard tr.baseline .tag")).to_have_text("baseline")
+    # The ranking metric's plot: a point per entry and the error bars of the three with an
+    # interval (Vega's SVG marks carry their mark type as a class).
+    assert v.plots_drawn(1) == 1
+    assert page.locator("#ranking-plot g.mark-symbol.role-mark path").count() == 4
+    assert page.locator("#ranking-plot g.mark-rule.role-mark line").count() >= 3
+    expect(page.locator("#ranking-plot details summary")).to_have_text("Data (4 rows)")
+    v.shot("leaderboard-ycb-mass")
+
+    # A modality tab, by keyboard: focus it and press Enter.
+    tab = page.locator("nav.tabs").get_by_role("link", name="rgb (2)")
+    tab.focus()
+    page.keyboard.press("Enter")
+    page.wait_for_load_state("networkidle")
+    expect(page.locator('nav.tabs a[aria-current="page"]')).to_have_text("rgb (2)")
+    expect(rows).to_have_count(2)
+    v.plots_drawn(1)
+    v.shot("leaderboard-ycb-mass-rgb")
+
+    # A sort header: MAE, best first (the exact means), then reversed by selecting it again.
+    page.locator("table.leaderboard thead").get_by_role("link", name="mae", exact=True).click()
+    page.wait_for_load_state("networkidle")
+    expect(page.locator('th[aria-sort="ascending"]')).to_contain_text("mae")
+    expect(rows.first.locator("td").nth(1)).to_have_text("exact-vague")
+    expect(page.locator('nav.tabs a[aria-current="page"]')).to_have_text("rgb (2)")
+    page.locator("table.leaderboard thead").get_by_role("link", name="mae").click()
+    page.wait_for_load_state("networkidle")
+    expect(page.locator('th[aria-sort="descending"]')).to_contain_text("mae")
+    expect(rows.last.locator("td").nth(1)).to_have_text("exact-vague")
+    v.plots_drawn(1)
+    v.shot("leaderboard-ycb-mass-rgb-mae-desc")
+
+    response = v.go("/benchmark/ycb-mass?modality=smell", "leaderboard-bad-modality")
+    assert response.status == 400
+    page.get_by_role("link", name="Back to the ycb-mass leaderboard").click()
+    page.wait_for_load_state("networkidle")
+    expect(page.locator("h1")).to_have_text("ycb-mass")
+    response = v.go("/benchmark/no-such-task", "leaderboard-not-found")
+    assert response.status == 404
+    page.get_by_role("link", name="Back to the benchmark").click()
+    page.wait_for_load_state("networkidle")
+    expect(page.locator("table.tasks tbody tr")).to_have_count(4)
     v.close()

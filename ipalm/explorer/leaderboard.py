@@ -24,7 +24,12 @@ from ipalm.graph.store import GraphStore
 #: What each modality key means (the tabs' titles).
 MODALITY_TEXT = dict(MODALITIES)
 #: Short column titles of the metrics that are not their key.
-METRIC_TITLES = {"log_loss": "log-loss", "time_per_estimate": "time / estimate (s)"}
+METRIC_TITLES = {
+    "log_loss": "log-loss",
+    "coverage68": "coverage 68 %",
+    "coverage95": "coverage 95 %",
+    "time_per_estimate": "s / estimate",
+}
 
 
 class BadParameter(Exception):
@@ -91,6 +96,7 @@ class LeaderboardRow:
     setup: str
     algorithm: str
     algorithm_href: str | None  # only http(s) URLs are links
+    algorithm_text: str  # the URL without its scheme, shortened
     version: str | None
     modality: str
     owner: str | None
@@ -164,6 +170,16 @@ def _link(url: str) -> str | None:
     return url if parts.scheme in ("http", "https") and parts.netloc else None
 
 
+def _short(url: str, limit: int = 36) -> str:
+    """``github.com/…/benchmark/baselines.py``: a URL's host and path, at most ``limit`` long."""
+    text = url.split("://", 1)[-1].rstrip("/") if _link(url) else url
+    if len(text) <= limit:
+        return text
+    host, _, path = text.partition("/")
+    tail = path[-(limit - len(host) - 2) :] if len(host) < limit - 8 else ""
+    return f"{host}/\u2026{tail}" if tail else text[: limit - 1] + "\u2026"
+
+
 def _row(entry: lb.Entry, keys: tuple[str, ...], info: MetricInfo) -> LeaderboardRow:
     s = entry.submission
     score = s.score
@@ -175,6 +191,7 @@ def _row(entry: lb.Entry, keys: tuple[str, ...], info: MetricInfo) -> Leaderboar
         setup=s.setup,
         algorithm=s.algorithm,
         algorithm_href=_link(s.algorithm),
+        algorithm_text=_short(s.algorithm),
         version=s.version,
         modality=s.modality,
         owner=s.owner,
