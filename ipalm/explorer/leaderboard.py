@@ -56,11 +56,7 @@ class TaskSummary:
     objects: int
     entries: int
     modalities: tuple[str, ...] = ()
-
-    @property
-    def property_label(self) -> str:
-        """``size (x)``, ``mass``."""
-        return f"{self.property} ({self.element})" if self.element else self.property
+    property_label: str = ""  # ``size (x)``, ``mass``
 
 
 @dataclass(frozen=True)
@@ -144,6 +140,7 @@ def _summary(task: BenchmarkTask, submissions: list[SubmissionRecord]) -> TaskSu
         objects=len(task.objects),
         entries=len(submissions),
         modalities=tuple(k for k, _ in MODALITIES if k in present),
+        property_label=f"{task.property} ({task.element})" if task.element else task.property,
     )
 
 
