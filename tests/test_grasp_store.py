@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import random
-import sqlite3
 from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
@@ -30,6 +29,7 @@ from ipalm.graph.store import (
 )
 from ipalm.schema.ids import to_global_id
 from tests.api_client import Api
+from tests.sqlite_versions import downgrade, latest_version
 from tests.test_api import make_api
 
 ALGORITHM = AlgorithmRecord("https://example.org/grasp-sampler", "0.3")
@@ -334,22 +334,11 @@ def test_a_sqlite_store_of_version_3_gets_the_grasp_table(tmp_path: Path) -> Non
     store.create_user("alice", "alice@example.org", "CTU")
     oid = banana(store)
     store.close()
-    with sqlite3.connect(tmp_path / "old.db") as conn:  # back to version 3's placeholder
-        conn.executescript(
-            "DROP TABLE grasp_proposals;"
-            " CREATE TABLE grasp_proposals (id TEXT PRIMARY KEY, object_id TEXT NOT NULL"
-            " REFERENCES object_instances(id) ON DELETE CASCADE, gripper TEXT NOT NULL,"
-            " tx REAL NOT NULL, ty REAL NOT NULL, tz REAL NOT NULL, qx REAL NOT NULL,"
-            " qy REAL NOT NULL, qz REAL NOT NULL, qw REAL NOT NULL, width REAL NOT NULL,"
-            " score REAL NOT NULL, algorithm_id TEXT REFERENCES algorithms(id), outcome INTEGER,"
-            " measurement_id TEXT REFERENCES measurements(id) ON DELETE SET NULL,"
-            " created TEXT NOT NULL);"
-            " DELETE FROM schema_version WHERE version = 4;"
-        )
+    downgrade(tmp_path / "old.db", 3)
     store = open_store(f"sqlite:///{tmp_path}/old.db", str(tmp_path / "files"))
     assert isinstance(store, SQLiteStore)
     store.setup()
-    assert store.schema_version() == 4
+    assert store.schema_version() == latest_version()
     (g,) = store.write_grasp_proposals(oid, "robotiq_2f85", [proposal(0.5)], "alice")
     assert store.grasp_proposals(oid).items == (g,)
     store.close()

@@ -4,7 +4,6 @@ backends."""
 from __future__ import annotations
 
 import math
-import sqlite3
 import threading
 from typing import Any
 
@@ -14,6 +13,7 @@ import pytest
 from ipalm.graph.sqlite_store import SQLiteStore
 from ipalm.graph.store import GraphStore, UploadItem
 from ipalm.priors.lookup import category_prior, instance_belief, prior_updated
+from tests.sqlite_versions import downgrade, latest_version
 
 
 def mass_doc(
@@ -270,16 +270,10 @@ def test_a_sqlite_store_from_before_the_statistics_gets_them_on_setup(tmp_path: 
         store.write_measurement(mass_doc(f"u{i}", f"mug {i}", 300.0 + i, 5.0), "lab")
     expected = _quantiles(store, "mug", "mass")
     store.close()
-    with sqlite3.connect(tmp_path / "old.db") as conn:  # back to version 2
-        conn.executescript(
-            "DROP TABLE prior_continuous; DROP TABLE prior_labels; DROP TABLE reference_tables;"
-            " DROP TABLE priors_version;"
-            " CREATE TABLE priors (x INTEGER); CREATE TABLE beliefs (x INTEGER);"
-            " DELETE FROM schema_version WHERE version >= 3;"
-        )
+    downgrade(tmp_path / "old.db", 2)
     store = open_store(f"sqlite:///{tmp_path}/old.db", str(tmp_path / "files"))
     store.setup()
-    assert store.schema_version() == 4  # type: ignore[attr-defined]
+    assert store.schema_version() == latest_version()  # type: ignore[attr-defined]
     assert np.allclose(_quantiles(store, "mug", "mass"), expected, rtol=1e-12)
     store.close()
 

@@ -10,6 +10,7 @@ import pytest
 from ipalm.graph.errors import StoreUnavailable
 from ipalm.graph.sqlite_store import SQLiteStore, sqlite_path
 from ipalm.graph.store import open_store
+from tests.sqlite_versions import latest_version
 
 
 def test_migrations_are_recorded_and_applied_once(tmp_path: Path) -> None:
@@ -18,10 +19,10 @@ def test_migrations_are_recorded_and_applied_once(tmp_path: Path) -> None:
     assert store.schema_version() == 0
     store.setup()
     store.setup()
-    assert store.schema_version() == 4
+    assert store.schema_version() == latest_version()
     store.close()
     with sqlite3.connect(tmp_path / "a.db") as conn:
-        assert conn.execute("SELECT count(*) FROM schema_version").fetchone() == (4,)
+        assert conn.execute("SELECT count(*) FROM schema_version").fetchone() == (latest_version(),)
         assert conn.execute("PRAGMA journal_mode").fetchone() == ("wal",)
 
 

@@ -1,0 +1,46 @@
+"""Take a SQLite store file back to an earlier schema version, for the migration tests.
+
+Each later migration is undone by dropping the tables it created and putting back a
+placeholder under each name it dropped (the migrations drop the version-1 placeholders before
+creating their tables), then forgetting its ``schema_version`` row. The store's data in the
+other tables stays, as it would in a file written by an older ipalm.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from importlib import resources
+from pathlib import Path
+
+#: Per migration: the tables it creates, and the placeholders it drops.
+UNDO: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    3: (
+        ("prior_continuous", "prior_labels", "reference_tables", "priors_version"),
+        ("priors", "beliefs"),
+    ),
+    4: (("grasp_proposals",), ("grasp_proposals",)),
+    5: (("scores", "submissions", "benchmark_tasks"), ("scores", "submissions", "benchmark_tasks")),
+}
+
+
+def downgrade(path: Path, version: int) -> None:
+    """Undo every migration above ``version`` in the SQLite file at ``path``."""
+    with sqlite3.connect(path) as conn:
+        latest = conn.execute("SELECT max(version) FROM schema_version").fetchone()[0]
+        missing = [v for v in range(version + 1, latest + 1) if v not in UNDO]
+        if missing:
+            raise ValueError(f"no undo step for migration(s) {missing}: add them to UNDO")
+        conn.execute("PRAGMA foreign_keys = OFF")
+        for v in range(latest, version, -1):
+            created, dropped = UNDO[v]
+            for table in created:
+                conn.execute(f"DROP TABLE {table}")
+            for table in dropped:
+                conn.execute(f"CREATE TABLE {table} (id TEXT PRIMARY KEY)")
+            conn.execute("DELETE FROM schema_version WHERE version = ?", (v,))
+
+
+def latest_version() -> int:
+    """The number of the newest migration shipped with the package."""
+    folder = resources.files("ipalm.graph").joinpath("migrations")
+    return max(int(f.name.split("_", 1)[0]) for f in folder.iterdir() if f.name.endswith(".sql"))
