@@ -1,5 +1,7 @@
 """Speed of the benchmark: scoring a task of 10,000 estimates with 1,000 bootstrap resamples
-(target <= 2 s) and a leaderboard query over HTTP (target p50 <= 20 ms), on SQLite.
+(target <= 2 s) and a leaderboard query over HTTP (target p50 <= 20 ms), on SQLite; also
+the trivial ``{ __typename }`` query on the same path and the first leaderboard read after a
+new submission (a miss of the leaderboards' cache, ``ipalm.benchmark.cache``).
 
 Run: ``python bench/benchmark.py``. Prints its figures.
 """
@@ -75,18 +77,51 @@ def main() -> None:
             )
         store.close()
         with serve(url, files) as base, httpx.Client(base_url=base) as client:
-            for _ in range(20):
-                client.post("/graphql", json={"query": BOARD}).raise_for_status()
-            samples = []
-            for _ in range(200):
-                start = time.perf_counter()
-                response = client.post("/graphql", json={"query": BOARD})
-                samples.append((time.perf_counter() - start) * 1000)
-                assert "errors" not in response.json()
-            samples.sort()
+
+            def p50(query: str, runs: int = 200) -> tuple[float, float]:
+                for _ in range(20):
+                    client.post("/graphql", json={"query": query}).raise_for_status()
+                samples = []
+                for _ in range(runs):
+                    start = time.perf_counter()
+                    response = client.post("/graphql", json={"query": query})
+                    samples.append((time.perf_counter() - start) * 1000)
+                    assert "errors" not in response.json()
+                samples.sort()
+                return statistics.median(samples), samples[int(0.95 * len(samples))]
+
+            trivial = p50("{ __typename }")
+            board = p50(BOARD)
             print(
-                f"leaderboard of 20 entries over HTTP: p50 {statistics.median(samples):.1f} ms,"
-                f" p95 {samples[int(0.95 * len(samples))]:.1f} ms (target p50 <= 20 ms)"
+                f"leaderboard of 20 entries over HTTP: p50 {board[0]:.1f} ms, p95 {board[1]:.1f} ms"
+                f" (target p50 <= 20 ms); {{ __typename }} on the same path: p50"
+                f" {trivial[0]:.1f} ms"
+            )
+            # The first read after a new submission misses the cache: it decodes the task's
+            # 10,000 objects and the scores again.
+            writer = open_store(url, str(files))
+            cold = []
+            for k in range(20):
+                submit_estimates(
+                    writer,
+                    task,
+                    estimates[:100],
+                    setup=f"late {k}",
+                    algorithm=f"https://example.org/late/{k}",
+                    version="1",
+                    modality="rgb",
+                    owner=None,
+                    source="file",
+                    key=f"late-{k}",
+                )
+                time.sleep(0.25)  # past the cache's version TTL: the server re-reads the counter
+                start = time.perf_counter()
+                client.post("/graphql", json={"query": BOARD}).raise_for_status()
+                cold.append((time.perf_counter() - start) * 1000)
+            writer.close()
+            print(
+                f"the first read after a submission (a cache miss): p50"
+                f" {statistics.median(cold):.1f} ms, worst {max(cold):.1f} ms"
             )
 
 

@@ -243,3 +243,81 @@ def test_the_cli_scores_submits_and_prints_the_leaderboard(
     assert len(json.loads(capsys.readouterr().out)) == 4
     assert main(["bench", "leaderboard", "--task", "nope", *where]) == 1
     assert "unknown task" in capsys.readouterr().err
+
+
+# -- the leaderboards' cache ---------------------------------------------------------------
+
+
+def _other_store(store: GraphStore, tmp_path: Path) -> GraphStore:
+    """A second store on the same data, as another process would open it."""
+    from ipalm.graph.sqlite_store import SQLiteStore
+    from ipalm.graph.store import open_store
+
+    if isinstance(store, SQLiteStore):
+        other = open_store(f"sqlite:///{tmp_path}/ipalm.db", str(tmp_path / "files"))
+    else:
+        from ipalm.graph.neo4j_store import Neo4jStore
+        from tests.conftest import NEO4J_URI
+
+        assert isinstance(store, Neo4jStore) and NEO4J_URI
+        other = Neo4jStore(NEO4J_URI, store.files)
+    return other
+
+
+def test_the_counter_moves_with_every_new_task_and_submission_only(
+    store: GraphStore, tmp_path: Path
+) -> None:
+    start = store.benchmark_version()
+    install_tasks(store)
+    assert store.benchmark_version() == start + 4
+    install_tasks(store)  # already stored: nothing changes
+    assert store.benchmark_version() == start + 4
+    _submit(store, GOOD, "one")
+    assert store.benchmark_version() == start + 5
+    _submit(store, GOOD, "one")  # the same submission again
+    with pytest.raises(DocumentError):
+        _submit(store, HEADER + "ycb,nope,0,1,1,kg,\n", "refused")
+    assert store.benchmark_version() == start + 5
+
+
+def test_the_cache_sees_this_and_other_processes_submissions(
+    store: GraphStore, tmp_path: Path
+) -> None:
+    from ipalm.benchmark.cache import BoardCache
+
+    install_tasks(store)
+    cache = BoardCache(store, version_ttl=0.0)
+    assert cache.board("ycb-mass").entries == ()
+    first = cache.board("ycb-mass")
+    assert cache.board("ycb-mass") is first  # nothing changed: the same object
+    _submit(store, GOOD, "mine")  # this process's write
+    assert [e.submission.setup for e in cache.board("ycb-mass").entries] == ["mine"]
+    other = _other_store(store, tmp_path)
+    try:
+        submit_file(
+            other,
+            task="ycb-mass",
+            setup="theirs",
+            algorithm="https://example.org/theirs",
+            modality="rgb",
+            text=HEADER + "ycb,011_banana,0,0.2,0.01,kg,\n",
+            owner="alice",
+        )
+    finally:
+        other.close()
+    board = cache.board("ycb-mass")
+    assert [e.submission.setup for e in board.entries] == ["mine", "theirs"]
+    assert [e.submission.setup for e in cache.board("ycb-mass", "rgb").entries] == ["theirs"]
+    assert cache.task(store, "ycb-mass") is board.task  # the definition is parsed once
+    with pytest.raises(DocumentError) as info:
+        cache.board("nope", "smell")
+    assert {e.path for e in info.value.errors} == {"task", "modality"}
+
+
+def test_graphql_leaderboard_shows_a_submission_at_once(api: Api) -> None:
+    token = api.user("bob")
+    assert api.gql(BOARD, {"task": "ycb-mass"})["leaderboard"]["entries"] == []
+    assert api.gql(BOARD, {"task": "ycb-mass"})["leaderboard"]["entries"] == []  # cached
+    api.gql(SUBMIT, {"task": "ycb-mass", "modality": "rgb", "csv": GOOD}, token)
+    (entry,) = api.gql(BOARD, {"task": "ycb-mass"})["leaderboard"]["entries"]
+    assert entry["modality"] == "rgb" and entry["n"] == 2

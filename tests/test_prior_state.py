@@ -279,7 +279,7 @@ def test_a_sqlite_store_from_before_the_statistics_gets_them_on_setup(tmp_path: 
         )
     store = open_store(f"sqlite:///{tmp_path}/old.db", str(tmp_path / "files"))
     store.setup()
-    assert store.schema_version() == 4  # type: ignore[attr-defined]
+    assert store.schema_version() == 6  # type: ignore[attr-defined]
     assert np.allclose(_quantiles(store, "mug", "mass"), expected, rtol=1e-12)
     store.close()
 

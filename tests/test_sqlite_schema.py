@@ -18,10 +18,10 @@ def test_migrations_are_recorded_and_applied_once(tmp_path: Path) -> None:
     assert store.schema_version() == 0
     store.setup()
     store.setup()
-    assert store.schema_version() == 4
+    assert store.schema_version() == 6
     store.close()
     with sqlite3.connect(tmp_path / "a.db") as conn:
-        assert conn.execute("SELECT count(*) FROM schema_version").fetchone() == (4,)
+        assert conn.execute("SELECT count(*) FROM schema_version").fetchone() == (6,)
         assert conn.execute("PRAGMA journal_mode").fetchone() == ("wal",)
 
 

@@ -4,12 +4,14 @@ setup, with ranks (ties share one) and baselines flagged."""
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from ipalm.benchmark.metrics import DEFAULT_METRIC, MetricInfo, metric_infos
+from ipalm.benchmark.tasks import BenchmarkTask, load_task, resolve_modality
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.graph.model import JsonObject, SubmissionRecord
+from ipalm.graph.store import GraphStore
 
 #: Metric values equal to this many significant digits tie.
 TIE_DIGITS = 12
@@ -119,3 +121,46 @@ def groups(entries: Sequence[Entry], info: MetricInfo) -> list[Group]:
         Group(modality, setup, tuple(rank(items, info)))
         for (modality, setup), items in sorted(by_key.items())
     ]
+
+
+@dataclass(frozen=True)
+class Board:
+    """A task's leaderboard: its entries of one modality (None: all), ranked by ``info``, and
+    the same entries grouped by modality and setup."""
+
+    task: BenchmarkTask
+    modality: str | None
+    info: MetricInfo
+    entries: tuple[Entry, ...]
+    groups: tuple[Group, ...]
+
+
+def board(
+    store: GraphStore,
+    task: str,
+    modality: str | None = None,
+    order_by: str | None = None,
+    load: Callable[[GraphStore, str], BenchmarkTask] = load_task,
+) -> Board:
+    """Read and rank a task's leaderboard (two queries: the task, its submissions' scores).
+
+    DocumentError naming ``task``, ``modality`` or ``orderBy`` for an unknown one (every
+    problem of the first two at once). ``load`` reads the task (``tasks.load_task``).
+    ``ipalm.benchmark.cache.BoardCache`` keeps the result until a task or submission is added.
+    """
+    errors: list[FieldError] = []
+    the_task = None
+    try:
+        the_task = load(store, task)
+    except DocumentError as exc:
+        errors.extend(exc.errors)
+    if modality is not None:
+        try:
+            modality = resolve_modality(modality)
+        except DocumentError as exc:
+            errors.extend(exc.errors)
+    if errors or the_task is None:
+        raise DocumentError(errors)
+    info = metric_info(the_task.kind, order_by)
+    entries = rank(store.submissions(the_task.name, modality), info)
+    return Board(the_task, modality, info, tuple(entries), tuple(groups(entries, info)))

@@ -80,8 +80,9 @@ from ipalm.priors.evidence import ContinuousStat, EvidenceDelta, LabelStat, appl
 
 T = TypeVar("T")
 #: Version 2 added the priors' statistics (PriorEvidence, LabelEvidence, ReferenceTable);
-#: version 3 the benchmark (BenchmarkTask, Submission, Score; constraints only).
-SCHEMA_VERSION = 3
+#: version 3 the benchmark (BenchmarkTask, Submission, Score; constraints only); version 4 its
+#: counter (BenchmarkVersion, the token of the leaderboards' cache; a constraint only).
+SCHEMA_VERSION = 4
 #: Stores older than this have measurements without statistics: setup rebuilds them.
 _PRIORS_SCHEMA_VERSION = 2
 
@@ -117,6 +118,7 @@ _UNIQUE = [
     ("Submission", "id"),
     ("Submission", "key"),
     ("Score", "submission_id"),
+    ("BenchmarkVersion", "id"),
     ("ApiToken", "token_hash"),
     ("SchemaVersion", "version"),
 ]
@@ -1317,7 +1319,10 @@ class Neo4jStore(GraphStore):
                 tx,
                 "MERGE (t:BenchmarkTask {name: $name}) ON CREATE SET t.property = $property,"
                 " t.kind = $kind, t.body = $body, t.created = $created, t.new = true"
-                " WITH t, coalesce(t.new, false) AS created REMOVE t.new RETURN created",
+                " WITH t, coalesce(t.new, false) AS created REMOVE t.new"
+                " FOREACH (x IN CASE WHEN created THEN [1] ELSE [] END |"
+                " MERGE (v:BenchmarkVersion {id: 1}) ON CREATE SET v.n = 0 SET v.n = v.n + 1)"
+                " RETURN created",
                 name=task.name,
                 property=task.property,
                 kind=task.kind,
@@ -1338,6 +1343,32 @@ class Neo4jStore(GraphStore):
                 " t.kind AS kind, t.body AS body, t.created AS created ORDER BY name"
             )
         ]
+
+    def benchmark_task(self, name: str) -> BenchmarkTaskRecord | None:
+        """The task of that name, if any (one query of that node only)."""
+        rows = self._query(
+            "MATCH (t:BenchmarkTask {name: $name}) RETURN t.name AS name, t.property AS property,"
+            " t.kind AS kind, t.body AS body, t.created AS created",
+            name=name,
+        )
+        if not rows:
+            return None
+        r = rows[0]
+        return BenchmarkTaskRecord(
+            r["name"], r["property"], r["kind"], json.loads(r["body"]), parse_time(r["created"])
+        )
+
+    def benchmark_task_created(self, name: str) -> datetime | None:
+        """When the task was stored (its definition not read)."""
+        rows = self._query(
+            "MATCH (t:BenchmarkTask {name: $name}) RETURN t.created AS created", name=name
+        )
+        return parse_time(rows[0]["created"]) if rows else None
+
+    def benchmark_version(self) -> int:
+        """The counter of changes to the leaderboards."""
+        rows = self._query("MATCH (v:BenchmarkVersion {id: 1}) RETURN v.n AS n")
+        return int(rows[0]["n"]) if rows else 0
 
     _SUBMISSION_RETURN = (
         " OPTIONAL MATCH (s)-[:SUBMITTED_BY]->(u:User) OPTIONAL MATCH (s)-[:ON]->(setup:Setup)"
@@ -1373,7 +1404,8 @@ class Neo4jStore(GraphStore):
 
         def work(tx: ManagedTransaction) -> tuple[SubmissionRecord, bool]:
             existing = self._run(
-                tx, "MATCH (s:Submission {key: $key})-[:HAS_SCORE]->(c:Score)" + ret,
+                tx,
+                "MATCH (s:Submission {key: $key})-[:HAS_SCORE]->(c:Score)" + ret,
                 key=submission.key,
             )
             if existing:
@@ -1424,6 +1456,10 @@ class Neo4jStore(GraphStore):
                 now=format_time(utc_now()),
                 owner=submission.owner,
                 setup_id=setup_id,
+            )
+            self._run(
+                tx,
+                "MERGE (v:BenchmarkVersion {id: 1}) ON CREATE SET v.n = 0 SET v.n = v.n + 1",
             )
             return replace(submission, setup_id=setup_id), True
 

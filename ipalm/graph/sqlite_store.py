@@ -1199,6 +1199,8 @@ class SQLiteStore(GraphStore):
                     format_time(task.created),
                 ),
             )
+            if cursor.rowcount > 0:
+                conn.execute("UPDATE benchmark_version SET n = n + 1")
             return cursor.rowcount > 0
 
     def benchmark_tasks(self) -> list[BenchmarkTaskRecord]:
@@ -1209,6 +1211,26 @@ class SQLiteStore(GraphStore):
                 "SELECT name, property, kind, body, created FROM benchmark_tasks ORDER BY name"
             )
         ]
+
+    def benchmark_task(self, name: str) -> BenchmarkTaskRecord | None:
+        """The task of that name, if any (one query of that row only)."""
+        rows = self._q(
+            "SELECT name, property, kind, body, created FROM benchmark_tasks WHERE name = ?",
+            (name,),
+        )
+        if not rows:
+            return None
+        r = rows[0]
+        return BenchmarkTaskRecord(r[0], r[1], r[2], json.loads(r[3]), parse_time(r[4]))
+
+    def benchmark_task_created(self, name: str) -> datetime | None:
+        """When the task was stored (its definition not read)."""
+        rows = self._q("SELECT created FROM benchmark_tasks WHERE name = ?", (name,))
+        return parse_time(rows[0][0]) if rows else None
+
+    def benchmark_version(self) -> int:
+        """The counter of changes to the leaderboards."""
+        return int(self._q("SELECT n FROM benchmark_version")[0][0])
 
     _SUBMISSION_SELECT = (
         "SELECT s.id, s.key, s.task, s.setup, s.setup_id, s.algorithm, s.version, s.modality,"
@@ -1276,6 +1298,7 @@ class SQLiteStore(GraphStore):
                 "INSERT INTO scores VALUES (?, ?, ?)",
                 (submission.id, canonical_json(submission.score), format_time(utc_now())),
             )
+            conn.execute("UPDATE benchmark_version SET n = n + 1")
         return replace(submission, setup_id=setup_id), True
 
     def submissions(

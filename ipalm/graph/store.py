@@ -879,6 +879,18 @@ class GraphStore(ABC):
         """The task of that name, if any."""
         return next((t for t in self.benchmark_tasks() if t.name == name), None)
 
+    def benchmark_task_created(self, name: str) -> datetime | None:
+        """When the task of that name was stored (None: no such task), without reading its
+        definition: with the name, it identifies the definition, which never changes."""
+        record = self.benchmark_task(name)
+        return None if record is None else record.created
+
+    @abstractmethod
+    def benchmark_version(self) -> int:
+        """A counter that every write changing a leaderboard increments (a new task, a new
+        submission), in the same transaction; one cheap query. The token of the leaderboards'
+        cache (``ipalm.benchmark.cache``)."""
+
     @abstractmethod
     def write_submission(self, submission: SubmissionRecord) -> tuple[SubmissionRecord, bool]:
         """Store a scored submission in one transaction; idempotent by ``key``.

@@ -37,8 +37,11 @@ class PriorCache:
         version_ttl: float = VERSION_TTL,
         max_entries: int = MAX_ENTRIES,
         clock: Callable[[], float] = time.monotonic,
+        version: Callable[[], int] | None = None,
     ) -> None:
         self.store = store
+        #: The store's counter this cache is keyed on (default: ``priors_version``).
+        self._version = version if version is not None else store.priors_version
         self.version_ttl = version_ttl
         self.max_entries = max_entries
         self._clock = clock
@@ -57,7 +60,7 @@ class PriorCache:
             token = self._token
             if token is not None and token[1] == local and now - self._checked < self.version_ttl:
                 return token
-        fresh = (self.store.priors_version(), local)
+        fresh = (self._version(), local)
         with self._lock:
             self._token, self._checked = fresh, now
         return fresh

@@ -25,6 +25,7 @@ from strawberry.asgi import GraphQL
 from strawberry.http import GraphQLHTTPResponse
 from strawberry.types import ExecutionResult
 
+from ipalm.benchmark.cache import BoardCache
 from ipalm.explorer import explorer_routes, page_not_found
 from ipalm.graph.errors import StoreUnavailable
 from ipalm.graph.files import is_sha256
@@ -110,6 +111,7 @@ class IpalmGraphQL(GraphQL[Context, None]):
         self.store = store
         self.settings = settings
         self.priors = PriorCache(store)
+        self.boards = BoardCache(store)
         self._playground = playground_html()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
@@ -167,6 +169,7 @@ class IpalmGraphQL(GraphQL[Context, None]):
             token_hash=request.state.token_hash,
             loaders=Loaders.for_store(self.store),
             priors=self.priors,
+            boards=self.boards,
         )
 
     async def render_graphql_ide(self, request: Request) -> HTMLResponse:
@@ -285,6 +288,7 @@ def create_app(
     app.state.store = store
     app.state.settings = settings
     app.state.priors = graphql.priors
+    app.state.boards = graphql.boards
     app.state.login_limiter = auth.LoginLimiter(
         settings.login_max_failures, settings.login_window_seconds
     )

@@ -14,7 +14,7 @@ from ipalm.benchmark import leaderboard as lb
 from ipalm.benchmark.metrics import DEFAULT_METRIC, metric_infos
 from ipalm.benchmark.service import submit_file
 from ipalm.benchmark.submissions import columns
-from ipalm.benchmark.tasks import MODALITIES, BenchmarkTask, load_task, resolve_modality
+from ipalm.benchmark.tasks import MODALITIES, BenchmarkTask
 from ipalm.graph import model as m
 from ipalm.graph.errors import DocumentError, FieldError, PayloadTooLarge
 from ipalm.graph.store import GraphStore
@@ -207,32 +207,23 @@ class Leaderboard:
 def _leaderboard(
     store: GraphStore, task: str, modality: str | None, order_by: str | None
 ) -> Leaderboard:
-    errors: list[FieldError] = []
-    the_task = None
-    try:
-        the_task = load_task(store, task)
-    except DocumentError as exc:
-        errors.extend(exc.errors)
-    if modality is not None:
-        try:
-            modality = resolve_modality(modality)
-        except DocumentError as exc:
-            errors.extend(exc.errors)
-    if errors or the_task is None:
-        raise DocumentError(errors)
-    info = lb.metric_info(the_task.kind, order_by)
-    entries = lb.rank(store.submissions(the_task.name, modality), info)
+    """The ``leaderboard`` query's answer, read from the store (uncached)."""
+    return leaderboard_type(lb.board(store, task, modality, order_by))
+
+
+def leaderboard_type(board: lb.Board) -> Leaderboard:
+    """The GraphQL type of a leaderboard."""
     return Leaderboard(
-        task=task_type(the_task),
-        modality=modality,
-        order_by=info.key,
-        lower_is_better=info.lower_is_better,
-        entries=[entry_type(e) for e in entries],
+        task=task_type(board.task),
+        modality=board.modality,
+        order_by=board.info.key,
+        lower_is_better=board.info.lower_is_better,
+        entries=[entry_type(e) for e in board.entries],
         groups=[
             LeaderboardGroup(
                 modality=g.modality, setup=g.setup, entries=[entry_type(e) for e in g.entries]
             )
-            for g in lb.groups(entries, info)
+            for g in board.groups
         ],
     )
 
@@ -240,8 +231,17 @@ def _leaderboard(
 async def resolve_leaderboard(
     info: Ctx, task: str, modality: str | None, order_by: str | None
 ) -> Leaderboard:
-    """The ``leaderboard`` query."""
-    return await run_in_threadpool(_leaderboard, info.context.store, task, modality, order_by)
+    """The ``leaderboard`` query, from the leaderboards' cache when nothing changed."""
+    boards = info.context.boards
+    if boards is None:
+        return await run_in_threadpool(_leaderboard, info.context.store, task, modality, order_by)
+    key = ("graphql", task, modality, order_by)
+    hit = boards.peek(key)
+    if isinstance(hit, Leaderboard):
+        return hit
+    return await run_in_threadpool(
+        boards.get, key, lambda: leaderboard_type(boards.board(task, modality, order_by))
+    )
 
 
 async def resolve_benchmark_tasks(info: Ctx) -> list[BenchmarkTask_]:

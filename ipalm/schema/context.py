@@ -12,6 +12,7 @@ from starlette.requests import Request
 from starlette.responses import Response
 from strawberry.dataloader import DataLoader
 
+from ipalm.benchmark.cache import BoardCache
 from ipalm.graph.model import (
     CategoryRecord,
     GraspProposalRecord,
@@ -75,6 +76,8 @@ class Context:
     loaders: Loaders
     priors: PriorCache
     cache: dict[str, Any] = field(default_factory=dict)
+    #: The leaderboards' cache (None: every leaderboard is read from the store).
+    boards: BoardCache | None = None
 
     def require_user(self) -> UserRecord:
         """The signed-in user; UNAUTHENTICATED if the request has no valid token."""
