@@ -1,4 +1,4 @@
-"""``ipalm bench tasks|seed|submit|score|leaderboard``."""
+"""``ipalm bench tasks|seed|submit|score|sim|leaderboard``."""
 
 from __future__ import annotations
 
@@ -60,6 +60,46 @@ def add_parser(commands: Any, store_arg: Any) -> None:
     score.add_argument("--task", required=True)
     score.add_argument("--json", action="store_true")
     store_arg(score)
+    sim = actions.add_parser(
+        "sim",
+        help="run the simulated lab at one or more noise levels (or read its folders) and"
+        " store its entries, scored against the simulation's truth",
+    )
+    sim.add_argument("--objects", nargs="+", default=["061", "010", "005"], metavar="ID")
+    sim.add_argument(
+        "--actions",
+        nargs="+",
+        default=["weigh"],
+        choices=["weigh", "squeeze", "look", "measure_size"],
+    )
+    sim.add_argument(
+        "--noise",
+        nargs="+",
+        type=float,
+        default=[1.0, 10.0],
+        metavar="SCALE",
+        help="noise scales: each multiplies the actions' sensor noise (1: the defaults)",
+    )
+    sim.add_argument("--repeats", type=int, default=1)
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument(
+        "--std-scale",
+        type=float,
+        default=1.0,
+        help="multiply every stated std (a deliberately mis-stated entry; default 1)",
+    )
+    sim.add_argument("--out", type=Path, default=None, help="where the lab folders go")
+    sim.add_argument(
+        "--from",
+        dest="from_dirs",
+        nargs="+",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="submit these experiment folders (or folders holding them) instead of running",
+    )
+    sim.add_argument("--json", action="store_true")
+    store_arg(sim)
     board = actions.add_parser("leaderboard", help="print a task's leaderboard")
     board.add_argument("--task", required=True)
     board.add_argument("--modality", default=None)
@@ -153,6 +193,8 @@ def run(args: argparse.Namespace) -> int:
             payload = {"created": done.created, "entry": entry}
             print(json.dumps(payload, indent=1) if args.json else _summary(entry, done.created))
             return 0 if not done.submission.rejected else 1
+        if args.bench_command == "sim":
+            return _sim(store, args)
         # leaderboard
         task = load_task(store, args.task)
         modality = None if args.modality is None else resolve_modality(args.modality)
@@ -175,6 +217,55 @@ def run(args: argparse.Namespace) -> int:
                     + f" ({e['algorithm']}){flag}"
                 )
         return 0
+
+
+def _sim(store: Any, args: argparse.Namespace) -> int:
+    import tempfile
+
+    from ipalm.benchmark.sim import run_and_submit, submit_lab_run
+
+    if args.from_dirs:
+        dirs = sorted({t.parent for d in args.from_dirs for t in d.rglob("truth.json")})
+        if not dirs:
+            print("ipalm bench sim: no truth.json under the folders given", file=sys.stderr)
+            return 1
+        entries = submit_lab_run(store, dirs, std_scale=args.std_scale)
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            entries = run_and_submit(
+                store,
+                args.objects,
+                args.actions,
+                args.noise,
+                out_dir=args.out or Path(tmp),
+                repeats=args.repeats,
+                seed=args.seed,
+                std_scale=args.std_scale,
+                echo=lambda line: print(line, file=sys.stderr),
+            )
+    rows = [
+        {
+            "task": e.task,
+            "noise_scale": e.noise_scale,
+            "std_scale": e.std_scale,
+            "created": e.created,
+            **{k: e.submission.score.get(k) for k in ("n", "missing", "mae", "nll", "crps")},
+            "coverage95": e.submission.score.get("coverage95"),
+            "accuracy": e.submission.score.get("accuracy"),
+            "setup": e.submission.setup,
+        }
+        for e in entries
+    ]
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        for r in rows:
+            print(
+                f"{r['task']:22} noise x{r['noise_scale']:<5g} n {r['n']:>3}  mae {_fmt(r['mae'])}"
+                f"  nll {_fmt(r['nll'])}  crps {_fmt(r['crps'])}  accuracy {_fmt(r['accuracy'])}"
+                + ("" if r["created"] else "  (already stored)")
+            )
+    return 0 if entries else 1
 
 
 def _print_score(result: JsonObject) -> None:

@@ -198,10 +198,33 @@ def timed(seconds: dict[str, float], stage: str) -> Iterator[None]:
         seconds[stage] = seconds.get(stage, 0.0) + time.perf_counter() - start
 
 
-def _act(action: str, model: Any, seed: int) -> tuple[list[tuple[str, Any]], dict[str, Any]]:
+#: The sensor-noise settings of each action that ``noise_scale`` multiplies (their defaults are
+#: scale 1): the wrist F/T noise of weigh, the pad-force and jaw-encoder noise of squeeze, the
+#: depth camera's disparity error of measure_size. look's classifiers are not scaled.
+NOISE_PARAMETERS = {
+    "weigh": ("torque_noise", "force_noise"),
+    "squeeze": ("force_noise", "position_noise"),
+}
+
+
+def noise_options(action: str, noise_scale: float) -> dict[str, float]:
+    """The keyword arguments that scale an action's sensor noise by ``noise_scale``."""
+    import inspect
+
+    from ipalm.sim import actions
+
+    if noise_scale == 1.0 or action not in NOISE_PARAMETERS:
+        return {}
+    parameters = inspect.signature(getattr(actions, action)).parameters
+    return {name: parameters[name].default * noise_scale for name in NOISE_PARAMETERS[action]}
+
+
+def _act(
+    action: str, model: Any, seed: int, noise_scale: float = 1.0
+) -> tuple[list[tuple[str, Any]], dict[str, Any]]:
     """Run one action in a fresh scene: [(recorded property name, result)], truth."""
     from ipalm.sim import actions
-    from ipalm.sim.camera import Camera, DepthNoise
+    from ipalm.sim.camera import D435_DISPARITY_SIGMA_PX, Camera, DepthNoise
     from ipalm.sim.gripper import Gripper
     from ipalm.sim.scene import Scene
 
@@ -225,12 +248,14 @@ def _act(action: str, model: Any, seed: int) -> tuple[list[tuple[str, Any]], dic
             "material": model.material,
             "extents_m": list(model.extents_m),
         }
+        options = noise_options(action, noise_scale)
         if action == "weigh":
-            return [("mass", actions.weigh(scene, Gripper(scene), body))], truth
+            return [("mass", actions.weigh(scene, Gripper(scene), body, **options))], truth
         if action == "squeeze":
-            return [("stiffness", actions.squeeze(scene, Gripper(scene), body))], truth
+            return [("stiffness", actions.squeeze(scene, Gripper(scene), body, **options))], truth
         if action == "measure_size":
-            camera = Camera(noise=DepthNoise(scene.rng))
+            sigma = D435_DISPARITY_SIGMA_PX * noise_scale
+            camera = Camera(noise=DepthNoise(scene.rng, disparity_sigma_px=sigma))
             return [("size", actions.measure_size(scene, camera, body))], truth
         if action == "look":
             material = _canonical_material(model.material)
@@ -295,9 +320,16 @@ def run_lab(
     seed: int = 0,
     out_dir: Path,
     echo: Callable[[str], None] = print,
+    noise_scale: float = 1.0,
 ) -> LabRun:
     """Run ``actions`` on each object ``repeats`` times; one experiment folder per object and
-    repeat under ``out_dir``. Objects or actions that cannot run are skipped with a reason."""
+    repeat under ``out_dir``. Objects or actions that cannot run are skipped with a reason.
+
+    ``noise_scale`` multiplies every sensor-noise setting of the actions (``NOISE_PARAMETERS``
+    and the depth camera's disparity error; 1: the defaults) and is written to ``truth.json``.
+    """
+    if not (noise_scale > 0 and np.isfinite(noise_scale)):
+        raise ValueError(f"noise_scale must be a positive number, got {noise_scale!r}")
     from ipalm.sim.actions import ActionFailed
     from ipalm.sim.assets import ModelError, UnknownObject, load_model
 
@@ -334,7 +366,7 @@ def run_lab(
                 try:
                     with timed(run.seconds, action):
                         results, truth = _act(
-                            action, model, _seed(seed, model.name, action, repeat)
+                            action, model, _seed(seed, model.name, action, repeat), noise_scale
                         )
                 except ActionFailed as exc:
                     run.skipped.append((what, str(exc)))
@@ -363,7 +395,11 @@ def run_lab(
             experiment = butler.experiment_dir
             if experiment is not None and experiment.exists():
                 (experiment / "truth.json").write_text(
-                    json.dumps({"object": model.name, "truth": truths}, indent=1), "utf-8"
+                    json.dumps(
+                        {"object": model.name, "noise_scale": noise_scale, "truth": truths},
+                        indent=1,
+                    ),
+                    "utf-8",
                 )
                 run.experiment_dirs.append(experiment)
     return run

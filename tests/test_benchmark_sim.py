@@ -1,0 +1,131 @@
+"""Entries from the simulated lab: a small seeded run (three objects weighed at two noise
+levels) on a real SQLite store, scored against the simulation's truth."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("pybullet")
+
+from ipalm.benchmark import leaderboard as lb
+from ipalm.benchmark.ground_truth import SIMULATION
+from ipalm.benchmark.sim import SimEntry, run_and_submit, submit_lab_run
+from ipalm.benchmark.tasks import load_task
+from ipalm.cli import main
+from ipalm.graph.errors import DocumentError
+from ipalm.graph.store import GraphStore, open_store
+
+OBJECTS = ["061", "010", "005"]  # the foam brick, the potted meat can, the tomato soup can
+NOISE = [1.0, 30.0]
+
+
+def _open(tmp: Path) -> GraphStore:
+    store = open_store(f"sqlite:///{tmp}/ipalm.db", str(tmp / "files"))
+    store.setup()
+    return store
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[SimEntry]]:
+    """One seeded run at each noise level, submitted to a store of its own."""
+    tmp = tmp_path_factory.mktemp("sim-bench")
+    store = _open(tmp)
+    entries = run_and_submit(
+        store, OBJECTS, ["weigh"], NOISE, out_dir=tmp / "lab", seed=0, echo=lambda _: None
+    )
+    store.close()
+    return tmp / "lab", entries
+
+
+def _folders(root: Path) -> list[Path]:
+    return sorted(p.parent for p in root.rglob("truth.json"))
+
+
+def test_each_noise_level_is_an_entry_of_one_task(lab: tuple[Path, list[SimEntry]]) -> None:
+    _, entries = lab
+    assert [(e.noise_scale, e.created) for e in entries] == [(1.0, True), (30.0, True)]
+    assert len({e.task for e in entries}) == 1 and entries[0].task.startswith("sim-mass-")
+    low, high = (e.submission.score for e in entries)
+    assert low["n"] == high["n"] == 3 and low["missing"] == high["missing"] == 0
+    # More sensor noise: a larger error, and a std that grows with it (still calibrated).
+    assert high["mae"] > 3 * low["mae"]
+    assert high["crps"] > low["crps"]
+    assert low["coverage95"] == high["coverage95"] == 1.0
+    assert {e.submission.modality for e in entries} == {"force-torque"}
+    assert {e.submission.source for e in entries} == {"simulation"}
+    assert [e.submission.setup.rsplit(" ", 1)[1] for e in entries] == ["x1", "x30"]
+
+
+def test_the_nll_tells_a_mis_stated_std(lab: tuple[Path, list[SimEntry]], tmp_path: Path) -> None:
+    root, _ = lab
+    store = _open(tmp_path)
+    try:
+        noisy = _folders(root / "noise-30")
+        (honest,) = submit_lab_run(store, noisy)
+        (over,) = submit_lab_run(store, noisy, std_scale=0.1)
+        h, o = honest.submission.score, over.submission.score
+        assert h["mae"] == o["mae"]  # the same means
+        assert o["nll"] > h["nll"] + 5  # claims 10x the precision it has
+        assert o["coverage95"] < h["coverage95"]
+        assert "mis-stated" in over.submission.setup
+        task = load_task(store, honest.task)
+        assert task.ground_truth_source == SIMULATION
+        assert {g.source for g in task.objects} == {SIMULATION}
+        assert all(g.std == 0.0 for g in task.objects)
+        # The truth is the simulation's: the masses the scenes were built with.
+        truth = json.loads((noisy[0] / "truth.json").read_text())
+        (g,) = [g for g in task.objects if g.dataset_id.startswith(truth["object"][:3])]
+        assert g.value == truth["truth"][0]["mass_kg"]
+        entries = lb.rank(store.submissions(task.name), lb.metric_info("continuous", "nll"))
+        assert [e.submission.id for e in entries] == [honest.submission.id, over.submission.id]
+        # The same folders again: the same entries.
+        assert [e.created for e in submit_lab_run(store, noisy)] == [False]
+    finally:
+        store.close()
+
+
+def test_a_bad_lab_file_stores_nothing(lab: tuple[Path, list[SimEntry]], tmp_path: Path) -> None:
+    root, _ = lab
+    copy = tmp_path / "copy"
+    shutil.copytree(root / "noise-1", copy)
+    bad = sorted(copy.rglob("measurement.json"))[0]
+    doc = json.loads(bad.read_text())
+    doc["params"]["std"] = -1.0
+    bad.write_text(json.dumps(doc))
+    store = _open(tmp_path)
+    try:
+        before = store.digest()
+        with pytest.raises(DocumentError) as info:
+            submit_lab_run(store, _folders(copy))
+        assert [e.path for e in info.value.errors] == [f"{bad}.params.std"]
+        assert store.digest() == before
+        with pytest.raises(DocumentError) as info:
+            submit_lab_run(store, _folders(copy), std_scale=0.0)
+        assert info.value.errors[0].path == "std_scale"
+    finally:
+        store.close()
+
+
+def test_the_cli_submits_lab_folders(
+    lab: tuple[Path, list[SimEntry]], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root, entries = lab
+    where = ["--store", f"sqlite:///{tmp_path}/ipalm.db", "--files", str(tmp_path / "files")]
+    assert main(["bench", "sim", "--from", str(root), "--json", *where]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["noise_scale"], r["created"], r["n"]) for r in rows] == [
+        (1.0, True, 3),
+        (30.0, True, 3),
+    ]
+    assert [r["mae"] for r in rows] == [e.submission.score["mae"] for e in entries]
+    task = rows[0]["task"]
+    assert (
+        main(["bench", "leaderboard", "--task", task, "--order-by", "mae", "--json", *where]) == 0
+    )
+    board = json.loads(capsys.readouterr().out)
+    assert [e["setup"].rsplit(" ", 1)[1] for e in board] == ["x1", "x30"]
+    assert main(["bench", "sim", "--from", str(tmp_path / "nothing"), *where]) == 1
