@@ -12,9 +12,12 @@ import json
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ipalm.graph.model import JsonObject
+
+if TYPE_CHECKING:
+    from ipalm.graph.store import GraphStore
 
 #: Source labels.
 YCB_REFERENCE = "ycb-reference"
@@ -155,6 +158,81 @@ def _sim_item(truth: JsonObject, prop: str, dataset: str, dataset_id: str) -> Gr
     if prop in ("category", "material") and truth.get(prop):
         return GroundTruth(dataset, dataset_id, SIMULATION, label=str(truth[prop]))
     return None
+
+
+def measured(
+    store: GraphStore, property_name: str, element: str | None = None
+) -> list[GroundTruth]:
+    """The graph's measurements flagged as ground truth (a professional device), labelled
+    ``measured``: every estimate of ``property_name`` that is flagged itself or belongs to a
+    flagged measurement, of an object with a dataset and dataset id.
+
+    Continuous: the estimate's ``element`` (or its only element), in the property's canonical
+    unit, with its own std (0 when it states none). Several of one object: their mean, with the
+    root mean square of their stds (a device's uncertainty does not average away).
+    Categorical: the most probable label; several of one object: the most frequent one (ties:
+    alphabetically first). Sorted by (dataset, dataset id). The reference data's own
+    observations (a setup element of type ``reference``, method ``reference:...``: the YCB table
+    seeded as measurements) are not measurements and are left out.
+    """
+    import math
+    from collections import Counter, defaultdict
+
+    from ipalm.graph.model import MeasurementFilter
+    from ipalm.graph.store import MAX_PAGE_SIZE
+
+    values: dict[tuple[str, str], list[tuple[float, float]]] = defaultdict(list)
+    labels: dict[tuple[str, str], list[str]] = defaultdict(list)
+    categories: dict[tuple[str, str], str | None] = {}
+    refs: dict[tuple[str, str], str] = {}
+    after = None
+    while True:
+        page = store.list_measurements(
+            MeasurementFilter(property=property_name), first=MAX_PAGE_SIZE, after=after
+        )
+        for m in page.items:
+            obj = m.object_instance
+            if obj.dataset is None or obj.dataset_id is None:
+                continue
+            if _is_reference(m):
+                continue  # the YCB table itself, seeded as observations: not a measurement
+            key = (obj.dataset, obj.dataset_id)
+            for e in m.estimates:
+                if e.property != property_name or not (m.ground_truth or e.ground_truth):
+                    continue
+                if e.elements:
+                    chosen = [x for x in e.elements if element is None or x.name == element]
+                    if len(chosen) != 1:
+                        continue
+                    values[key].append((chosen[0].mean, chosen[0].std or 0.0))
+                elif e.probabilities:
+                    best = sorted(e.probabilities, key=lambda p: (-p.p, p.label))[0]
+                    labels[key].append(best.label)
+                else:
+                    continue
+                categories[key] = obj.category
+                refs.setdefault(key, f"measurement {m.id}")
+        if not page.has_next_page:
+            break
+        after = page.end_cursor
+    out: list[GroundTruth] = []
+    for key, items in values.items():
+        mean = sum(v for v, _ in items) / len(items)
+        std = math.sqrt(sum(s * s for _, s in items) / len(items))
+        out.append(GroundTruth(*key, MEASURED, mean, std, None, categories[key], refs[key]))
+    for key, names in labels.items():
+        counts = Counter(names)
+        label = sorted(counts, key=lambda n: (-counts[n], n))[0]
+        out.append(
+            GroundTruth(*key, MEASURED, label=label, category=categories[key], reference=refs[key])
+        )
+    return sorted(out, key=lambda g: g.key)
+
+
+def _is_reference(m: Any) -> bool:
+    if (m.method or "").startswith("reference:"):
+        return True
+    return any(e.type == "reference" for e in m.setup.elements)
 
 
 def read_truths(experiment_dirs: Sequence[Path]) -> list[JsonObject]:

@@ -3,12 +3,20 @@ truth source; and the input modalities that entries are grouped by."""
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from ipalm.benchmark.ground_truth import YCB_REFERENCE, GroundTruth, ycb_reference
+from ipalm.benchmark.ground_truth import (
+    MEASURED,
+    YCB_REFERENCE,
+    GroundTruth,
+    measured,
+    ycb_reference,
+)
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.graph.model import BenchmarkTaskRecord
+from ipalm.graph.normalize import canonical_json
 from ipalm.graph.store import GraphStore, utc_now
 
 #: The input modalities, as (key, what it is). A submission names one.
@@ -160,6 +168,48 @@ def ycb_tasks() -> list[BenchmarkTask]:
             tuple(ycb_reference("category")),
         ),
     ]
+
+
+def measured_task(store: GraphStore, base: BenchmarkTask) -> BenchmarkTask | None:
+    """The task of ``base``'s property with the graph's ground-truth measurements (None when
+    there are none): named ``<base>-measured-<8 hex of its ground truth>``.
+
+    Precedence: an object with a measured ground truth takes it (source ``measured``: that very
+    instance, measured by a professional device) instead of its YCB reference value (the
+    product's nominal one); the other objects of ``base`` keep theirs. Each object's truth says
+    its source. A new measurement makes a new task name: stored tasks never change.
+    """
+    found = {g.key: g for g in measured(store, base.property, base.element)}
+    if not found:
+        return None
+    if base.kind == "categorical":
+        aliases = store.label_aliases("category" if base.property == "category" else "material")
+        found = {
+            k: GroundTruth(
+                *k,
+                MEASURED,
+                label=aliases.get(g.label or "", g.label),
+                category=g.category,
+                reference=g.reference,
+            )
+            for k, g in found.items()
+        }
+    objects = [found.pop(o.key, o) for o in base.objects] + sorted(
+        found.values(), key=lambda g: g.key
+    )
+    body = [o.to_json() for o in objects]
+    digest = hashlib.sha256(canonical_json(body).encode()).hexdigest()[:8]
+    n = sum(1 for o in objects if o.source == MEASURED)
+    return BenchmarkTask(
+        f"{base.name}-measured-{digest}",
+        base.property,
+        base.kind,
+        base.unit,
+        base.element,
+        f"{base.description} Here {n} objects take their measured ground truth instead.",
+        f"{MEASURED}, {base.ground_truth_source}",
+        tuple(objects),
+    )
 
 
 def install_tasks(store: GraphStore, tasks: Sequence[BenchmarkTask] | None = None) -> list[str]:
