@@ -111,3 +111,91 @@ def test_a_configured_neo4j_that_does_not_answer_fails_the_run(tmp_path: Path) -
     )
     assert result.returncode != 0
     assert "1 passed, 1 error" in result.stdout, result.stdout[-2000:]
+
+
+_BOARD_VOLATILE = {"submission", "created", "setup_id"}
+_MASS_CSV = "dataset,dataset_id,trial,mean,std,unit,time_s\n"
+_CATEGORY_CSV = "dataset,dataset_id,trial,label,p,time_s\n"
+
+
+@pytest.mark.skipif(not NEO4J_URI, reason="no Neo4j configured: set IPALM_TEST_NEO4J_URI")
+def test_sqlite_and_neo4j_give_the_same_leaderboards(
+    tmp_path: Path, request: pytest.FixtureRequest
+) -> None:
+    from ipalm.benchmark import leaderboard as lb
+    from ipalm.benchmark import seed_benchmark
+    from ipalm.benchmark.cache import BoardCache
+    from ipalm.benchmark.service import submit_file
+
+    files = [
+        (
+            "ycb-mass",
+            "force-torque",
+            _MASS_CSV + "ycb,011_banana,0,66,2,g,0.5\n"
+            "ycb,003_cracker_box,0,0.41,0.01,kg,0.5\nycb,nope,0,1,1,kg,\n",
+        ),
+        ("ycb-mass", "rgb", _MASS_CSV + "ycb,011_banana,0,0.2,,kg,\n"),
+        (
+            "ycb-mass",
+            "depth",
+            _MASS_CSV + "ycb,011_banana,0,66,2,g,0.5\nycb,003_cracker_box,0,0.41,0.01,kg,0.5\n",
+        ),  # ties the first on the scored rows
+        (
+            "ycb-category",
+            "rgb",
+            _CATEGORY_CSV + "ycb,011_banana,0,fruit,0.7,\n"
+            "ycb,011_banana,0,box,0.3,\nycb,003_cracker_box,0,box,1,\n",
+        ),
+    ]
+    gt = {
+        "upload_id": "gt-banana",
+        "object_instance": {"dataset": "ycb", "dataset_id": "011_banana"},
+        "setup": [{"type": "sensor", "name": "kern-pcb"}],
+        "ground_truth": True,
+        "estimates": [{"property": "mass", "elements": [{"mean": 70.0, "std": 0.4, "unit": "g"}]}],
+    }
+    lab = {
+        "upload_id": "lab-banana",
+        "object_instance": {"dataset": "ycb", "dataset_id": "011_banana"},
+        "setup": [{"type": "arm", "name": "panda"}],
+        "estimates": [
+            {"property": "mass", "elements": [{"mean": 0.08, "std": 0.01, "unit": "kg"}]}
+        ],
+    }
+    boards = []
+    for backend in ("sqlite", "neo4j"):
+        store = make_store(backend, tmp_path / backend, request)
+        store.create_user("alice", "alice@example.org", "CTU")
+        store.write_measurement(gt, "alice")
+        store.write_measurement(lab, "alice")
+        seed_benchmark(store)
+        for task, modality, text in files:
+            submit_file(
+                store,
+                task=task,
+                setup=f"lab {modality}",
+                algorithm="https://example.org/a",
+                modality=modality,
+                text=text,
+                owner="alice",
+            )
+        cache = BoardCache(store)
+        view = {}
+        for record in store.benchmark_tasks():
+            for modality in (None, "rgb"):
+                board = cache.board(record.name, modality)
+                view[(record.name, modality)] = [
+                    {k: v for k, v in e.to_json().items() if k not in _BOARD_VOLATILE}
+                    for e in board.entries
+                ] + [(g.modality, g.setup, [e.rank for e in g.entries]) for g in board.groups]
+                assert board.entries == tuple(
+                    lb.rank(store.submissions(record.name, modality), board.info)
+                )
+        boards.append(view)
+    sqlite_view, neo4j_view = boards
+    assert sqlite_view.keys() == neo4j_view.keys()
+    assert any(k[0].startswith("ycb-mass-measured-") for k in sqlite_view)
+    for key in sqlite_view:
+        assert sqlite_view[key] == neo4j_view[key], key
+    mass = sqlite_view[("ycb-mass", None)]
+    assert [e["rank"] for e in mass if isinstance(e, dict)][:2] == [1, 1]  # the tie

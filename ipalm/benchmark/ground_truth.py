@@ -211,7 +211,7 @@ def measured(
                 else:
                     continue
                 categories[key] = obj.category
-                refs.setdefault(key, f"measurement {m.id}")
+                refs.setdefault(key, f"upload {m.upload_id}")  # not the id: backends differ
         if not page.has_next_page:
             break
         after = page.end_cursor
