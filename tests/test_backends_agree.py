@@ -180,16 +180,16 @@ def test_sqlite_and_neo4j_give_the_same_leaderboards(
                 owner="alice",
             )
         cache = BoardCache(store)
-        view = {}
+        view: dict[tuple[str, str | None], list[Any]] = {}
         for record in store.benchmark_tasks():
-            for modality in (None, "rgb"):
-                board = cache.board(record.name, modality)
-                view[(record.name, modality)] = [
+            for only in (None, "rgb"):
+                board = cache.board(record.name, only)
+                view[(record.name, only)] = [
                     {k: v for k, v in e.to_json().items() if k not in _BOARD_VOLATILE}
                     for e in board.entries
                 ] + [(g.modality, g.setup, [e.rank for e in g.entries]) for g in board.groups]
                 assert board.entries == tuple(
-                    lb.rank(store.submissions(record.name, modality), board.info)
+                    lb.rank(store.submissions(record.name, only), board.info)
                 )
         boards.append(view)
     sqlite_view, neo4j_view = boards

@@ -20,7 +20,9 @@ from ipalm.priors.seed import SYSTEM_USER, seed_reference_data
 LEGACY = Path(__file__).parent / "data" / "legacy"
 
 
-def _mass(upload: str, dataset_id: str, kg: float, std: float | None, **flags: Any) -> dict:
+def _mass(
+    upload: str, dataset_id: str, kg: float, std: float | None, **flags: Any
+) -> dict[str, Any]:
     element: dict[str, Any] = {"mean": kg, "unit": "kg"}
     if std is not None:
         element["std"] = std

@@ -207,7 +207,7 @@ NOISE_PARAMETERS = {
 }
 
 
-def noise_options(action: str, noise_scale: float) -> dict[str, float]:
+def noise_options(action: str, noise_scale: float) -> dict[str, Any]:
     """The keyword arguments that scale an action's sensor noise by ``noise_scale``."""
     import inspect
 
