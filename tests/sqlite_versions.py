@@ -20,6 +20,7 @@ UNDO: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     ),
     4: (("grasp_proposals",), ("grasp_proposals",)),
     5: (("scores", "submissions", "benchmark_tasks"), ("scores", "submissions", "benchmark_tasks")),
+    6: (("benchmark_version",), ()),
 }
 
 
