@@ -232,6 +232,7 @@ class SQLiteStore(GraphStore):
         self._local = threading.local()
         self._connections: list[sqlite3.Connection] = []
         self._lock = threading.Lock()
+        self._write_lock = threading.Lock()
         # Facts that are never deleted once committed, cached to spare queries on hot writes.
         self._known_setups: dict[str, str] = {}
         self._known_elements: dict[str, tuple[str, frozenset[str]]] = {}
@@ -276,17 +277,22 @@ class SQLiteStore(GraphStore):
     @contextlib.contextmanager
     def _write(self) -> Iterator[sqlite3.Connection]:
         conn = self._conn()
-        try:
-            conn.execute("BEGIN IMMEDIATE")
-        except sqlite3.OperationalError as exc:
-            raise StoreUnavailable(f"the SQLite store is not writable: {exc}") from exc
-        try:
-            yield conn
-        except BaseException:
-            conn.execute("ROLLBACK")
-            raise
-        conn.execute("COMMIT")
-        self.local_writes += 1
+        # Threads of this process take turns on a lock before asking SQLite for its write
+        # lock: SQLite's busy handler makes a waiting writer sleep in growing steps (up to
+        # 100 ms), so under 32 concurrent uploads some waited seconds while others went first.
+        # Other processes on the same file still wait through the busy timeout.
+        with self._write_lock:
+            try:
+                conn.execute("BEGIN IMMEDIATE")
+            except sqlite3.OperationalError as exc:
+                raise StoreUnavailable(f"the SQLite store is not writable: {exc}") from exc
+            try:
+                yield conn
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+            conn.execute("COMMIT")
+            self.local_writes += 1
 
     def close(self) -> None:
         """Close every connection this store opened."""
