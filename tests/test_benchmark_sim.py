@@ -129,3 +129,22 @@ def test_the_cli_submits_lab_folders(
     board = json.loads(capsys.readouterr().out)
     assert [e["setup"].rsplit(" ", 1)[1] for e in board] == ["x1", "x30"]
     assert main(["bench", "sim", "--from", str(tmp_path / "nothing"), *where]) == 1
+
+
+def test_the_noise_scale_reaches_the_size_measurement(tmp_path: Path) -> None:
+    store = _open(tmp_path)
+    entries = run_and_submit(
+        store,
+        ["061"],
+        ["measure_size"],
+        [1.0, 30.0],
+        out_dir=tmp_path / "lab",
+        seed=0,
+        echo=lambda _: None,
+    )
+    store.close()
+    low, high = (e.submission.score for e in entries)
+    assert low["n"] == high["n"] == 1
+    # The same scene seen with 30 times the disparity error: another estimate (it once was
+    # the same, the noise scale did not reach measure_size's own depth noise).
+    assert low["mae"] != high["mae"]

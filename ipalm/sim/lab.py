@@ -256,7 +256,11 @@ def _act(
         if action == "measure_size":
             sigma = D435_DISPARITY_SIGMA_PX * noise_scale
             camera = Camera(noise=DepthNoise(scene.rng, disparity_sigma_px=sigma))
-            return [("size", actions.measure_size(scene, camera, body))], truth
+            # measure_size draws its own depth noise (``noise``), not the camera's.
+            noise: Any = (
+                True if noise_scale == 1.0 else DepthNoise(scene.rng, disparity_sigma_px=sigma)
+            )
+            return [("size", actions.measure_size(scene, camera, body, noise=noise))], truth
         if action == "look":
             material = _canonical_material(model.material)
             result = actions.look(scene, body, model.category, material, confusion=classifiers())
