@@ -261,13 +261,16 @@ async def serve_file(request: Request) -> Response:
 
 
 def prepare_store(store: GraphStore, settings: Settings) -> None:
-    """Set up the schema; on an empty store, seed the reference data."""
+    """Set up the schema; on an empty store, seed the reference data and the benchmark's
+    tasks with their baselines."""
     store.setup()
     if settings.seed_on_empty and store.counts()["objectInstances"] == 0:
+        from ipalm.benchmark import seed_benchmark
         from ipalm.priors.seed import seed_reference_data
 
         report = seed_reference_data(store)
         log.info("seeded the reference data: %s", report)
+        log.info("seeded the benchmark: %s", seed_benchmark(store))
 
 
 def create_app(
