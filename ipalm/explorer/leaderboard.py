@@ -122,11 +122,6 @@ class Leaderboard:
     modality_text: str | None = None
 
 
-def benchmark_available() -> bool:
-    """Whether the leaderboards are wired to a benchmark implementation."""
-    return True
-
-
 def _summary(task: BenchmarkTask, submissions: list[SubmissionRecord]) -> TaskSummary:
     present = {s.modality for s in submissions}
     return TaskSummary(

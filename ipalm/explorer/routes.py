@@ -193,7 +193,7 @@ async def benchmark(request: Request) -> HTMLResponse:
         tasks = await run_in_threadpool(leaderboard.benchmark_tasks, store)
     except StoreUnavailable as exc:
         return render("error.html", 503, message=f"The store does not answer: {exc}")
-    return render("benchmark.html", tasks=tasks, available=leaderboard.benchmark_available())
+    return render("benchmark.html", tasks=tasks)
 
 
 async def benchmark_task(request: Request) -> HTMLResponse:
