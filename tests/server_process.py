@@ -7,12 +7,9 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-import httpx
-
-from ipalm.schema.launch import free_port
+from ipalm.schema.launch import free_port, wait_until_healthy
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -53,18 +50,7 @@ class ServerProcess:
                 stderr=subprocess.STDOUT,
                 env=env,
             )
-        deadline = time.monotonic() + timeout
-        while True:
-            if self.process.poll() is not None:
-                raise RuntimeError(f"ipalm serve exited: {self.log.read_text()[-2000:]}")
-            try:
-                if httpx.get(f"{self.base}/healthz", timeout=2).status_code == 200:
-                    return
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"ipalm serve did not answer in {timeout} s")
-            time.sleep(0.1)
+        wait_until_healthy(self.base, self.process, self.log, timeout)
 
     def kill(self) -> None:
         """SIGKILL the server (no shutdown of any kind) and reap it."""

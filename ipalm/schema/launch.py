@@ -35,6 +35,27 @@ def store_url(store: GraphStore) -> str:
     return store.uri
 
 
+def wait_until_healthy(
+    base: str, process: subprocess.Popen[bytes], log: Path, timeout: float = 120.0
+) -> None:
+    """Wait until the server at ``base`` answers ``/healthz`` with 200; RuntimeError with the
+    end of its ``log`` if its ``process`` exits first, or after ``timeout`` seconds."""
+    deadline = time.monotonic() + timeout
+    while True:
+        if process.poll() is not None:
+            raise RuntimeError(
+                f"ipalm serve exited with {process.returncode}: {log.read_text()[-2000:]}"
+            )
+        try:
+            if httpx.get(f"{base}/healthz", timeout=2).status_code == 200:
+                return
+        except httpx.TransportError:
+            pass
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"ipalm serve did not answer in {timeout} s")
+        time.sleep(0.1)
+
+
 @contextmanager
 def serve(url: str, files: Path, timeout: float = 120.0, workers: int = 1) -> Iterator[str]:
     """Start ``ipalm serve`` (with ``workers`` processes) on a free port; yield its base URL;
@@ -65,21 +86,7 @@ def serve(url: str, files: Path, timeout: float = 120.0, workers: int = 1) -> It
     )
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + timeout
-        while True:
-            if process.poll() is not None:
-                raise RuntimeError(
-                    f"ipalm serve exited with {process.returncode}:"
-                    f" {Path(log.name).read_text()[-2000:]}"
-                )
-            try:
-                if httpx.get(f"{base}/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"ipalm serve did not answer in {timeout} s")
-            time.sleep(0.2)
+        wait_until_healthy(base, process, Path(log.name), timeout)
         yield base
     finally:
         process.terminate()
