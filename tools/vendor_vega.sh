@@ -46,27 +46,11 @@ files=(
   "vega-embed|package/LICENSE|LICENSE.vega-embed"
 )
 
-spec_of() { local p; for p in "${packages[@]}"; do IFS='|' read -r n s _ _ <<<"$p"; [[ $n == "$1" ]] && { echo "$s"; return; }; done; return 1; }
+source "$repo_root/tools/npm_vendor.sh"
 
-for p in "${packages[@]}"; do
-  IFS='|' read -r name spec integrity _ <<<"$p"
-  mkdir -p "$work/$name"
-  tgz="$(cd "$work/$name" && npm pack --silent --ignore-scripts "$spec" | tail -n 1)"
-  got="sha512-$(node -e 'const c=require("crypto"),f=require("fs");process.stdout.write(c.createHash("sha512").update(f.readFileSync(process.argv[1])).digest("base64"))' "$work/$name/$tgz")"
-  if [[ $got != "$integrity" ]]; then
-    echo "integrity mismatch for $spec: got $got, want $integrity" >&2
-    exit 1
-  fi
-  printf '%s\n' "$tgz" >"$work/$name/.tgz"
-done
+fetch_packages
 
-for f in "${files[@]}"; do
-  IFS='|' read -r name src out <<<"$f"
-  tgz="$work/$name/$(cat "$work/$name/.tgz")"
-  tar -xzf "$tgz" -C "$work/$name" "$src"
-  cp "$work/$name/$src" "$dest/$out"
-  chmod 0644 "$dest/$out"
-done
+extract_files
 
 {
   cat <<'EOF2'
