@@ -21,6 +21,7 @@ from ipalm.ingest.uploader import PreparedDocument, Uploader
 from ipalm.schema import auth
 from ipalm.schema.launch import store_url
 from tests.server_process import ServerProcess
+from tests.test_crash import prepared
 
 CLIENTS = 8
 DOCUMENTS_EACH = 12
@@ -52,17 +53,7 @@ def read(client: httpx.Client, query: str, problems: list[str]) -> None:
 
 def documents(tmp: Path, client: int) -> list[PreparedDocument]:
     """A client's documents: all on the same 4 objects (4 categories) as every other's."""
-    docs = []
-    for i in range(DOCUMENTS_EACH):
-        doc = legacy_shaped_document(i, object_count=4, seed=100 + client)
-        files = {}
-        for name, data in sample_files(doc).items():
-            path = tmp / doc["upload_id"] / name
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_bytes(data)
-            files[name] = path
-        docs.append(PreparedDocument(doc, files, doc["upload_id"]))
-    return docs
+    return prepared(tmp, DOCUMENTS_EACH, object_count=4, seed=100 + client)
 
 
 def test_concurrent_uploads_lose_no_update(bare_store: GraphStore, tmp_path: Path) -> None:

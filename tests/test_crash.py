@@ -25,11 +25,14 @@ KILLS = 10
 DOCUMENTS = 150
 
 
-def prepared(tmp: Path, count: int) -> list[PreparedDocument]:
-    """``count`` sample documents (all four kinds) with their files written under ``tmp``."""
+def prepared(
+    tmp: Path, count: int, object_count: int = 25, seed: int = 7
+) -> list[PreparedDocument]:
+    """``count`` sample documents (all four kinds, on ``object_count`` objects) with their
+    files written under ``tmp``."""
     docs = []
     for i in range(count):
-        doc = legacy_shaped_document(i, object_count=25, seed=7)
+        doc = legacy_shaped_document(i, object_count=object_count, seed=seed)
         files = {}
         for name, data in sample_files(doc).items():
             path = tmp / doc["upload_id"] / name
