@@ -54,27 +54,9 @@ from ipalm.sim.assets import load_model  # noqa: E402
 from ipalm.sim.camera import Camera, CameraPose, DepthNoise, Frame  # noqa: E402
 from ipalm.sim.gripper import Gripper  # noqa: E402
 from ipalm.sim.scene import Scene  # noqa: E402
+from tests.sim_shapes import add_box  # noqa: E402
 
 BOX_HALF = (0.025, 0.025, 0.05)  # a 5 x 5 x 10 cm box standing on end
-
-
-def add_box(scene: Scene, half: tuple[float, float, float], yaw: float, mass: float = 0.2) -> int:
-    c = scene.client
-    shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
-    visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
-    body = int(
-        p.createMultiBody(
-            mass,
-            shape,
-            visual,
-            basePosition=(0.0, 0.0, scene.table_top + half[2] + 0.001),
-            baseOrientation=p.getQuaternionFromEuler((0.0, 0.0, yaw)),
-            physicsClientId=c,
-        )
-    )
-    p.changeDynamics(body, -1, lateralFriction=0.5, physicsClientId=c)
-    scene.settle()
-    return body
 
 
 def add_sphere(scene: Scene, radius: float, mass: float = 0.3) -> int:

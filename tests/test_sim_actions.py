@@ -22,6 +22,7 @@ from ipalm.sim.assets import ObjectModel, load_model  # noqa: E402
 from ipalm.sim.camera import Camera  # noqa: E402
 from ipalm.sim.gripper import STROKE, Gripper  # noqa: E402
 from ipalm.sim.scene import Scene  # noqa: E402
+from tests.sim_shapes import add_box  # noqa: E402
 
 WEIGH_OBJECTS = ("005_tomato_soup_can", "010_potted_meat_can", "061_foam_brick")
 WEIGH_RUNS = 20
@@ -45,23 +46,7 @@ def upright(scene: Scene, model: ObjectModel, spread: float = 0.05) -> int:
 
 def box(scene: Scene, half: tuple[float, float, float], mass: float = 0.2) -> int:
     """A primitive box resting on the table at the origin with a random yaw."""
-    c = scene.client
-    shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
-    visual = p.createVisualShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
-    yaw = float(scene.rng.uniform(0.0, math.pi))
-    body = int(
-        p.createMultiBody(
-            mass,
-            shape,
-            visual,
-            basePosition=(0.0, 0.0, scene.table_top + half[2] + 0.001),
-            baseOrientation=p.getQuaternionFromEuler((0.0, 0.0, yaw)),
-            physicsClientId=c,
-        )
-    )
-    p.changeDynamics(body, -1, lateralFriction=0.5, physicsClientId=c)
-    scene.settle()
-    return body
+    return add_box(scene, half, float(scene.rng.uniform(0.0, math.pi)), mass)
 
 
 @pytest.fixture
