@@ -6,10 +6,9 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
-from ipalm.schema.launch import free_port, wait_until_healthy
+from ipalm.schema.launch import free_port, serve_command, wait_until_healthy
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -30,22 +29,7 @@ class ServerProcess:
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         with self.log.open("ab") as log:
             self.process = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "ipalm.cli",
-                    "serve",
-                    "--host",
-                    "127.0.0.1",
-                    "--port",
-                    str(self.port),
-                    "--store",
-                    self.store_url,
-                    "--files",
-                    str(self.files),
-                    "--log-level",
-                    "warning",
-                ],
+                serve_command(self.store_url, self.files, self.port),
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 env=env,

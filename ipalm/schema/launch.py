@@ -35,6 +35,29 @@ def store_url(store: GraphStore) -> str:
     return store.uri
 
 
+def serve_command(url: str, files: Path, port: int, workers: int = 1) -> list[str]:
+    """The command line of ``ipalm serve`` on 127.0.0.1:``port`` over the store at ``url``
+    (this interpreter, warnings only in its log)."""
+    return [
+        sys.executable,
+        "-m",
+        "ipalm.cli",
+        "serve",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--store",
+        url,
+        "--files",
+        str(files),
+        "--log-level",
+        "warning",
+        "--workers",
+        str(workers),
+    ]
+
+
 def wait_until_healthy(
     base: str, process: subprocess.Popen[bytes], log: Path, timeout: float = 120.0
 ) -> None:
@@ -63,24 +86,7 @@ def serve(url: str, files: Path, timeout: float = 120.0, workers: int = 1) -> It
     port = free_port()
     log = (files.parent / f"serve-{port}.log").open("w")
     process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "ipalm.cli",
-            "serve",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--store",
-            url,
-            "--files",
-            str(files),
-            "--log-level",
-            "warning",
-            "--workers",
-            str(workers),
-        ],
+        serve_command(url, files, port, workers),
         stdout=log,
         stderr=subprocess.STDOUT,
     )
