@@ -17,20 +17,8 @@
 set -euo pipefail
 
 repo_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-dest_default="$repo_root/ipalm/schema/static/graphiql"
-
-check=0
-case "${1:-}" in
-  --check) check=1; dest="" ;;
-  -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
-  "") dest="$dest_default" ;;
-  *) dest="$1" ;;
-esac
-
-work="$(mktemp -d /tmp/vendor-graphiql.XXXXXX)"
-trap 'rm -rf "$work"' EXIT
-if [[ $check == 1 ]]; then dest="$work/out"; fi
-mkdir -p "$dest"
+source "$repo_root/tools/npm_vendor.sh"
+parse_vendor_args graphiql "$repo_root/ipalm/schema/static/graphiql" 2,17 "$@"
 
 # name|npm spec|sha512 integrity (npm view <spec> dist.integrity)|licence (package.json)
 packages=(
@@ -56,8 +44,6 @@ files=(
   "graphiql-explorer|package/LICENSE|LICENSE.graphiql-explorer"
   "entities|package/LICENSE|LICENSE.entities"
 )
-
-source "$repo_root/tools/npm_vendor.sh"
 
 # 1. npm pack every pinned version and check its integrity.
 fetch_packages
@@ -126,18 +112,5 @@ EOF
 } >"$dest/README.md"
 chmod 0644 "$dest/README.md"
 
-if [[ $check == 1 ]]; then
-  status=0
-  for out in "$dest"/*; do
-    base="$(basename "$out")"
-    if ! cmp -s "$out" "$dest_default/$base"; then
-      echo "DIFFERS: $base" >&2
-      status=1
-    fi
-  done
-  if [[ $status == 0 ]]; then
-    echo "vendored GraphiQL files are byte-identical to a fresh run"
-  fi
-  exit $status
-fi
+check_against_default GraphiQL
 echo "wrote $(ls "$dest" | wc -l) files to $dest"

@@ -14,20 +14,8 @@
 set -euo pipefail
 
 repo_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-dest_default="$repo_root/ipalm/explorer/static/vega"
-
-check=0
-case "${1:-}" in
-  --check) check=1; dest="" ;;
-  -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
-  "") dest="$dest_default" ;;
-  *) dest="$1" ;;
-esac
-
-work="$(mktemp -d /tmp/vendor-vega.XXXXXX)"
-trap 'rm -rf "$work"' EXIT
-if [[ $check == 1 ]]; then dest="$work/out"; fi
-mkdir -p "$dest"
+source "$repo_root/tools/npm_vendor.sh"
+parse_vendor_args vega "$repo_root/ipalm/explorer/static/vega" 2,13 "$@"
 
 # name|npm spec|sha512 integrity (npm view <spec> dist.integrity)|licence (package.json)
 packages=(
@@ -45,8 +33,6 @@ files=(
   "vega-lite|package/LICENSE|LICENSE.vega-lite"
   "vega-embed|package/LICENSE|LICENSE.vega-embed"
 )
-
-source "$repo_root/tools/npm_vendor.sh"
 
 fetch_packages
 
@@ -86,16 +72,5 @@ EOF2
 } >"$dest/README.md"
 chmod 0644 "$dest/README.md"
 
-if [[ $check == 1 ]]; then
-  status=0
-  for out in "$dest"/*; do
-    base="$(basename "$out")"
-    if ! cmp -s "$out" "$dest_default/$base"; then
-      echo "DIFFERS: $base" >&2
-      status=1
-    fi
-  done
-  [[ $status == 0 ]] && echo "vendored Vega files are byte-identical to a fresh run"
-  exit $status
-fi
+check_against_default Vega
 echo "wrote $(ls "$dest" | wc -l) files to $dest"
