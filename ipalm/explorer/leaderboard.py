@@ -14,12 +14,12 @@ from dataclasses import dataclass
 from urllib.parse import quote, urlencode, urlsplit
 
 from ipalm.benchmark import leaderboard as lb
+from ipalm.benchmark.cache import BoardCache
 from ipalm.benchmark.metrics import MetricInfo, metric_infos
 from ipalm.benchmark.tasks import MODALITIES, BenchmarkTask, resolve_modality
 from ipalm.explorer.plots import Plot, fmt, interval_plot
 from ipalm.graph.errors import DocumentError
 from ipalm.graph.model import SubmissionRecord
-from ipalm.graph.store import GraphStore
 
 #: What each modality key means (the tabs' titles).
 MODALITY_TEXT = dict(MODALITIES)
@@ -139,12 +139,14 @@ def _summary(task: BenchmarkTask, submissions: list[SubmissionRecord]) -> TaskSu
     )
 
 
-def benchmark_tasks(store: GraphStore) -> list[TaskSummary]:
-    """Every stored benchmark task with its number of entries, by name."""
+def benchmark_tasks(boards: BoardCache) -> list[TaskSummary]:
+    """Every stored benchmark task with its number of entries, by name (through the
+    leaderboards' cache, which parses a task's definition once)."""
     out = []
-    for record in store.benchmark_tasks():
-        task = BenchmarkTask.from_record(record)
-        out.append(_summary(task, store.submissions(task.name)))
+    for record in boards.store.benchmark_tasks():
+        task = boards.task(boards.store, record.name)
+        entries = boards.board(task.name).entries
+        out.append(_summary(task, [e.submission for e in entries]))
     return out
 
 
@@ -227,7 +229,7 @@ def _plot(task: BenchmarkTask, info: MetricInfo, entries: list[lb.Entry]) -> Plo
 
 
 def leaderboard_view(
-    store: GraphStore,
+    boards: BoardCache,
     task: str,
     modality: str | None,
     order: str | None = None,
@@ -236,11 +238,12 @@ def leaderboard_view(
     """The leaderboard of ``task`` for ``modality`` (a key or alias; None: all), ordered by the
     metric ``order`` (default: the task kind's ranking metric) best first, or the other way
     with ``direction`` (``asc``/``desc``). None for an unknown task; BadParameter for an
-    unknown modality, metric or direction."""
-    record = store.benchmark_task(task)
-    if record is None:
+    unknown modality, metric or direction. The task and its ranked entries come from the
+    leaderboards' cache (``ipalm.benchmark.cache.BoardCache``), as GraphQL's do."""
+    try:
+        the_task = boards.task(boards.store, task)
+    except DocumentError:
         return None
-    the_task = BenchmarkTask.from_record(record)
     back = f"/benchmark/{quote(task, safe='')}"
     try:
         key = None if modality is None else resolve_modality(modality)
@@ -258,10 +261,11 @@ def leaderboard_view(
             f"the {task} leaderboard",
         )
     chosen = direction or natural
-    all_submissions = store.submissions(the_task.name)
+    everything = boards.board(the_task.name, None, info.key)
+    all_submissions = [e.submission for e in everything.entries]
     summary = _summary(the_task, all_submissions)
-    shown = [s for s in all_submissions if key is None or s.modality == key]
-    entries = lb.rank(shown, info)
+    shown = everything if key is None else boards.board(the_task.name, key, info.key)
+    entries = list(shown.entries)
     if chosen != natural:  # worst first; entries without the metric stay last
         ranked = [e for e in entries if e.rank]
         entries = ranked[::-1] + [e for e in entries if not e.rank]

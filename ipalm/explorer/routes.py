@@ -96,33 +96,6 @@ async def _page(
     return render(template, 200, **context, **extra)
 
 
-def compute_page(request_path: str, ex: Explorer, params: dict[str, str]) -> dict[str, Any]:
-    """The view model of a page by its path (what ``bench/pages.py`` times)."""
-    parts = request_path.strip("/").split("/")
-    if parts == [""]:
-        return home_view(ex)
-    if parts == ["objects"]:
-        return objects_view(ex, params.get("q"), None, None, None, None, None, 0)
-    if parts[0] == "objects":
-        return object_view(ex, parts[1], None)
-    if parts == ["categories"]:
-        return categories_view(ex)
-    if parts[0] == "categories":
-        return category_view(ex, parts[1])
-    if parts[0] == "measurements":
-        return measurement_view(ex, parts[1])
-    if parts == ["benchmark"]:
-        return {"tasks": leaderboard.benchmark_tasks(ex.store)}
-    if parts[0] == "benchmark":
-        board = leaderboard.leaderboard_view(
-            ex.store, parts[1], params.get("modality"), params.get("order"), params.get("dir")
-        )
-        if board is None:
-            raise PageNotFound(request_path, "/benchmark", "the benchmark")
-        return {"board": board}
-    raise PageNotFound(request_path, "/", "home")
-
-
 async def home(request: Request) -> HTMLResponse:
     """``/``: what ipalm is, counts, the latest uploads, links."""
     return await _page(request, "home.html", partial(home_view, _explorer(request)))
@@ -188,9 +161,8 @@ async def doc_page(request: Request) -> HTMLResponse:
 
 async def benchmark(request: Request) -> HTMLResponse:
     """``/benchmark``: the benchmark tasks (see ``ipalm.explorer.leaderboard``)."""
-    store = request.app.state.store
     try:
-        tasks = await run_in_threadpool(leaderboard.benchmark_tasks, store)
+        tasks = await run_in_threadpool(leaderboard.benchmark_tasks, request.app.state.boards)
     except StoreUnavailable as exc:
         return render("error.html", 503, message=f"The store does not answer: {exc}")
     return render("benchmark.html", tasks=tasks)
@@ -199,11 +171,10 @@ async def benchmark(request: Request) -> HTMLResponse:
 async def benchmark_task(request: Request) -> HTMLResponse:
     """``/benchmark/{task}``: one task's leaderboard, by modality, ordered by a metric
     (``?modality=rgb&order=mae&dir=desc``)."""
-    store = request.app.state.store
     task = request.path_params["task"]
     compute = partial(
         leaderboard.leaderboard_view,
-        store,
+        request.app.state.boards,
         task,
         _param(request, "modality"),
         _param(request, "order"),
