@@ -271,6 +271,7 @@ def prepare_store(store: GraphStore, settings: Settings) -> None:
         report = seed_reference_data(store)
         log.info("seeded the reference data: %s", report)
         log.info("seeded the benchmark: %s", seed_benchmark(store))
+    store.vocabulary()  # cached from now on: resolvers read it without a store round trip
 
 
 def create_app(

@@ -259,17 +259,23 @@ def material_type(record: m.MaterialRecord) -> Material:
 
 @strawberry.type(description="An object category, in an is-a hierarchy.")
 class Category:
-    """A category."""
+    """A category: its name, and its record when it was at hand (read when needed)."""
 
     name: str
-    _parents: strawberry.Private[tuple[str, ...]]
-    _introduced_by: strawberry.Private[str | None]
+    _record: strawberry.Private[m.CategoryRecord | None] = None
+
+    async def _known(
+        self, info: Ctx
+    ) -> tuple[m.CategoryRecord | None, dict[str, m.CategoryRecord]]:
+        known = await info.context.categories()
+        return self._record or known.get(self.name), known
 
     @strawberry.field
     async def parents(self, info: Ctx) -> list[Category]:
         """The more general categories (drinkware for mug)."""
-        known = await info.context.categories()
-        return [category_type(known[p]) for p in self._parents if p in known]
+        record, known = await self._known(info)
+        parents = record.parents if record else ()
+        return [category_type(known[p]) for p in parents if p in known]
 
     @strawberry.field
     async def children(self, info: Ctx) -> list[Category]:
@@ -280,7 +286,8 @@ class Category:
     @strawberry.field
     async def introduced_by(self, info: Ctx) -> User | None:
         """Whose upload first named it (null for reference data)."""
-        return await load_user(info, self._introduced_by)
+        record, _ = await self._known(info)
+        return await load_user(info, record.introduced_by if record else None)
 
     @strawberry.field
     async def instances(
@@ -295,7 +302,7 @@ class Category:
 
 def category_type(record: m.CategoryRecord) -> Category:
     """The GraphQL type of a category record."""
-    return Category(name=record.name, _parents=record.parents, _introduced_by=record.introduced_by)
+    return Category(name=record.name, _record=record)
 
 
 @strawberry.type(description="One physical object instance (a YCB banana, a lab's own sponge).")
@@ -316,12 +323,12 @@ class ObjectInstance(Node):
         return file_type(self._record.file, info)
 
     @strawberry.field
-    async def category(self, info: Ctx) -> Category | None:
+    def category(self) -> Category | None:
         """What kind of object it is."""
-        if self._record.category is None:
-            return None
-        record = (await info.context.categories()).get(self._record.category)
-        return category_type(record) if record else None
+        # Synchronous: a page of objects asking for their category's name needs no store
+        # read (the store keeps every object's category); other fields read the record.
+        name = self._record.category
+        return None if name is None else Category(name=name)
 
     @strawberry.field
     async def owner(self, info: Ctx) -> User | None:
@@ -481,9 +488,11 @@ class Estimate:
     _property: strawberry.Private[str]
 
     @strawberry.field
-    async def property(self, info: Ctx) -> Property:
+    def property(self, info: Ctx) -> Property:
         """The property estimated."""
-        return property_type((await info.context.properties())[self._property])
+        # The vocabulary is cached by the store (read once, at start-up): synchronous, so
+        # that a page of estimates does not schedule one task per estimate.
+        return property_type(info.context.store.vocabulary().properties[self._property])
 
 
 @strawberry.type(description="An estimate with values (mean, std, unit) per element.")
