@@ -29,6 +29,7 @@ from ipalm.graph.documents import (
 )
 from ipalm.graph.errors import DocumentError, FieldError, IpalmError, NotFound, PayloadTooLarge
 from ipalm.graph.files import DEFAULT_MAX_FILE_BYTES, FileStore
+from ipalm.graph.group_commit import GroupCommit
 from ipalm.graph.model import (
     AlgorithmRecord,
     BenchmarkTaskRecord,
@@ -385,6 +386,10 @@ class PlannedUpload:
     files: Mapping[str, FileRecord]
 
 
+#: One caller's planned uploads and their owner: a job of the uploads' group commit.
+UploadJob = tuple[Sequence[PlannedUpload], UserRecord]
+
+
 def object_fill_and_warnings(
     existing: ObjectInstanceRecord,
     spec: ObjectSpec,
@@ -482,6 +487,10 @@ class GraphStore(ABC):
         #: Write transactions this process has committed through this store (any kind).
         self.local_writes = 0
         self._vocabulary: Vocabulary | None = None
+        #: Concurrent uploads share write transactions (see ``group_commit``).
+        self.upload_commits: GroupCommit[UploadJob, list[WriteResult]] = GroupCommit(
+            self._write_upload_jobs
+        )
 
     # -- lifecycle -------------------------------------------------------------------------
 
@@ -678,7 +687,7 @@ class GraphStore(ABC):
             media = items[i].media_types.get(key) or mimetypes.guess_type(key)[0]
             records[i][key] = FileRecord(blob.sha256, blob.size, media, key)
         uploads = [PlannedUpload(plan, recs) for plan, recs in zip(plans, records, strict=True)]
-        results = self._write_plans(uploads, user)
+        results = self.upload_commits.run((uploads, user))
         positive = {p.name for p in vocabulary.properties.values() if p.positive}
         return [
             replace(r, warnings=(*notes[i], *r.warnings, *_std_warnings(plan, f"[{i}]", positive)))
@@ -686,6 +695,37 @@ class GraphStore(ABC):
             else r
             for i, (r, plan) in enumerate(zip(results, plans, strict=True))
         ]
+
+    def _write_upload_jobs(
+        self, jobs: Sequence[UploadJob]
+    ) -> list[list[WriteResult] | BaseException]:
+        """Write one group commit's jobs: an owner's jobs in one transaction; should that
+        fail, each of them in its own, so that one job's problem (an object id deleted
+        meanwhile, a conflict) is reported to that job alone and never stores it partly."""
+        outcomes: list[list[WriteResult] | BaseException] = [[] for _ in jobs]
+        by_owner: dict[str, list[int]] = {}
+        for i, (_, owner) in enumerate(jobs):
+            by_owner.setdefault(owner.username, []).append(i)
+        for indices in by_owner.values():
+            if len(indices) > 1:
+                try:
+                    combined = self._write_plans(
+                        [u for i in indices for u in jobs[i][0]], jobs[indices[0]][1]
+                    )
+                except Exception:  # rolled back: each job is retried alone
+                    pass
+                else:
+                    start = 0
+                    for i in indices:
+                        outcomes[i] = combined[start : start + len(jobs[i][0])]
+                        start += len(jobs[i][0])
+                    continue
+            for i in indices:
+                try:
+                    outcomes[i] = self._write_plans(*jobs[i])
+                except Exception as exc:  # raised in that job's caller
+                    outcomes[i] = exc
+        return outcomes
 
     @abstractmethod
     def _write_plans(
