@@ -47,7 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         type=int,
         default=1,
-        help="worker processes (each opens the store; SQLite allows several)",
+        help="worker processes, each with its own SO_REUSEPORT socket (Linux spreads"
+        " connections over them) and its own connection to the store",
     )
     serve.add_argument("--log-level", default="info")
     _store_arg(serve)
@@ -214,16 +215,19 @@ def build_parser() -> argparse.ArgumentParser:
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from ipalm.schema.workers import APP, serve_workers
+
     if args.store:
         os.environ["IPALM_STORE"] = args.store
     if args.files:
         os.environ["IPALM_FILES"] = args.files
+    if args.workers > 1:
+        return serve_workers(args.host, args.port, args.workers, args.log_level)
     uvicorn.run(
-        "ipalm.schema.app:app_from_environment",
+        APP,
         factory=True,
         host=args.host,
         port=args.port,
-        workers=args.workers,
         log_level=args.log_level,
         server_header=False,
     )
