@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import sqlite3
 import sys
 import threading
@@ -20,6 +21,13 @@ from datetime import datetime
 from importlib import resources
 from pathlib import Path
 from typing import Any
+
+try:
+    import fcntl
+
+    _HAS_FLOCK = True
+except ImportError:  # Windows: writers of different processes meet in SQLite's busy handler
+    _HAS_FLOCK = False
 
 from ipalm.graph.errors import Conflict, DocumentError, FieldError, NotFound, StoreUnavailable
 from ipalm.graph.files import FileStore
@@ -233,6 +241,11 @@ class SQLiteStore(GraphStore):
         self._connections: list[sqlite3.Connection] = []
         self._lock = threading.Lock()
         self._write_lock = threading.Lock()
+        # The processes writing this file take turns on an flock of a file next to it (opened
+        # at the first write, and again in a forked child: a fork shares the open file).
+        self._process_lock_path = self.path.with_name(self.path.name + "-writelock")
+        self._process_lock: int | None = None
+        self._process_lock_pid = 0
         # Facts that are never deleted once committed, cached to spare queries on hot writes.
         self._known_setups: dict[str, str] = {}
         self._known_elements: dict[str, tuple[str, frozenset[str]]] = {}
@@ -280,19 +293,38 @@ class SQLiteStore(GraphStore):
         # Threads of this process take turns on a lock before asking SQLite for its write
         # lock: SQLite's busy handler makes a waiting writer sleep in growing steps (up to
         # 100 ms), so under 32 concurrent uploads some waited seconds while others went first.
-        # Other processes on the same file still wait through the busy timeout.
+        # Processes then take turns on an exclusive flock of the sidecar file <db>-writelock
+        # (ipalm serve --workers N). SQLite's lock stays the truth: a process without the
+        # flock (an older ipalm, the sqlite3 shell) still waits through the busy timeout, and
+        # where the sidecar cannot be opened (or there is no fcntl) this process does too.
         with self._write_lock:
+            if _HAS_FLOCK and self._process_lock_pid != os.getpid():
+                try:
+                    fd: int | None = os.open(self._process_lock_path, os.O_RDWR | os.O_CREAT)
+                except OSError:
+                    fd = None
+                self._process_lock, self._process_lock_pid = fd, os.getpid()
+            lock = self._process_lock
+            if lock is not None:
+                try:
+                    fcntl.flock(lock, fcntl.LOCK_EX)
+                except OSError:  # e.g. ENOLCK: no turn-taking, SQLite's lock still holds
+                    lock = None
             try:
-                conn.execute("BEGIN IMMEDIATE")
-            except sqlite3.OperationalError as exc:
-                raise StoreUnavailable(f"the SQLite store is not writable: {exc}") from exc
-            try:
-                yield conn
-            except BaseException:
-                conn.execute("ROLLBACK")
-                raise
-            conn.execute("COMMIT")
-            self.local_writes += 1
+                try:
+                    conn.execute("BEGIN IMMEDIATE")
+                except sqlite3.OperationalError as exc:
+                    raise StoreUnavailable(f"the SQLite store is not writable: {exc}") from exc
+                try:
+                    yield conn
+                except BaseException:
+                    conn.execute("ROLLBACK")
+                    raise
+                conn.execute("COMMIT")
+                self.local_writes += 1
+            finally:
+                if lock is not None:
+                    fcntl.flock(lock, fcntl.LOCK_UN)
 
     def close(self) -> None:
         """Close every connection this store opened."""
@@ -301,6 +333,10 @@ class SQLiteStore(GraphStore):
                 conn.close()
             self._connections.clear()
         self._local = threading.local()
+        with self._write_lock:
+            if self._process_lock is not None and self._process_lock_pid == os.getpid():
+                os.close(self._process_lock)
+            self._process_lock, self._process_lock_pid = None, 0
 
     def ping(self) -> None:
         """Raise StoreUnavailable unless the database file answers a query."""
