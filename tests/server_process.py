@@ -14,13 +14,17 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 class ServerProcess:
-    """One ``python -m ipalm serve`` on 127.0.0.1, restartable on its port."""
+    """One ``python -m ipalm serve`` (``workers`` processes) on 127.0.0.1, restartable on its
+    port."""
 
-    def __init__(self, store_url: str, files: Path, log: Path, port: int | None = None) -> None:
+    def __init__(
+        self, store_url: str, files: Path, log: Path, port: int | None = None, workers: int = 1
+    ) -> None:
         self.store_url = store_url
         self.files = files
         self.log = log
         self.port = port or free_port()
+        self.workers = workers
         self.base = f"http://127.0.0.1:{self.port}"
         self.process: subprocess.Popen[bytes] | None = None
 
@@ -29,7 +33,7 @@ class ServerProcess:
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         with self.log.open("ab") as log:
             self.process = subprocess.Popen(
-                serve_command(self.store_url, self.files, self.port),
+                serve_command(self.store_url, self.files, self.port, self.workers),
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 env=env,
