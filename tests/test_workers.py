@@ -9,9 +9,9 @@ of ``/proc/net/tcp`` whose local port is the server's.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -302,7 +302,7 @@ def test_a_killed_worker_is_replaced_and_the_server_keeps_answering(served: Serv
         assert_spread(served, CONNECTIONS)
         assert connections_per_worker(served)[replacement] > 0
     log = served.server.log.read_text()
-    assert f"worker 1 [{before[1]}] exited unexpectedly" in log, log[-2000:]
+    assert re.search(rf"worker \d+ \[{before[1]}\] exited unexpectedly", log), log[-2000:]
 
 
 def test_sigterm_stops_every_worker_and_frees_the_port(tmp_path: Path) -> None:
@@ -361,6 +361,8 @@ def writer(url: str, files: Path, seed: int, count: int) -> subprocess.Popen[str
 
 
 def test_writers_in_two_processes_take_turns_and_lose_nothing(tmp_path: Path) -> None:
+    import fcntl  # (the module is skipped where there is none)
+
     url = f"sqlite:///{tmp_path}/ipalm.db"
     store = open_store(url, str(tmp_path / "files"))
     try:
