@@ -15,6 +15,10 @@ Without ``--server`` it fills a fresh store (SQLite in a temporary directory, or
 ``--neo4j-uri``/IPALM_TEST_NEO4J_URI, whose data is DELETED) with 40 documents and starts
 ``ipalm serve`` on it. Retryable answers (HTTP 429/503, STORE_UNAVAILABLE) are counted apart
 and retried, as the client and the uploader do.
+
+The clients are aiohttp sessions: client and server share the same cores, and httpx spent
+1.5 ms of CPU per request (aiohttp: 0.3 ms), a sixth of the machine taken from the server.
+The server runs one worker process per core by default (``--workers``).
 """
 
 from __future__ import annotations
@@ -29,11 +33,13 @@ import sys
 import tempfile
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import aiohttp
 import httpx
 
 from ipalm.graph import open_store
@@ -84,55 +90,71 @@ def percentile(values: list[float], q: float) -> float:
 
 
 async def request(
-    client: httpx.AsyncClient, op: str, stats: Stats, **kwargs: Any
+    session: aiohttp.ClientSession,
+    op: str,
+    stats: Stats,
+    body: Callable[[], bytes | aiohttp.FormData],
+    content_type: str | None = "application/json",
 ) -> dict[str, Any] | None:
-    """POST /graphql; time it, classify the answer; the body if it succeeded."""
+    """POST /graphql with ``body()`` (rebuilt for a retry); time it, classify the answer; the
+    response body if it succeeded."""
+    headers = {"Content-Type": content_type} if content_type else {}
     for attempt in range(10):
         stats.requests += 1
         started = time.perf_counter()
         try:
-            response = await client.post("/graphql", **kwargs)
-        except httpx.TransportError as exc:
+            async with session.post("/graphql", data=body(), headers=headers) as response:
+                status = response.status
+                text = await response.read()
+        except (aiohttp.ClientError, TimeoutError) as exc:
             stats.unexpected.append(f"{op}: {type(exc).__name__}: {exc}")
             return None
         stats.latencies[op].append(time.perf_counter() - started)
         try:
-            body: dict[str, Any] = response.json()
+            answer: dict[str, Any] = json.loads(text)
         except ValueError:
-            stats.unexpected.append(f"{op}: HTTP {response.status_code}, not JSON")
+            stats.unexpected.append(f"{op}: HTTP {status}, not JSON")
             return None
-        codes = {e.get("extensions", {}).get("code") for e in body.get("errors") or []}
-        if response.status_code == 200 and not codes:
-            return body
-        if response.status_code in (429, 503) or (codes and codes <= RETRYABLE_CODES):
+        codes = {e.get("extensions", {}).get("code") for e in answer.get("errors") or []}
+        if status == 200 and not codes:
+            return answer
+        if status in (429, 503) or (codes and codes <= RETRYABLE_CODES):
             stats.retryable[op] += 1
             await asyncio.sleep(min(2.0, 0.05 * 2**attempt))
             continue
-        stats.unexpected.append(f"{op}: HTTP {response.status_code} {json.dumps(body)[:300]}")
+        stats.unexpected.append(f"{op}: HTTP {status} {json.dumps(answer)[:300]}")
         return None
     stats.unexpected.append(f"{op}: still retryable after 10 attempts")
     return None
 
 
-async def upload(client: httpx.AsyncClient, doc: dict[str, Any], stats: Stats) -> None:
+def query_body(query: str, variables: dict[str, Any]) -> Callable[[], bytes]:
+    """A JSON GraphQL request, encoded once."""
+    encoded = json.dumps({"query": query, "variables": variables}).encode()
+    return lambda: encoded
+
+
+async def upload(session: aiohttp.ClientSession, doc: dict[str, Any], stats: Stats) -> None:
     """Upload one document (multipart when it has files); record its acknowledgement."""
     files = sample_files(doc)
     variables = {"document": doc, "files": [{"name": n, "file": None} for n in files]}
     operations = json.dumps({"query": UPLOAD, "variables": variables})
-    if files:
-        mapping = {str(i): [f"variables.files.{i}.file"] for i in range(len(files))}
-        parts = {
-            str(i): (n, d, "application/octet-stream") for i, (n, d) in enumerate(files.items())
-        }
-        kwargs: dict[str, Any] = {
-            "data": {"operations": operations, "map": json.dumps(mapping)},
-            "files": parts,
-        }
-    else:
-        kwargs = {"content": operations, "headers": {"Content-Type": "application/json"}}
     stats.unknown.add(doc["upload_id"])
-    body = await request(client, "upload", stats, **kwargs)
-    if body is not None and body["data"]["uploadMeasurement"]["accepted"]:
+    if files:
+        mapping = json.dumps({str(i): [f"variables.files.{i}.file"] for i in range(len(files))})
+
+        def multipart() -> aiohttp.FormData:
+            form = aiohttp.FormData()
+            form.add_field("operations", operations)
+            form.add_field("map", mapping)
+            for i, (name, data) in enumerate(files.items()):
+                form.add_field(str(i), data, filename=name, content_type="application/octet-stream")
+            return form
+
+        answer = await request(session, "upload", stats, multipart, content_type=None)
+    else:
+        answer = await request(session, "upload", stats, lambda: operations.encode())
+    if answer is not None and answer["data"]["uploadMeasurement"]["accepted"]:
         stats.acknowledged.add(doc["upload_id"])
         stats.unknown.discard(doc["upload_id"])
 
@@ -143,7 +165,12 @@ async def run_client(
     """One client's loop: 30% uploads, 40% page reads, 30% prior lookups."""
     rng = random.Random(f"{seed}:{number}")
     headers = {"Authorization": f"Bearer {token}"}
-    async with httpx.AsyncClient(base_url=base, headers=headers, timeout=60) as client:
+    timeout = aiohttp.ClientTimeout(total=60)
+    # One connection per client, kept alive: each client waits for its answer before asking again.
+    connector = aiohttp.TCPConnector(limit=1)
+    async with aiohttp.ClientSession(
+        base, headers=headers, timeout=timeout, connector=connector
+    ) as session:
         n = 0
         while time.monotonic() < deadline and stats.requests < budget:
             pick = rng.random()
@@ -151,13 +178,13 @@ async def run_client(
                 doc = legacy_shaped_document(n, object_count=50, seed=seed * 1000 + number)
                 doc["upload_id"] = f"load-{seed}-{number}-{n}"
                 n += 1
-                await upload(client, doc, stats)
+                await upload(session, doc, stats)
             elif pick < 0.7:
                 variables = {"category": rng.choice((*CATEGORIES, None))}
-                await request(client, "page", stats, json={"query": PAGE, "variables": variables})
+                await request(session, "page", stats, query_body(PAGE, variables))
             else:
                 variables = {"category": rng.choice(CATEGORIES), "property": rng.choice(PROPERTIES)}
-                await request(client, "prior", stats, json={"query": PRIOR, "variables": variables})
+                await request(session, "prior", stats, query_body(PRIOR, variables))
 
 
 def stored_upload_ids(base: str, token: str, owner: str) -> list[str]:
@@ -210,7 +237,10 @@ def main() -> int:
     parser.add_argument("--neo4j-uri", default=os.environ.get("IPALM_TEST_NEO4J_URI"))
     parser.add_argument("--server", help="a running server (default: start one)")
     parser.add_argument(
-        "--workers", type=int, default=1, help="server processes when starting one (ipalm serve)"
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="server processes when starting one (ipalm serve --workers; default: one per core)",
     )
     parser.add_argument("--token", default=os.environ.get("IPALM_TOKEN"), help="for --server")
     parser.add_argument("--owner", help="the token's username, for --server's count check")
