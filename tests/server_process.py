@@ -8,7 +8,12 @@ import signal
 import subprocess
 from pathlib import Path
 
-from ipalm.schema.launch import free_port, serve_command, wait_until_healthy
+from ipalm.schema.launch import (
+    free_port,
+    serve_command,
+    wait_until_healthy,
+    wait_until_listening,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -29,7 +34,7 @@ class ServerProcess:
         self.process: subprocess.Popen[bytes] | None = None
 
     def start(self, timeout: float = 120.0) -> None:
-        """Start the server and wait until /healthz answers 200."""
+        """Start the server and wait until /healthz answers 200 and every worker listens."""
         env = {**os.environ, "PYTHONPATH": str(ROOT)}
         with self.log.open("ab") as log:
             self.process = subprocess.Popen(
@@ -39,6 +44,8 @@ class ServerProcess:
                 env=env,
             )
         wait_until_healthy(self.base, self.process, self.log, timeout)
+        if self.workers > 1:
+            wait_until_listening(self.port, self.workers, self.process, timeout)
 
     def kill(self) -> None:
         """SIGKILL the server (no shutdown of any kind) and reap it."""

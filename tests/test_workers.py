@@ -31,7 +31,7 @@ from ipalm.graph import open_store
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.graph.store import GraphStore
 from ipalm.schema import auth
-from ipalm.schema.launch import store_url
+from ipalm.schema.launch import listening_sockets, store_url
 from tests.server_process import ROOT, ServerProcess
 
 pytestmark = pytest.mark.skipif(
@@ -235,6 +235,7 @@ def stored_upload_ids(client: httpx.Client, owner: str) -> list[str]:
 
 def test_keep_alive_connections_spread_over_both_workers(served: Served) -> None:
     assert len(worker_pids(served.pid)) == 2
+    assert listening_sockets(served.server.port) == 2  # each worker listens once it is ready
     with ExitStack() as stack:
         open_connections(served, stack, CONNECTIONS)
         assert_spread(served, CONNECTIONS)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import subprocess
 import sys
@@ -79,10 +80,41 @@ def wait_until_healthy(
         time.sleep(0.1)
 
 
+def listening_sockets(port: int) -> int | None:
+    """How many sockets listen on TCP ``port`` (any address), from Linux's /proc/net/tcp and
+    tcp6; None where those tables do not exist."""
+    tables = [Path("/proc/net/tcp"), Path("/proc/net/tcp6")]
+    if not any(t.exists() for t in tables):
+        return None
+    count = 0
+    for table in tables:
+        with contextlib.suppress(OSError):
+            for line in table.read_text().splitlines()[1:]:
+                fields = line.split()
+                # fields[1] is "ADDRESS:PORT" in hex, fields[3] the state (0A: LISTEN)
+                if fields[3] == "0A" and int(fields[1].rsplit(":", 1)[1], 16) == port:
+                    count += 1
+    return count
+
+
+def wait_until_listening(
+    port: int, workers: int, process: subprocess.Popen[bytes], timeout: float = 120.0
+) -> None:
+    """Wait until ``workers`` sockets listen on ``port`` (every worker of ``ipalm serve
+    --workers`` has started its app); at once where that cannot be seen (not Linux)."""
+    deadline = time.monotonic() + timeout
+    while (found := listening_sockets(port)) is not None and found < workers:
+        if process.poll() is not None:
+            raise RuntimeError(f"ipalm serve exited with {process.returncode}")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"only {found} of {workers} workers listen after {timeout} s")
+        time.sleep(0.1)
+
+
 @contextmanager
 def serve(url: str, files: Path, timeout: float = 120.0, workers: int = 1) -> Iterator[str]:
-    """Start ``ipalm serve`` (with ``workers`` processes) on a free port; yield its base URL;
-    stop it afterwards."""
+    """Start ``ipalm serve`` (with ``workers`` processes) on a free port; yield its base URL
+    once every worker serves; stop it afterwards."""
     port = free_port()
     log = (files.parent / f"serve-{port}.log").open("w")
     process = subprocess.Popen(
@@ -93,6 +125,8 @@ def serve(url: str, files: Path, timeout: float = 120.0, workers: int = 1) -> It
     base = f"http://127.0.0.1:{port}"
     try:
         wait_until_healthy(base, process, Path(log.name), timeout)
+        if workers > 1:
+            wait_until_listening(port, workers, process, timeout)
         yield base
     finally:
         process.terminate()

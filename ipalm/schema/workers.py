@@ -4,7 +4,9 @@ uvicorn's own multi-worker mode hands one listening socket to every worker, and 
 every pending connection at once: a burst of new keep-alive connections (32 clients starting
 together) all go to whichever worker woke first, and the others idle. Here the parent binds N
 sockets to the same address with ``SO_REUSEPORT``, so Linux spreads new connections over them
-by a hash of each connection's addresses, and every worker serves one of them.
+by a hash of each connection's addresses, and every worker serves one of them. A socket only
+joins that spread when its worker's server listens on it, after the app has started, so no
+connection waits for a worker that is still importing.
 
 The parent only supervises. It keeps its copy of every socket open, so a worker that dies
 leaves its socket listening: connections routed to it wait in its queue until the replacement,
@@ -66,11 +68,12 @@ def server_config(host: str, port: int, log_level: str, workers: int = 1) -> uvi
     )
 
 
-def bind_reuseport(host: str, port: int, count: int, backlog: int = 2048) -> list[socket.socket]:
-    """``count`` TCP sockets listening on ``host:port``, each with ``SO_REUSEADDR`` and
-    ``SO_REUSEPORT`` (port 0: one free port for all). OSError (EADDRINUSE) when anything else
-    listens there already: ``SO_REUSEPORT`` alone would quietly share the port with another
-    server of the same user."""
+def bind_reuseport(host: str, port: int, count: int) -> list[socket.socket]:
+    """``count`` TCP sockets bound to ``host:port``, each with ``SO_REUSEADDR`` and
+    ``SO_REUSEPORT`` (port 0: one free port for all), not listening yet: a worker's server
+    listens once its app has started, so Linux never routes a connection to a worker still
+    importing. OSError (EADDRINUSE) when anything else listens there already:
+    ``SO_REUSEPORT`` alone would quietly share the port with another server of the user."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     if port:
         with socket.socket(family, socket.SOCK_STREAM) as probe:
@@ -84,7 +87,6 @@ def bind_reuseport(host: str, port: int, count: int, backlog: int = 2048) -> lis
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             sock.bind((host, port))
-            sock.listen(backlog)
             port = sock.getsockname()[1]
     except OSError:
         for sock in sockets:
@@ -247,7 +249,7 @@ def serve_workers(host: str, port: int, workers: int, log_level: str) -> int:
         )
         return 0
     try:
-        sockets = bind_reuseport(host, port, workers, config.backlog)
+        sockets = bind_reuseport(host, port, workers)
     except OSError as exc:
         log.error("cannot listen on %s:%d: %s", host, port, exc)
         return STARTUP_FAILURE
