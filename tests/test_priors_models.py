@@ -480,6 +480,37 @@ def test_categorical_fractional_hard_and_old_json() -> None:
     assert prior.alpha()[1] == pytest.approx(1.5)
 
 
+def test_prior_shift_em_remembers_its_inputs() -> None:
+    """A second EM over the same classifier outputs is a lookup, and returns a fresh copy."""
+    from ipalm.priors.categorical import _prior_shift_em, prior_shift_em
+
+    means = [[0.9, 0.1, 0.0], [0.2, 0.7, 0.1], [0.05, 0.05, 0.9]]
+    weights, prior = [0.25, 0.5, 0.25], [0.2, 0.3, 0.5]
+    first = prior_shift_em(means, weights, prior)
+    hits = _prior_shift_em.cache_info().hits
+    first[0] = -1.0  # the caller's array is its own
+    second = prior_shift_em(np.array(means), tuple(weights), prior)
+    assert _prior_shift_em.cache_info().hits == hits + 1
+    assert second[0] != -1.0 and second.sum() == pytest.approx(1.0)
+    other = prior_shift_em(means, [0.25, 0.5, 0.26], prior)  # another input: computed
+    assert _prior_shift_em.cache_info().hits == hits + 1
+    assert not np.array_equal(other, second)
+
+
+def test_categorical_repeated_outputs_at_once_equal_one_by_one() -> None:
+    """``add_soft(..., times=n)`` leaves exactly the state of n calls (how a stored row of n
+    outputs is read back), for vectors whose components are not binary fractions."""
+    one_by_one, at_once = DirichletPrior(["a", "b", "c"]), DirichletPrior(["a", "b", "c"])
+    for vector, n in (([1 / 3, 1 / 3, 1 / 3], 7), ([0.1, 0.2, 0.7], 300), ([2.0, 1.0, 0.0], 1)):
+        for _ in range(n):
+            one_by_one.add_soft("clf", "x", vector)
+        at_once.add_soft("clf", "x", vector, times=n)
+    assert json.dumps(at_once.to_json()) == json.dumps(one_by_one.to_json())
+    assert at_once.alpha().tolist() == one_by_one.alpha().tolist()
+    with pytest.raises(ValueError, match="times"):
+        at_once.add_soft("clf", "x", [1.0, 0.0, 0.0], times=0)
+
+
 def test_categorical_soft_weight_caps_and_inverse() -> None:
     d = DirichletPrior(["a", "b"])
     for _ in range(10):  # one instance classified 10 times counts at most 0.5

@@ -39,6 +39,7 @@ instance) entries x L), deterministic and independent of the order of uploads. J
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -116,13 +117,38 @@ def prior_shift_em(
     ``training_prior`` (L, all > 0) the prior the classifier was trained under. Returns the
     weighted maximum-likelihood proportions ``q`` (sum 1) of the mixture whose components have
     likelihoods ``means / training_prior``.
+
+    Results are remembered for the last ``EM_CACHE_SIZE`` inputs: a prior is recomputed after
+    every write, and most writes leave a given category's classifier outputs as they were,
+    while EM may take its full ``EM_MAX_ITER`` iterations (10 ms for 12 instances).
     """
-    lik = np.asarray(means, dtype=np.float64) / np.asarray(training_prior, dtype=np.float64)
-    w = np.asarray(weights, dtype=np.float64)
+    m = np.ascontiguousarray(means, dtype=np.float64)
+    w = np.ascontiguousarray(weights, dtype=np.float64)
+    prior = np.ascontiguousarray(training_prior, dtype=np.float64)
+    q = _prior_shift_em(m.shape, m.tobytes(), w.shape, w.tobytes(), prior.shape, prior.tobytes())
+    return np.array(q)
+
+
+#: How many inputs of :func:`prior_shift_em` keep their result.
+EM_CACHE_SIZE = 1024
+
+
+@functools.lru_cache(maxsize=EM_CACHE_SIZE)
+def _prior_shift_em(
+    means_shape: tuple[int, ...],
+    means: bytes,
+    weights_shape: tuple[int, ...],
+    weights: bytes,
+    prior_shape: tuple[int, ...],
+    training_prior: bytes,
+) -> tuple[float, ...]:
+    prior = np.frombuffer(training_prior, dtype=np.float64).reshape(prior_shape)
+    lik = np.frombuffer(means, dtype=np.float64).reshape(means_shape) / prior
+    w = np.frombuffer(weights, dtype=np.float64).reshape(weights_shape)
     total = float(w.sum())
     if total <= 0.0:
         raise ValueError("weights sum to 0")
-    q = np.asarray(training_prior, dtype=np.float64).copy()
+    q = prior.copy()
     q /= q.sum()
     for _ in range(EM_MAX_ITER):
         r = lik * q
@@ -132,8 +158,7 @@ def prior_shift_em(
         q = new
         if done:
             break
-    out: FloatArray = q / q.sum()
-    return out
+    return tuple(float(x) for x in q / q.sum())
 
 
 def log_dirichlet_multinomial(counts: npt.ArrayLike, alpha: npt.ArrayLike) -> FloatArray:
@@ -280,16 +305,23 @@ class DirichletPrior:
         self.training_priors[source] = vec
 
     def add_soft(
-        self, source: str, instance: str, probs: Mapping[str, float] | Sequence[float]
+        self,
+        source: str,
+        instance: str,
+        probs: Mapping[str, float] | Sequence[float],
+        times: int = 1,
     ) -> None:
         """Add one classifier output for ``instance`` from ``source`` (normalised to sum 1, its
-        components rounded to ``RESOLUTION``)."""
+        components rounded to ``RESOLUTION``), or ``times`` equal outputs: exactly the state of
+        ``times`` calls (the products of multiples of ``RESOLUTION`` are exact)."""
+        if times < 1:
+            raise ValueError(f"times must be >= 1, got {times}")
         vec = [_quantize(p) for p in self._vector(probs)]
         entry = self.soft.setdefault(source, {}).setdefault(
             instance, _SoftEntry(0, [0.0] * len(self.labels))
         )
-        entry.n += 1
-        entry.total = [t + p for t, p in zip(entry.total, vec, strict=True)]
+        entry.n += times
+        entry.total = [t + times * p for t, p in zip(entry.total, vec, strict=True)]
 
     def remove_soft(
         self, source: str, instance: str, probs: Mapping[str, float] | Sequence[float]

@@ -574,8 +574,7 @@ def _dirichlet(
         for row in object_rows:
             if row.n:
                 mean = {label: t / row.n for label, t in row.total.items()}
-                for _ in range(row.n):
-                    prior.add_soft(row.source, oid, mean)
+                prior.add_soft(row.source, oid, mean, times=row.n)
     return prior, set(by_object), count
 
 
