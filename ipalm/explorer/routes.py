@@ -14,7 +14,6 @@ from typing import Any
 
 from jinja2 import Environment, PackageLoader, select_autoescape
 from markupsafe import Markup
-from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.responses import HTMLResponse, JSONResponse, Response
 from starlette.routing import BaseRoute, Route
@@ -34,6 +33,7 @@ from ipalm.explorer.views import (
     objects_view,
 )
 from ipalm.graph.errors import StoreUnavailable
+from ipalm.schema.storecalls import store_call
 
 #: The longest query parameter value read; longer ones are cut (a search box, not a payload).
 MAX_PARAM = 200
@@ -88,7 +88,7 @@ async def _page(
     request: Request, template: str, compute: Callable[[], dict[str, Any]], **extra: Any
 ) -> HTMLResponse:
     try:
-        context = await run_in_threadpool(compute)
+        context = await store_call(request.app.state.store, compute)
     except PageNotFound as exc:
         return not_found(exc.what, exc.back, exc.back_label)
     except StoreUnavailable as exc:
@@ -162,7 +162,9 @@ async def doc_page(request: Request) -> HTMLResponse:
 async def benchmark(request: Request) -> HTMLResponse:
     """``/benchmark``: the benchmark tasks (see ``ipalm.explorer.leaderboard``)."""
     try:
-        tasks = await run_in_threadpool(leaderboard.benchmark_tasks, request.app.state.boards)
+        tasks = await store_call(
+            request.app.state.store, leaderboard.benchmark_tasks, request.app.state.boards
+        )
     except StoreUnavailable as exc:
         return render("error.html", 503, message=f"The store does not answer: {exc}")
     return render("benchmark.html", tasks=tasks)
@@ -181,7 +183,7 @@ async def benchmark_task(request: Request) -> HTMLResponse:
         _param(request, "dir"),
     )
     try:
-        board = await run_in_threadpool(compute)
+        board = await store_call(request.app.state.store, compute)
     except leaderboard.BadParameter as exc:
         return render(
             "error.html",

@@ -233,6 +233,7 @@ class SQLiteStore(GraphStore):
     """The graph on one SQLite file."""
 
     backend = "sqlite"
+    inline_calls = True
 
     def __init__(self, url: str, files: FileStore) -> None:
         super().__init__(files)

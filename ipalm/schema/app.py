@@ -39,6 +39,7 @@ from ipalm.schema.errors import format_error
 from ipalm.schema.export_routes import export_actsel
 from ipalm.schema.schema import build_schema
 from ipalm.schema.settings import Settings
+from ipalm.schema.storecalls import store_call
 
 log = logging.getLogger("ipalm.app")
 
@@ -183,7 +184,7 @@ class IpalmGraphQL(GraphQL[Context, None]):
         if scheme.lower() != "bearer" or not token.strip():
             return None, auth.token_hash(header)
         hashed = auth.token_hash(token.strip())
-        return await run_in_threadpool(self.store.user_for_token, hashed), hashed
+        return await store_call(self.store, self.store.user_for_token, hashed), hashed
 
     async def get_context(self, request: Request, response: Any) -> Context:  # type: ignore[override]
         """A fresh context per request, with new DataLoaders."""
@@ -230,7 +231,7 @@ async def healthz(request: Request) -> JSONResponse:
     """200 when the store answers, 503 otherwise."""
     store: GraphStore = request.app.state.store
     try:
-        await run_in_threadpool(store.ping)
+        await store_call(store, store.ping)
     except StoreUnavailable as exc:
         return JSONResponse(
             {"status": "unavailable", "store": store.backend, "error": str(exc)},
@@ -246,7 +247,7 @@ async def serve_file(request: Request) -> Response:
     sha = request.path_params["sha256"]
     if not is_sha256(sha):
         return error_response(404, "NOT_FOUND", "not a SHA-256 digest")
-    record = await run_in_threadpool(store.get_file, sha)
+    record = await store_call(store, store.get_file, sha)
     path = store.files.path_for(sha)
     if record is None or not path.is_file():
         return error_response(404, "NOT_FOUND", "no such file")

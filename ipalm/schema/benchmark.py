@@ -6,7 +6,6 @@ from __future__ import annotations
 from typing import cast
 
 import strawberry
-from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 from strawberry.file_uploads import Upload
 
@@ -20,6 +19,7 @@ from ipalm.graph.errors import DocumentError, FieldError, PayloadTooLarge
 from ipalm.graph.store import GraphStore
 from ipalm.schema.ids import to_global_id
 from ipalm.schema.scalars import JSONObject
+from ipalm.schema.storecalls import store_call
 from ipalm.schema.types import Ctx, Setup, setup_type
 
 #: The largest submission file accepted (bytes).
@@ -234,19 +234,24 @@ async def resolve_leaderboard(
     """The ``leaderboard`` query, from the leaderboards' cache when nothing changed."""
     boards = info.context.boards
     if boards is None:
-        return await run_in_threadpool(_leaderboard, info.context.store, task, modality, order_by)
+        return await store_call(
+            info.context.store, _leaderboard, info.context.store, task, modality, order_by
+        )
     key = ("graphql", task, modality, order_by)
     hit = boards.peek(key)
     if isinstance(hit, Leaderboard):
         return hit
-    return await run_in_threadpool(
-        boards.get, key, lambda: leaderboard_type(boards.board(task, modality, order_by))
+    return await store_call(
+        info.context.store,
+        boards.get,
+        key,
+        lambda: leaderboard_type(boards.board(task, modality, order_by)),
     )
 
 
 async def resolve_benchmark_tasks(info: Ctx) -> list[BenchmarkTask_]:
     """The ``benchmarkTasks`` query."""
-    records = await run_in_threadpool(info.context.store.benchmark_tasks)
+    records = await store_call(info.context.store, info.context.store.benchmark_tasks)
     return [task_type(BenchmarkTask.from_record(r)) for r in records]
 
 
@@ -286,7 +291,8 @@ async def resolve_submit_benchmark(
         text = cast(str, csv)
         if len(text.encode()) > MAX_SUBMISSION_BYTES:
             raise PayloadTooLarge(f"csv: larger than the limit of {MAX_SUBMISSION_BYTES} bytes")
-    result = await run_in_threadpool(
+    result = await store_call(
+        info.context.store,
         lambda: submit_file(
             info.context.store,
             task=task,
@@ -296,7 +302,7 @@ async def resolve_submit_benchmark(
             text=text,
             owner=user.username,
             version=version,
-        )
+        ),
     )
     rejected = [
         RowProblem(line=int(r["line"]), path=str(r["path"]), message=str(r["message"]))

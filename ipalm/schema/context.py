@@ -7,7 +7,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.responses import Response
 from strawberry.dataloader import DataLoader
@@ -27,16 +26,17 @@ from ipalm.graph.store import GraphStore
 from ipalm.priors.cache import PriorCache
 from ipalm.schema.errors import Forbidden, Unauthenticated
 from ipalm.schema.settings import Settings
+from ipalm.schema.storecalls import store_call
 
 K = TypeVar("K")
 V = TypeVar("V")
 
 
-def batch_loader(store_call: Callable[[Sequence[K]], list[V]]) -> DataLoader[K, V]:
-    """A DataLoader whose batches go to one batched store read, off the event loop."""
+def batch_loader(store: GraphStore, read: Callable[[Sequence[K]], list[V]]) -> DataLoader[K, V]:
+    """A DataLoader whose batches go to one batched read of ``store``."""
 
     async def load(keys: list[K]) -> list[V]:
-        return await run_in_threadpool(store_call, keys)
+        return await store_call(store, read, keys)
 
     return DataLoader(load_fn=load)
 
@@ -55,11 +55,11 @@ class Loaders:
     def for_store(cls, store: GraphStore) -> Loaders:
         """Fresh loaders over ``store``."""
         return cls(
-            measurements=batch_loader(store.get_measurements),
-            objects=batch_loader(store.get_object_instances),
-            setups=batch_loader(store.get_setups),
-            users=batch_loader(store.get_users),
-            grasp_proposals=batch_loader(store.get_grasp_proposals),
+            measurements=batch_loader(store, store.get_measurements),
+            objects=batch_loader(store, store.get_object_instances),
+            setups=batch_loader(store, store.get_setups),
+            users=batch_loader(store, store.get_users),
+            grasp_proposals=batch_loader(store, store.get_grasp_proposals),
         )
 
 
@@ -105,7 +105,7 @@ class Context:
         """The result of ``read`` (run once per request, however many resolvers ask)."""
         task = self.cache.get(key)
         if task is None:
-            task = self.cache[key] = asyncio.ensure_future(run_in_threadpool(read))
+            task = self.cache[key] = asyncio.ensure_future(store_call(self.store, read))
         return await task
 
     async def categories(self) -> dict[str, CategoryRecord]:

@@ -7,7 +7,6 @@ and ``context`` (``all``, a dataset name or ``uniform``: the category base rates
 
 from __future__ import annotations
 
-from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.responses import Response
 
@@ -16,6 +15,7 @@ from ipalm.graph.store import GraphStore
 from ipalm.priors import actsel
 from ipalm.priors.export import CONTEXT_ALL, actsel_files
 from ipalm.schema.ids import parse_global_id
+from ipalm.schema.storecalls import store_call
 
 #: The files served, by the name in the URL.
 SERVED = ("nodes", "transitions", "actions")
@@ -42,7 +42,8 @@ async def export_actsel(request: Request) -> Response:
     setup = _setup_id(request.query_params.get("setup"))
     context = request.query_params.get("context", CONTEXT_ALL)
     try:
-        files = await run_in_threadpool(
+        files = await store_call(
+            request.app.state.store,
             request.app.state.priors.get,
             ("actsel", setup, context),
             lambda: actsel_files(store, setup, context),

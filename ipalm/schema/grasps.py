@@ -10,13 +10,13 @@ from __future__ import annotations
 from datetime import datetime
 
 import strawberry
-from starlette.concurrency import run_in_threadpool
 
 from ipalm.graph import model as m
 from ipalm.graph.errors import DocumentError, FieldError, NotFound
 from ipalm.graph.store import encode_score_cursor
 from ipalm.schema.ids import expect_global_id, to_global_id
 from ipalm.schema.scalars import JSONObject
+from ipalm.schema.storecalls import store_call
 from ipalm.schema.types import (
     Algorithm,
     Connection,
@@ -123,8 +123,8 @@ async def grasp_proposal_connection(
     info: Ctx, object_id: str, gripper: str | None, first: int, after: str | None
 ) -> Connection[GraspProposal]:
     """One page of an object's proposals as a connection, best score first."""
-    page = await run_in_threadpool(
-        info.context.store.grasp_proposals, object_id, gripper, first, after
+    page = await store_call(
+        info.context.store, info.context.store.grasp_proposals, object_id, gripper, first, after
     )
     info.context.loaders.grasp_proposals.prime_many({g.id: g for g in page.items})
     return connection(page, [grasp_proposal_type(g) for g in page.items], after, _score_cursor)
@@ -177,8 +177,13 @@ async def resolve_record_grasp_outcome(
     )
     outcome = m.GraspOutcome(success=success, lifted_height=lifted_height, reason=reason)
     try:
-        record = await run_in_threadpool(
-            info.context.store.record_grasp_outcome, proposal_id, outcome, measurement_id, user
+        record = await store_call(
+            info.context.store,
+            info.context.store.record_grasp_outcome,
+            proposal_id,
+            outcome,
+            measurement_id,
+            user,
         )
     except DocumentError as exc:
         raise DocumentError(

@@ -21,6 +21,7 @@ from ipalm.schema.errors import Forbidden, RateLimited, Unauthenticated
 from ipalm.schema.grasps import GraspProposal, resolve_record_grasp_outcome
 from ipalm.schema.ids import expect_global_id, to_global_id
 from ipalm.schema.scalars import JSONObject
+from ipalm.schema.storecalls import store_call
 from ipalm.schema.types import (
     Ctx,
     FieldProblem,
@@ -223,7 +224,8 @@ class Mutation:
         if problems:
             raise DocumentError(problems)
         password_hash = await run_in_threadpool(auth.hash_password, input.password)
-        user = await run_in_threadpool(
+        user = await store_call(
+            info.context.store,
             info.context.store.create_user,
             input.username,
             input.email,
@@ -241,7 +243,7 @@ class Mutation:
         if wait > 0:
             raise RateLimited(f"too many failed logins; try again in {wait:.0f} s", wait)
         store = info.context.store
-        user = await run_in_threadpool(store.get_user, username)
+        user = await store_call(info.context.store, store.get_user, username)
         ok = await run_in_threadpool(
             auth.verify_password, user.password_hash if user else None, password
         )
@@ -253,7 +255,9 @@ class Mutation:
         limiter.succeeded(username)
         info.context.user = user  # the payload's user may see their own email
         token = auth.new_token()
-        await run_in_threadpool(store.create_token, user.username, auth.token_hash(token), "login")
+        await store_call(
+            info.context.store, store.create_token, user.username, auth.token_hash(token), "login"
+        )
         return LoginPayload(token=token, user=user_type(user))
 
     @strawberry.mutation(description="Revoke a token of yours (by default the one in use).")
@@ -262,19 +266,19 @@ class Mutation:
         user = info.context.require_user()
         hashed = auth.token_hash(token) if token is not None else info.context.token_hash
         assert hashed is not None
-        owner = await run_in_threadpool(info.context.store.user_for_token, hashed)
+        owner = await store_call(info.context.store, info.context.store.user_for_token, hashed)
         if owner is None:
             raise NotFound("no such active token")
         if owner.username != user.username and not user.is_admin:
             raise Forbidden("this token is someone else's")
-        return await run_in_threadpool(info.context.store.revoke_token, hashed)
+        return await store_call(info.context.store, info.context.store.revoke_token, hashed)
 
     @strawberry.mutation(description="Find or create an object instance.")
     async def upsert_object_instance(self, info: Ctx, input: JSONObject) -> UpsertObjectPayload:
         """Find (by the identity rule) or create an object; only its owner fills empty fields."""
         user = info.context.require_user()
-        record, created, warnings = await run_in_threadpool(
-            info.context.store.upsert_object_instance, input, user.username
+        record, created, warnings = await store_call(
+            info.context.store, info.context.store.upsert_object_instance, input, user.username
         )
         return UpsertObjectPayload(
             object_instance=object_type(record), created=created, warnings=warnings
@@ -290,7 +294,9 @@ class Mutation:
         """Store one document (BAD_USER_INPUT with every problem if it is refused)."""
         user = info.context.require_user()
         data = await read_files(files, info.context.store.files.max_bytes)
-        result = await run_in_threadpool(info.context.store.write_measurement, document, user, data)
+        result = await store_call(
+            info.context.store, info.context.store.write_measurement, document, user, data
+        )
         return accepted(0, result)
 
     @strawberry.mutation(description="Upload many documents; each is accepted or refused alone.")
@@ -314,7 +320,9 @@ class Mutation:
                     else [FieldError("files", str(exc))]
                 )
                 results[i] = rejected(i, upload.document, errors)
-        written = await run_in_threadpool(_write_acceptable, info.context.store, items, user)
+        written = await store_call(
+            info.context.store, _write_acceptable, info.context.store, items, user
+        )
         for i, outcome in written.items():
             if isinstance(outcome, WriteResult):
                 results[i] = accepted(i, outcome)
@@ -339,9 +347,9 @@ class Mutation:
         if not user.is_admin and all(r is not None and r.owner != user.username for r in found):
             raise Forbidden("you own neither of these objects")
         store = info.context.store
-        await run_in_threadpool(store.mark_same_object, ids[0], ids[1])
-        group = await run_in_threadpool(store.same_objects, ids[0])
-        records = await run_in_threadpool(store.get_object_instances, [ids[0], *group])
+        await store_call(info.context.store, store.mark_same_object, ids[0], ids[1])
+        group = await store_call(info.context.store, store.same_objects, ids[0])
+        records = await store_call(info.context.store, store.get_object_instances, [ids[0], *group])
         return [object_type(r) for r in records if r is not None]
 
     @strawberry.mutation(description="Delete a measurement of yours with everything it owns.")
@@ -354,7 +362,7 @@ class Mutation:
             raise NotFound("no such measurement")
         if not info.context.may_change(record.owner):
             raise Forbidden("only the measurement's owner or an admin may delete it")
-        deleted = await run_in_threadpool(info.context.store.delete_measurement, raw)
+        deleted = await store_call(info.context.store, info.context.store.delete_measurement, raw)
         info.context.loaders.measurements.clear(raw)
         return DeletePayload(id=id, deleted=deleted)
 

@@ -7,7 +7,6 @@ from datetime import datetime
 from typing import TypeVar
 
 import strawberry
-from starlette.concurrency import run_in_threadpool
 
 from ipalm.priors.lookup import (
     PriorAnswer,
@@ -18,6 +17,7 @@ from ipalm.priors.lookup import (
 )
 from ipalm.schema.ids import expect_global_id, to_global_id
 from ipalm.schema.scalars import JSONObject
+from ipalm.schema.storecalls import store_call
 from ipalm.schema.types import Ctx
 
 T = TypeVar("T")
@@ -148,7 +148,7 @@ async def _cached(info: Ctx, key: tuple[str | None, ...], compute: Callable[[], 
     hit = info.context.priors.peek(key)
     if hit is not None:
         return hit  # type: ignore[return-value]
-    return await run_in_threadpool(info.context.priors.get, key, compute)
+    return await store_call(info.context.store, info.context.priors.get, key, compute)
 
 
 async def resolve_prior(

@@ -5,7 +5,6 @@ from __future__ import annotations
 from datetime import datetime
 
 import strawberry
-from starlette.concurrency import run_in_threadpool
 
 from ipalm.graph.errors import NotFound
 from ipalm.graph.model import MeasurementFilter, ObjectFilter
@@ -24,6 +23,7 @@ from ipalm.schema.priors import (
     resolve_prior,
     resolve_prior_updated,
 )
+from ipalm.schema.storecalls import store_call
 from ipalm.schema.types import (
     Category,
     Connection,
@@ -140,8 +140,8 @@ class Query:
             search=f.search,
             has_measurements=f.has_measurements,
         )
-        page = await run_in_threadpool(
-            info.context.store.list_object_instances, where, first, after
+        page = await store_call(
+            info.context.store, info.context.store.list_object_instances, where, first, after
         )
         return connection(page, [object_type(o) for o in page.items], after)
 
@@ -158,10 +158,11 @@ class Query:
             raw = expect_global_id(id, "ObjectInstance")
             found = await info.context.loaders.objects.load(raw)
         elif dataset is not None and dataset_id is not None:
-            found = await run_in_threadpool(
+            found = await store_call(
+                info.context.store,
                 lambda: info.context.store.find_object_instance(
                     dataset=dataset, dataset_id=dataset_id
-                )
+                ),
             )
         else:
             from ipalm.graph.errors import DocumentError, FieldError
@@ -197,7 +198,7 @@ class Query:
         self, info: Ctx, first: int = 50, after: str | None = None
     ) -> Connection[Setup]:
         """A page of setups."""
-        page = await run_in_threadpool(info.context.store.list_setups, first, after)
+        page = await store_call(info.context.store, info.context.store.list_setups, first, after)
         return connection(page, [setup_type(s) for s in page.items], after)
 
     @strawberry.field(description="The benchmark's tasks.")
@@ -230,8 +231,13 @@ class Query:
     ) -> Connection[Measurement]:
         """A page of measurements with their parts (a fixed number of store round trips)."""
         where = (filter or MeasurementFilterInput()).to_store()
-        page = await run_in_threadpool(
-            info.context.store.list_measurements, where, first, after, sort.value
+        page = await store_call(
+            info.context.store,
+            info.context.store.list_measurements,
+            where,
+            first,
+            after,
+            sort.value,
         )
         info.context.loaders.measurements.prime_many({x.id: x for x in page.items})
         return connection(page, [measurement_type(x) for x in page.items], after)

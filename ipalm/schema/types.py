@@ -12,7 +12,6 @@ from enum import Enum
 from typing import TYPE_CHECKING, Annotated, Any, Generic, Protocol, TypeVar
 
 import strawberry
-from starlette.concurrency import run_in_threadpool
 from strawberry.types import Info
 
 from ipalm.graph import model as m
@@ -21,6 +20,7 @@ from ipalm.graph.store import encode_cursor, format_time
 from ipalm.schema.context import Context
 from ipalm.schema.ids import to_global_id
 from ipalm.schema.scalars import FloatArray, JSONObject
+from ipalm.schema.storecalls import store_call
 
 if TYPE_CHECKING:
     from ipalm.schema.grasps import GraspProposal
@@ -294,8 +294,12 @@ class Category:
         self, info: Ctx, first: int = 50, after: str | None = None
     ) -> Connection[ObjectInstance]:
         """The object instances of this category and of the categories below it."""
-        page = await run_in_threadpool(
-            info.context.store.list_object_instances, ObjectFilter(category=self.name), first, after
+        page = await store_call(
+            info.context.store,
+            info.context.store.list_object_instances,
+            ObjectFilter(category=self.name),
+            first,
+            after,
         )
         return connection(page, [object_type(o) for o in page.items], after)
 
@@ -338,7 +342,7 @@ class ObjectInstance(Node):
     @strawberry.field(description="Instances recorded as the same physical object.")
     async def same_as(self, info: Ctx) -> list[ObjectInstance]:
         """Instances linked to this one, directly or through others."""
-        ids = await run_in_threadpool(info.context.store.same_objects, self._record.id)
+        ids = await store_call(info.context.store, info.context.store.same_objects, self._record.id)
         found = await info.context.loaders.objects.load_many(ids)
         return [object_type(o) for o in found if o is not None]
 
@@ -348,8 +352,13 @@ class ObjectInstance(Node):
     ) -> Connection[Measurement]:
         """The measurements of this object."""
         where = MeasurementFilter(object_instance=self._record.id)
-        page = await run_in_threadpool(
-            info.context.store.list_measurements, where, first, after, sort.value
+        page = await store_call(
+            info.context.store,
+            info.context.store.list_measurements,
+            where,
+            first,
+            after,
+            sort.value,
         )
         return connection(page, [measurement_type(x) for x in page.items], after)
 
