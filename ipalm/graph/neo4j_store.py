@@ -8,6 +8,8 @@ Uniqueness constraints and indexes are created by ``setup()``, idempotently.
 from __future__ import annotations
 
 import json
+import random
+import time
 from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -20,6 +22,7 @@ import neo4j
 from neo4j import GraphDatabase, ManagedTransaction
 from neo4j.exceptions import (
     ConstraintError,
+    DriverError,
     Neo4jError,
     ResultFailedError,
     ServiceUnavailable,
@@ -79,6 +82,9 @@ from ipalm.graph.store import (
 from ipalm.priors.evidence import ContinuousStat, EvidenceDelta, LabelStat, apply_delta
 
 T = TypeVar("T")
+#: Seconds before the first retry of a failed auto-commit read, doubled for each next one (with
+#: 20 % jitter), as the driver does for managed transactions.
+_FIRST_RETRY_DELAY = 1.0
 #: Version 2 added the priors' statistics (PriorEvidence, LabelEvidence, ReferenceTable);
 #: version 3 the benchmark (BenchmarkTask, Submission, Score; constraints only); version 4 its
 #: counter (BenchmarkVersion, the token of the leaderboards' cache; a constraint only).
@@ -283,6 +289,7 @@ class Neo4jStore(GraphStore):
         super().__init__(files)
         uri, auth, self.database = _connection(url)
         self.uri = uri
+        self._max_retry_time = max_retry_time
         self._driver = GraphDatabase.driver(
             uri,
             auth=auth,
@@ -322,10 +329,15 @@ class Neo4jStore(GraphStore):
         self._down = True
         return StoreUnavailable(f"Neo4j at {self.uri} does not answer: {exc}")
 
+    def _session(self, mode: str) -> neo4j.Session:
+        # Every result is read whole: fetching it in one PULL spares a round trip per 1000 rows.
+        return self._driver.session(database=self.database, default_access_mode=mode, fetch_size=-1)
+
     def _read(self, work: Callable[[ManagedTransaction], T]) -> T:
+        """Run ``work`` in a managed read transaction (for reads of several queries)."""
         self._check_if_down()
         try:
-            with self._driver.session(database=self.database) as session:
+            with self._session(neo4j.READ_ACCESS) as session:
                 return session.execute_read(work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
             raise self._unavailable(exc) from exc
@@ -333,7 +345,7 @@ class Neo4jStore(GraphStore):
     def _write(self, work: Callable[[ManagedTransaction], T]) -> T:
         self._check_if_down()
         try:
-            with self._driver.session(database=self.database) as session:
+            with self._session(neo4j.WRITE_ACCESS) as session:
                 result = session.execute_write(work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
             raise self._unavailable(exc) from exc
@@ -341,7 +353,32 @@ class Neo4jStore(GraphStore):
         return result
 
     def _query(self, query: str, **params: Any) -> list[neo4j.Record]:
-        return self._read(lambda tx: self._run(tx, query, **params))
+        """The rows of one read query, in an auto-commit transaction.
+
+        One network round trip, where a managed transaction takes three (BEGIN, the query,
+        COMMIT). The driver retries only managed transactions, so errors it would retry
+        (transient ones, an unreachable server) are retried here in the same way, for up to
+        ``max_retry_time``.
+        """
+        self._check_if_down()
+        delay = _FIRST_RETRY_DELAY
+        started: float | None = None
+        while True:
+            try:
+                with self._session(neo4j.READ_ACCESS) as session:
+                    self.round_trips += 1
+                    return list(session.run(query, params))
+            except (DriverError, Neo4jError) as exc:
+                now = time.monotonic()
+                started = now if started is None else started
+                if not exc.is_retryable() or now - started > self._max_retry_time:
+                    if isinstance(exc, (ServiceUnavailable, SessionExpired)):
+                        raise self._unavailable(exc) from exc
+                    raise
+            except OSError as exc:
+                raise self._unavailable(exc) from exc
+            time.sleep(delay * random.uniform(0.8, 1.2))
+            delay *= 2
 
     def close(self) -> None:
         """Close the driver and its connections."""
