@@ -259,11 +259,27 @@ _IN_CATEGORY_OR_BELOW = (
     "EXISTS { MATCH (o)-[:INSTANCE_OF]->(:Category)-[:IS_A*0..]->(:Category {name: $category}) }"
 )
 
-_OBJECT_RETURN = (
-    "OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category) OPTIONAL MATCH (o)-[:STORED_IN]->(f:File)"
+#: Continues a query that has bound ``o``, an ObjectInstance, with its category, file and owner.
+_OBJECT_PARTS = (
+    " OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category) OPTIONAL MATCH (o)-[:STORED_IN]->(f:File)"
     " OPTIONAL MATCH (ou:User {id: o.owner_id})"
-    " RETURN o {.*} AS o, c.name AS category, f {.*} AS file, ou.username AS owner"
 )
+
+_OBJECT_RETURN = (
+    _OBJECT_PARTS + " RETURN o {.*} AS o, c.name AS category, f {.*} AS file, ou.username AS owner"
+)
+
+#: Ends a ``Neo4jStore._keyset`` query that has collected the page's ``rows``.
+_PAGE_RETURN = (
+    " RETURN total, more, [n IN page | n.id] AS ids, [n IN page | n.created] AS created, rows"
+)
+
+
+def _page_info(row: Mapping[str, Any]) -> tuple[int, str | None, bool]:
+    """The total count, the end cursor and whether more follow, of a ``_PAGE_RETURN`` row."""
+    ids, created = row["ids"], row["created"]
+    end = encode_cursor(created[-1], ids[-1]) if ids else None
+    return int(row["total"]), end, bool(row["more"])
 
 
 @dataclass
@@ -1138,7 +1154,7 @@ class Neo4jStore(GraphStore):
         statistics; shared nodes stay."""
 
         def work(tx: ManagedTransaction) -> bool:
-            (record,) = self._get_measurements(tx, [measurement_id], [measurement_id])
+            (record,) = self._get_measurements(tx, [measurement_id])
             if record is None:
                 return False
             self._apply_evidence(tx, self._record_delta(record, -1), utc_now())
@@ -1663,24 +1679,22 @@ class Neo4jStore(GraphStore):
                 + "EXISTS { MATCH (:Measurement)-[:OF]->(o) }"
             )
 
-        def work(tx: ManagedTransaction) -> Page[ObjectInstanceRecord]:
-            ids, total, end, has_next = self._keyset_page(
-                tx, "MATCH (o:ObjectInstance)", "o", clauses, params, first, after
-            )
-            rows = self._run(
-                tx, "UNWIND $ids AS i MATCH (o:ObjectInstance {id: i}) " + _OBJECT_RETURN, ids=ids
-            )
-            found = {
-                r["o"]["id"]: _object_record(r["o"], r["category"], r["file"], r["owner"])
-                for r in rows
-            }
-            return Page(tuple(found[i] for i in ids if i in found), total, end, has_next)
+        query, params = self._keyset("MATCH (o:ObjectInstance)", "o", clauses, params, first, after)
+        (row,) = self._query(
+            query + " CALL (page) { UNWIND page AS o" + _OBJECT_PARTS + " RETURN collect("
+            "{o: o {.*}, category: c.name, file: f {.*}, owner: ou.username}) AS rows }"
+            + _PAGE_RETURN,
+            **params,
+        )
+        found = {
+            r["o"]["id"]: _object_record(r["o"], r["category"], r["file"], r["owner"])
+            for r in row["rows"]
+        }
+        ids = row["ids"]
+        return Page(tuple(found[i] for i in ids if i in found), *_page_info(row))
 
-        return self._read(work)
-
-    def _keyset_page(
-        self,
-        tx: ManagedTransaction,
+    @staticmethod
+    def _keyset(
         match: str,
         alias: str,
         clauses: list[str],
@@ -1688,33 +1702,40 @@ class Neo4jStore(GraphStore):
         first: int,
         after: str | None,
         descending: bool = False,
-    ) -> tuple[list[str], int, str | None, bool]:
-        """Ids of one page ordered by (created, id), the total count, the end cursor, more?"""
-        params = dict(params)
+        indexed: bool = False,
+    ) -> tuple[str, dict[str, Any]]:
+        """The start of one query of a page ordered by (created, id), and its parameters.
+
+        It binds ``total`` (how many ``alias`` nodes match), ``page`` (the page's nodes, in
+        order) and ``more`` (whether more follow); ``_PAGE_RETURN`` ends it. ``indexed``: the
+        nodes have an index on ``created``, and every one a ``created``.
+        """
+        params = {**params, "lim": first + 1, "first": first}
         page_clauses = list(clauses)
+        if indexed and after is None:
+            # Always true, but without a predicate on created the planner sorts every match
+            # rather than walk the index in order.
+            page_clauses.append(f"{alias}.created IS NOT NULL")
         if after is not None:
             created, item_id = decode_cursor(after)
             op = "<" if descending else ">"
+            # The range on created alone lets the planner seek the index on it.
             page_clauses.append(
-                f"({alias}.created {op} $c_created OR ({alias}.created = $c_created"
-                f" AND {alias}.id {op} $c_id))"
+                f"{alias}.created {op}= $c_created AND ({alias}.created {op} $c_created"
+                f" OR {alias}.id {op} $c_id)"
             )
             params.update(c_created=created, c_id=item_id)
         where_all = (" WHERE " + " AND ".join(clauses)) if clauses else ""
         where_page = (" WHERE " + " AND ".join(page_clauses)) if page_clauses else ""
         direction = "DESC" if descending else "ASC"
-        total = self._run(tx, f"{match}{where_all} RETURN count({alias}) AS n", **params)[0]["n"]
-        rows = self._run(
-            tx,
-            f"{match}{where_page} RETURN {alias}.id AS id, {alias}.created AS created"
-            f" ORDER BY {alias}.created {direction}, {alias}.id {direction} LIMIT $lim",
-            lim=first + 1,
-            **params,
+        query = (
+            f"CALL () {{ {match}{where_all} RETURN count({alias}) AS total }}"
+            f" CALL () {{ {match}{where_page} WITH {alias}"
+            f" ORDER BY {alias}.created {direction}, {alias}.id {direction} LIMIT $lim"
+            f" RETURN collect({alias}) AS found }}"
+            " WITH total, found[..$first] AS page, size(found) > $first AS more"
         )
-        has_next = len(rows) > first
-        rows = rows[:first]
-        end = encode_cursor(rows[-1]["created"], rows[-1]["id"]) if rows else None
-        return [r["id"] for r in rows], int(total), end, has_next
+        return query, params
 
     def get_setups(self, ids: Sequence[str]) -> list[SetupRecord | None]:
         """Setups by id with their elements, in the order asked (None where unknown)."""
@@ -1726,106 +1747,33 @@ class Neo4jStore(GraphStore):
         """One page of setups, by creation time."""
         check_page_size(first)
 
-        def work(tx: ManagedTransaction) -> Page[SetupRecord]:
-            ids, total, end, has_next = self._keyset_page(
-                tx, "MATCH (s:Setup)", "s", [], {}, first, after
-            )
-            rows = self._run(tx, _READ_SETUPS, ids=ids)
-            found = {r["id"]: _setup_record(r["id"], r["elements"], r["created"]) for r in rows}
-            return Page(tuple(found[i] for i in ids), total, end, has_next)
-
-        return self._read(work)
+        query, params = self._keyset("MATCH (s:Setup)", "s", [], {}, first, after)
+        (row,) = self._query(
+            query + " CALL (page) { UNWIND page AS s RETURN collect({id: s.id,"
+            " created: s.created, elements: COLLECT { MATCH (s)-[:HAS]->(e:SetupElement)"
+            " RETURN e {.*} }}) AS rows }" + _PAGE_RETURN,
+            **params,
+        )
+        found = {r["id"]: _setup_record(r["id"], r["elements"], r["created"]) for r in row["rows"]}
+        return Page(tuple(found[i] for i in row["ids"]), *_page_info(row))
 
     # -- reads -----------------------------------------------------------------------------
 
     def get_measurements(self, ids: Sequence[str]) -> list[MeasurementRecord | None]:
-        """Measurements by id with all nested parts, in three queries."""
+        """Measurements by id with all nested parts, in one query."""
         unique = list(dict.fromkeys(ids))
         if not unique:
             return []
-        return self._read(lambda tx: self._get_measurements(tx, unique, ids))
+        rows = self._query(_READ_MEASUREMENTS, ids=unique)
+        records = {r["r"]["m"]["id"]: _measurement_record(r["r"]) for r in rows}
+        return [records.get(i) for i in ids]
 
     def _get_measurements(
-        self, tx: ManagedTransaction, unique: list[str], ids: Sequence[str]
+        self, tx: ManagedTransaction, ids: Sequence[str]
     ) -> list[MeasurementRecord | None]:
-        base = self._run(tx, _READ_MEASUREMENTS, ids=unique)
-        outputs: dict[str, list[SensorOutputRecord]] = defaultdict(list)
-        for r in self._run(tx, _READ_OUTPUTS, ids=unique):
-            so = r["so"]
-            outputs[r["mid"]].append(
-                SensorOutputRecord(
-                    so["id"],
-                    r["eid"],
-                    r["ename"],
-                    so["quantity"],
-                    so.get("unit"),
-                    tuple(so["values"]) if so.get("has_values") else None,
-                    _file(r["file"], so.get("file_name")),
-                    _load(so.get("parameters")),
-                )
-            )
-        estimates: dict[str, list[EstimateRecord]] = defaultdict(list)
-        for r in self._run(tx, _READ_ESTIMATES, ids=unique):
-            x = r["x"]
-            elements = sorted(r["elements"], key=lambda e: e["el"]["position"])
-            probs = sorted(r["probs"], key=lambda p: p["position"])
-            a = r["a"]
-            estimates[r["mid"]].append(
-                EstimateRecord(
-                    x["id"],
-                    r["mid"],
-                    r["property"],
-                    x["kind"],
-                    x.get("method"),
-                    bool(x["ground_truth"]),
-                    AlgorithmRecord(a["repository"], a.get("version")) if a else None,
-                    tuple(
-                        EstimateElementRecord(
-                            e["el"]["name"],
-                            e["el"]["mean"],
-                            e["el"].get("std"),
-                            e["el"]["unit"],
-                            e["el"].get("input_unit"),
-                            _load(e["el"].get("other")),
-                            _file(e["file"], e["el"].get("file_name")),
-                        )
-                        for e in elements
-                    ),
-                    tuple(LabelProbabilityRecord(p["label"], p["kind"], p["p"]) for p in probs),
-                    _load(x.get("other")),
-                )
-            )
-        records: dict[str, MeasurementRecord] = {}
-        for r in base:
-            m = r["m"]
-            mid = m["id"]
-            g = r["grasp"]
-            records[mid] = MeasurementRecord(
-                id=mid,
-                upload_id=m["upload_id"],
-                created=parse_time(m["created"]),
-                measured_at=parse_time(m["measured_at"]) if m.get("measured_at") else None,
-                owner=r["owner"],
-                object_instance=_object_record(r["o"], r["category"], r["ofile"], r["oowner"]),
-                setup=_setup_record(r["setup_id"], r["elements"], r["setup_created"]),
-                sensor_outputs=tuple(outputs.get(mid, ())),
-                estimates=tuple(estimates.get(mid, ())),
-                grasp=GraspRecord(
-                    _vec3(g["translation"]),
-                    _vec4(g["rotation"]),
-                    g.get("grasped"),
-                    g.get("closing_speed"),
-                    g.get("max_effort"),
-                    g.get("effort_unit"),
-                )
-                if g
-                else None,
-                object_pose=_pose(m, "object_pose"),
-                gripper_pose=_pose(m, "gripper_pose"),
-                ground_truth=bool(m["ground_truth"]),
-                method=m.get("method"),
-                image=_file(r["image"], m.get("image_name")),
-            )
+        """``get_measurements`` inside ``tx``."""
+        rows = self._run(tx, _READ_MEASUREMENTS, ids=list(dict.fromkeys(ids)))
+        records = {r["r"]["m"]["id"]: _measurement_record(r["r"]) for r in rows}
         return [records.get(i) for i in ids]
 
     def list_measurements(
@@ -1841,20 +1789,36 @@ class Neo4jStore(GraphStore):
         clauses, params = self._filter_cypher(where)
         # Only the patterns a filter needs: an unfiltered count is then answered from the
         # count store, and an unfiltered page walks the index on Measurement.created.
-        match = "MATCH (m:Measurement)"
+        if where.category is not None:
+            # From the category down to its instances, rather than from every instance up.
+            match = (
+                "MATCH (:Category {name: $category})<-[:IS_A*0..]-(k:Category)"
+                " WITH DISTINCT k MATCH (k)<-[:INSTANCE_OF]-(o:ObjectInstance)"
+                " WITH DISTINCT o MATCH (m:Measurement)-[:OF]->(o)"
+            )
+            params["category"] = where.category
+        elif where.dataset is not None or where.object_instance is not None:
+            match = "MATCH (m:Measurement)-[:OF]->(o:ObjectInstance)"
+        else:
+            match = "MATCH (m:Measurement)"
         if where.owner is not None:
             match += " MATCH (u:User)-[:UPLOADED]->(m)"
-        if any(v is not None for v in (where.dataset, where.object_instance, where.category)):
-            match += " MATCH (m)-[:OF]->(o:ObjectInstance)"
-
-        def work(tx: ManagedTransaction) -> Page[MeasurementRecord]:
-            ids, total, end, has_next = self._keyset_page(
-                tx, match, "m", clauses, params, first, after, descending=order == "-created"
-            )
-            items = self._get_measurements(tx, ids, ids) if ids else []
-            return Page(tuple(x for x in items if x is not None), total, end, has_next)
-
-        return self._read(work)
+        query, params = self._keyset(
+            match, "m", clauses, params, first, after, descending=order == "-created", indexed=True
+        )
+        (row,) = self._query(
+            query
+            + " CALL (page) { UNWIND page AS m"
+            + _MEASUREMENT_PARTS
+            + " RETURN collect("
+            + _MEASUREMENT
+            + ") AS rows }"
+            + _PAGE_RETURN,
+            **params,
+        )
+        found = {r["m"]["id"]: _measurement_record(r) for r in row["rows"]}
+        items = (found.get(i) for i in row["ids"])
+        return Page(tuple(x for x in items if x is not None), *_page_info(row))
 
     def _filter_cypher(self, where: MeasurementFilter) -> tuple[list[str], dict[str, Any]]:
         clauses: list[str] = []
@@ -1865,9 +1829,6 @@ class Neo4jStore(GraphStore):
         if where.object_instance is not None:
             clauses.append("o.id = $object")
             params["object"] = where.object_instance
-        if where.category is not None:
-            clauses.append(_IN_CATEGORY_OR_BELOW)
-            params["category"] = where.category
         if where.property is not None:
             prop = self.vocabulary().resolve(where.property)
             if prop is None:
@@ -2247,8 +2208,8 @@ _GRASP_RETURN = (
     " u.username AS owner"
 )
 
-_READ_MEASUREMENTS = (
-    "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})"
+#: Continues a query that has bound ``m``, a Measurement, with what ``_MEASUREMENT`` reads.
+_MEASUREMENT_PARTS = (
     " MATCH (u:User)-[:UPLOADED]->(m) MATCH (m)-[:OF]->(o:ObjectInstance)"
     " MATCH (m)-[:ON]->(s:Setup)"
     " OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category)"
@@ -2256,28 +2217,113 @@ _READ_MEASUREMENTS = (
     " OPTIONAL MATCH (ou:User {id: o.owner_id})"
     " OPTIONAL MATCH (m)-[:IMAGE]->(img:File)"
     " OPTIONAL MATCH (m)-[:USED]->(g:Grasp)"
-    " RETURN m {.*} AS m, u.username AS owner, o {.*} AS o, c.name AS category,"
-    " ou.username AS oowner,"
-    " ofile {.*} AS ofile, s.id AS setup_id, s.created AS setup_created, img {.*} AS image,"
-    " g {.*} AS grasp,"
-    " COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
 )
 
-_READ_OUTPUTS = (
-    "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})-[:HAS_OUTPUT]->(so:SensorOutput)"
-    "-[:FROM]->(e:SetupElement) OPTIONAL MATCH (so)-[:STORED_IN]->(f:File)"
-    " RETURN mid, so {.*} AS so, e.id AS eid, e.name AS ename, f {.*} AS file"
-    " ORDER BY mid, so.position"
+#: A measurement with all its parts as one map (after ``_MEASUREMENT_PARTS``): read by
+#: ``_measurement_record``.
+_MEASUREMENT = (
+    "{m: m {.*}, owner: u.username, o: o {.*}, category: c.name, oowner: ou.username,"
+    " ofile: ofile {.*}, setup_id: s.id, setup_created: s.created, image: img {.*},"
+    " grasp: g {.*},"
+    " elements: COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} },"
+    " outputs: COLLECT { MATCH (m)-[:HAS_OUTPUT]->(so:SensorOutput)-[:FROM]->(e:SetupElement)"
+    "   OPTIONAL MATCH (so)-[:STORED_IN]->(f:File)"
+    "   RETURN {so: so {.*}, eid: e.id, ename: e.name, file: f {.*}} },"
+    " estimates: COLLECT { MATCH (m)-[:PRODUCED]->(x:Estimate)-[:OF_PROPERTY]->(p:Property)"
+    "   OPTIONAL MATCH (x)-[:BY]->(a:Algorithm)"
+    "   RETURN {x: x {.*}, property: p.name, a: a {.*},"
+    "   elements: COLLECT { MATCH (x)-[:HAS_ELEMENT]->(el:EstimateElement)"
+    "     OPTIONAL MATCH (el)-[:STORED_IN]->(f:File)"
+    "     RETURN {el: el {.*}, file: f {.*}} },"
+    "   probs: COLLECT { MATCH (x)-[r:P]->(l) RETURN {label: l.name, p: r.p,"
+    "     position: r.position, kind: CASE WHEN l:Category THEN 'category' ELSE 'material' END} }"
+    "   } }"
+    "}"
 )
 
-_READ_ESTIMATES = (
-    "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})-[:PRODUCED]->(x:Estimate)"
-    "-[:OF_PROPERTY]->(p:Property) OPTIONAL MATCH (x)-[:BY]->(a:Algorithm)"
-    " RETURN mid, x {.*} AS x, p.name AS property, a {.*} AS a,"
-    " COLLECT { MATCH (x)-[:HAS_ELEMENT]->(el:EstimateElement)"
-    "   OPTIONAL MATCH (el)-[:STORED_IN]->(f:File)"
-    "   RETURN {el: el {.*}, file: f {.*}} } AS elements,"
-    " COLLECT { MATCH (x)-[r:P]->(l) RETURN {label: l.name, p: r.p, position: r.position,"
-    "   kind: CASE WHEN l:Category THEN 'category' ELSE 'material' END} } AS probs"
-    " ORDER BY mid, x.position"
+_READ_MEASUREMENTS = (
+    "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})"
+    + _MEASUREMENT_PARTS
+    + " RETURN "
+    + _MEASUREMENT
+    + " AS r"
 )
+
+
+def _output_record(r: Mapping[str, Any]) -> SensorOutputRecord:
+    so = r["so"]
+    return SensorOutputRecord(
+        so["id"],
+        r["eid"],
+        r["ename"],
+        so["quantity"],
+        so.get("unit"),
+        tuple(so["values"]) if so.get("has_values") else None,
+        _file(r["file"], so.get("file_name")),
+        _load(so.get("parameters")),
+    )
+
+
+def _estimate_record(r: Mapping[str, Any], measurement_id: str) -> EstimateRecord:
+    x = r["x"]
+    elements = sorted(r["elements"], key=lambda e: e["el"]["position"])
+    probs = sorted(r["probs"], key=lambda p: p["position"])
+    a = r["a"]
+    return EstimateRecord(
+        x["id"],
+        measurement_id,
+        r["property"],
+        x["kind"],
+        x.get("method"),
+        bool(x["ground_truth"]),
+        AlgorithmRecord(a["repository"], a.get("version")) if a else None,
+        tuple(
+            EstimateElementRecord(
+                e["el"]["name"],
+                e["el"]["mean"],
+                e["el"].get("std"),
+                e["el"]["unit"],
+                e["el"].get("input_unit"),
+                _load(e["el"].get("other")),
+                _file(e["file"], e["el"].get("file_name")),
+            )
+            for e in elements
+        ),
+        tuple(LabelProbabilityRecord(p["label"], p["kind"], p["p"]) for p in probs),
+        _load(x.get("other")),
+    )
+
+
+def _measurement_record(r: Mapping[str, Any]) -> MeasurementRecord:
+    """The record of a ``_MEASUREMENT`` map."""
+    m = r["m"]
+    mid = m["id"]
+    g = r["grasp"]
+    outputs = sorted(r["outputs"], key=lambda o: o["so"]["position"])
+    estimates = sorted(r["estimates"], key=lambda e: e["x"]["position"])
+    return MeasurementRecord(
+        id=mid,
+        upload_id=m["upload_id"],
+        created=parse_time(m["created"]),
+        measured_at=parse_time(m["measured_at"]) if m.get("measured_at") else None,
+        owner=r["owner"],
+        object_instance=_object_record(r["o"], r["category"], r["ofile"], r["oowner"]),
+        setup=_setup_record(r["setup_id"], r["elements"], r["setup_created"]),
+        sensor_outputs=tuple(_output_record(o) for o in outputs),
+        estimates=tuple(_estimate_record(e, mid) for e in estimates),
+        grasp=GraspRecord(
+            _vec3(g["translation"]),
+            _vec4(g["rotation"]),
+            g.get("grasped"),
+            g.get("closing_speed"),
+            g.get("max_effort"),
+            g.get("effort_unit"),
+        )
+        if g
+        else None,
+        object_pose=_pose(m, "object_pose"),
+        gripper_pose=_pose(m, "gripper_pose"),
+        ground_truth=bool(m["ground_truth"]),
+        method=m.get("method"),
+        image=_file(r["image"], m.get("image_name")),
+    )
