@@ -282,6 +282,29 @@ def _page_info(row: Mapping[str, Any]) -> tuple[int, str | None, bool]:
     return int(row["total"]), end, bool(row["more"])
 
 
+#: The statistics rows a transaction has locked and read: continuous and label rows by key.
+_Evidence = tuple[dict[str, ContinuousStat], dict[str, LabelStat]]
+
+#: Write-locks the existing statistics nodes of ``$ckeys`` and ``$lkeys`` in key order, then
+#: returns them as ``c`` and ``l`` (alone, or after a query's ``WITH``). Locking before
+#: reading means two transactions updating one instance never lose an update; two creating
+#: the same node meet the uniqueness constraint, and the loser is retried.
+_LOCK_EVIDENCE = (
+    "CALL () { UNWIND $ckeys AS k MATCH (p:PriorEvidence {key: k}) SET p._LOCK_ = true"
+    " RETURN collect(p {.*}) AS c }"
+    " CALL () { UNWIND $lkeys AS k MATCH (q:LabelEvidence {key: k}) SET q._LOCK_ = true"
+    " RETURN collect(q {.*}) AS l }"
+    " RETURN c, l"
+)
+
+_BUMP_PRIORS_VERSION = "MERGE (v:PriorsVersion {id: 1}) ON CREATE SET v.n = 0 SET v.n = v.n + 1"
+
+
+def _evidence_keys(delta: EvidenceDelta) -> dict[str, list[str]]:
+    """The ``_LOCK_EVIDENCE`` parameters of a delta (keys sorted: the order locks are taken)."""
+    return {"ckeys": delta.continuous_keys(), "lkeys": delta.label_keys()}
+
+
 @dataclass
 class _Pending:
     """Cache entries learnt inside a write transaction, kept only once it commits."""
@@ -774,13 +797,15 @@ class Neo4jStore(GraphStore):
         object_ids, warnings = self._objects_for(tx, todo, owner, now, lookup["objects"])
         setup_keys = self._setups_for(tx, todo, now, pending.setups, pending.elements)
         algorithm_ids = self._algorithms_for(tx, todo, pending.algorithms)
-        self._create_measurements(tx, todo, object_ids, setup_keys, algorithm_ids, owner, now)
         evidence = EvidenceDelta()
         for i, upload, _ in todo:
             key = setup_keys[i]
             setup_id = pending.setups.get(key) or self._known_setups[key]
             evidence.extend(self._plan_delta(upload.plan, object_ids[i], setup_id))
-        self._apply_evidence(tx, evidence, parse_time(now))
+        stored = self._create_measurements(
+            tx, todo, object_ids, setup_keys, algorithm_ids, owner, now, evidence
+        )
+        self._update_evidence(tx, evidence, stored, parse_time(now))
         for i, upload, mid in todo:
             results[i] = WriteResult(mid, upload.plan.upload_id, True, tuple(warnings[i]))
         return [r for r in results if r is not None]
@@ -1028,13 +1053,25 @@ class Neo4jStore(GraphStore):
         algorithm_ids: Mapping[str, str],
         owner: UserRecord,
         now: str,
-    ) -> None:
-        """Create the measurements with all their parts in one query."""
+        evidence: EvidenceDelta,
+    ) -> _Evidence:
+        """Create the measurements with all their parts, then lock and read the statistics
+        ``evidence`` touches (as ``_lock_evidence``), in one query."""
         measurements = [
             self._measurement_param(upload, mid, object_ids[i], setup_keys[i], algorithm_ids)
             for i, upload, mid in todo
         ]
-        self._run(tx, _CREATE_MEASUREMENTS, measurements=measurements, owner=owner.id, now=now)
+        params = {"measurements": measurements, "owner": owner.id, "now": now}
+        if not evidence:
+            self._run(tx, _CREATE_MEASUREMENTS, **params)
+            return {}, {}
+        rows = self._run(
+            tx,
+            _CREATE_MEASUREMENTS + " WITH count(*) AS created " + _LOCK_EVIDENCE,
+            **params,
+            **_evidence_keys(evidence),
+        )
+        return self._locked(rows[0])
 
     @staticmethod
     def _measurement_param(
@@ -1202,45 +1239,33 @@ class Neo4jStore(GraphStore):
         return row
 
     def _apply_evidence(self, tx: ManagedTransaction, delta: EvidenceDelta, now: datetime) -> None:
-        """Update the statistics nodes a delta touches, inside ``tx``.
-
-        The existing nodes are write-locked (in key order) before they are read, so that two
-        transactions updating one instance never lose an update; two creating the same node
-        meet the uniqueness constraint, and the loser is retried.
-        """
+        """Update the statistics nodes a delta touches, inside ``tx`` (two queries)."""
         if not delta:
             return
-        ckeys, lkeys = delta.continuous_keys(), delta.label_keys()
-        self._run(
-            tx,
-            "UNWIND $ckeys AS k MATCH (p:PriorEvidence {key: k}) SET p._LOCK_ = true"
-            " WITH count(*) AS locked"
-            " UNWIND $lkeys AS k MATCH (p:LabelEvidence {key: k}) SET p._LOCK_ = true",
-            ckeys=ckeys,
-            lkeys=lkeys,
+        rows = self._run(tx, _LOCK_EVIDENCE, **_evidence_keys(delta))
+        self._update_evidence(tx, delta, self._locked(rows[0]), now)
+
+    def _locked(self, row: Mapping[str, Any]) -> _Evidence:
+        """The statistics read by ``_LOCK_EVIDENCE``, by key."""
+        return (
+            {p["key"]: self._continuous_stat(p) for p in row["c"]},
+            {q["key"]: self._label_stat(q) for q in row["l"]},
         )
-        rows = self._run(
-            tx,
-            "OPTIONAL MATCH (p:PriorEvidence) WHERE p.key IN $ckeys"
-            " WITH collect(p {.*}) AS c"
-            " OPTIONAL MATCH (q:LabelEvidence) WHERE q.key IN $lkeys"
-            " RETURN c, collect(q {.*}) AS l",
-            ckeys=ckeys,
-            lkeys=lkeys,
-        )[0]
-        continuous = {p["key"]: self._continuous_stat(p) for p in rows["c"]}
-        labels = {q["key"]: self._label_stat(q) for q in rows["l"]}
-        changed_c, changed_l = apply_delta(delta, continuous, labels, now)
-        self._write_stats(tx, changed_c, changed_l)
-        self._bump_priors_version(tx)
+
+    def _update_evidence(
+        self, tx: ManagedTransaction, delta: EvidenceDelta, stored: _Evidence, now: datetime
+    ) -> None:
+        """Apply ``delta`` to the ``stored`` statistics it touches, locked and read by
+        ``_LOCK_EVIDENCE``, write the changed ones and bump the priors' version (one query)."""
+        if not delta:
+            return
+        changed_c, changed_l = apply_delta(delta, *stored, now)
+        self._write_stats(tx, changed_c, changed_l, bump=True)
 
     def _bump_priors_version(self, tx: ManagedTransaction) -> None:
         """Inside ``tx``: the evidence of the priors changed. Its write lock is the last one a
         transaction takes (held only until the commit), so it makes no deadlock."""
-        self._run(
-            tx,
-            "MERGE (v:PriorsVersion {id: 1}) ON CREATE SET v.n = 0 SET v.n = v.n + 1",
-        )
+        self._run(tx, _BUMP_PRIORS_VERSION)
 
     def priors_version(self) -> int:
         """The counter of changes to what priors are computed from."""
@@ -1252,12 +1277,15 @@ class Neo4jStore(GraphStore):
         tx: ManagedTransaction,
         continuous: Sequence[ContinuousStat],
         labels: Sequence[LabelStat],
+        bump: bool = False,
     ) -> None:
+        """Write statistics rows (and, with ``bump``, bump the priors' version) in one query."""
         self._run(
             tx,
-            "UNWIND $c AS r MERGE (p:PriorEvidence {key: r.key}) SET p += r REMOVE p._LOCK_"
-            " WITH count(*) AS written"
-            " UNWIND $l AS r MERGE (p:LabelEvidence {key: r.key}) SET p += r REMOVE p._LOCK_",
+            "CALL () { UNWIND $c AS r MERGE (p:PriorEvidence {key: r.key})"
+            " SET p += r REMOVE p._LOCK_ }"
+            " CALL () { UNWIND $l AS r MERGE (p:LabelEvidence {key: r.key})"
+            " SET p += r REMOVE p._LOCK_ }" + (" " + _BUMP_PRIORS_VERSION if bump else ""),
             c=[
                 {
                     "key": r.key,
@@ -1344,8 +1372,7 @@ class Neo4jStore(GraphStore):
         def work(tx: ManagedTransaction) -> None:
             self._run(tx, "MATCH (p:PriorEvidence) DELETE p")
             self._run(tx, "MATCH (p:LabelEvidence) DELETE p")
-            self._write_stats(tx, continuous, labels)
-            self._bump_priors_version(tx)
+            self._write_stats(tx, continuous, labels, bump=True)
 
         self._write(work)
 
