@@ -3,12 +3,13 @@
 Fills a fresh store as bench/load.py does (setup, a user and its token, 40 documents), writes
 ``--uploads`` more, then times every store call that the load test's three operations make
 (an upload, a page of 20 measurements with ``totalCount``, a ``prior(category, property)``),
-each ``--repeats`` times, and prints per call: the median and p90 wall time, the client's CPU
-time, the store's ``round_trips`` (queries), and for Neo4j the network round trips (socket
-writes, each waited on) and the server's CPU time (of the Java process, when it is local and
-``--neo4j-pid`` or tools/neo4j's ``--data-dir`` names it).
+each ``--repeats`` times after a few warm-up calls, and prints per call: the median and p90
+wall time, the client's CPU time, the store's ``round_trips`` (queries), and for Neo4j the
+network round trips (socket writes, each waited on) and the server's CPU time (of the Java
+process, over each operation's batch; when the server is local and ``--neo4j-pid`` or
+tools/neo4j's ``--data-dir`` names it).
 
-    python bench/store_ops.py --backend neo4j [--uploads 300] [--repeats 30] [--json OUT]
+    python bench/store_ops.py --backend neo4j [--uploads 300] [--repeats 50] [--json OUT]
 
 Neo4j: the server of ``--neo4j-uri``/IPALM_TEST_NEO4J_URI, whose data is DELETED.
 """
@@ -39,6 +40,7 @@ ROOT = Path(__file__).resolve().parent.parent
 CATEGORIES = ("mug", "banana", "box", "sponge")
 PROPERTIES = ("density", "elasticity", "material", "mass")
 PRELOADED = 40
+WARM_UP = 8
 
 
 @dataclass
@@ -49,7 +51,7 @@ class Cost:
     cpu: list[float] = field(default_factory=list)
     queries: list[int] = field(default_factory=list)
     network: list[int] = field(default_factory=list)
-    server_cpu: list[float] = field(default_factory=list)
+    server_cpu: float = 0.0
 
 
 class Sends:
@@ -119,7 +121,7 @@ def main() -> int:
     parser.add_argument("--neo4j-pid", type=int, help="the server's pid, for its CPU time")
     parser.add_argument("--data-dir", help="tools/neo4j's data dir, to find the server's pid")
     parser.add_argument("--uploads", type=int, default=300)
-    parser.add_argument("--repeats", type=int, default=30)
+    parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--json", help="write the samples' summary here")
     args = parser.parse_args()
@@ -128,17 +130,22 @@ def main() -> int:
     server_cpu = server_cpu_reader(pid)
     costs: dict[str, Cost] = {}
 
-    def timed(name: str, call: Callable[[], Any]) -> Any:
-        cost = costs.setdefault(name, Cost())
-        queries, net, scpu = store.round_trips, sends.n, server_cpu()
-        cpu, started = time.process_time(), time.perf_counter()
-        result = call()
-        cost.wall.append(time.perf_counter() - started)
-        cost.cpu.append(time.process_time() - cpu)
-        cost.queries.append(store.round_trips - queries)
-        cost.network.append(sends.n - net)
-        cost.server_cpu.append(server_cpu() - scpu)
-        return result
+    def measure(name: str, op: Callable[[int], Any], repeats: int) -> None:
+        """Run ``op`` a few times to warm up, then ``repeats`` times measured (the server's CPU
+        over the whole batch: /proc counts it in 10 ms ticks)."""
+        for r in range(-WARM_UP, 0):
+            op(r)
+        cost = costs[name] = Cost()
+        batch = server_cpu()
+        for r in range(repeats):
+            queries, net = store.round_trips, sends.n
+            cpu, started = time.process_time(), time.perf_counter()
+            op(r)
+            cost.wall.append(time.perf_counter() - started)
+            cost.cpu.append(time.process_time() - cpu)
+            cost.queries.append(store.round_trips - queries)
+            cost.network.append(sends.n - net)
+        cost.server_cpu = (server_cpu() - batch) / repeats
 
     with fresh_store(args.backend, args.neo4j_uri) as store:
         owner = "loadtest"
@@ -153,7 +160,7 @@ def main() -> int:
             store.write_measurement(doc, owner, sample_files(doc))
         n = 0
 
-        def upload() -> None:
+        def upload(r: int = 0) -> None:
             nonlocal n
             doc = legacy_shaped_document(n, object_count=50, seed=args.seed + 1)
             doc["upload_id"] = f"ops-{args.seed}-{n}"
@@ -163,60 +170,63 @@ def main() -> int:
         for _ in range(args.uploads):
             upload()
         ids = [m.id for m in store.list_measurements(first=20).items]
-        # The first rounds only warm up (query plans, the server's JIT): their samples go.
-        for r in range(-len(CATEGORIES), args.repeats):
-            if r == 0:
-                costs.clear()
-            timed("user_for_token", lambda: store.user_for_token(hashed))
-            timed("write_measurement", upload)
-            for category in (None, *CATEGORIES):
-                name = "list_measurements(category)" if category else "list_measurements()"
-                where = MeasurementFilter(category=category)
-                timed(name, lambda w=where: store.list_measurements(w, first=20))  # type: ignore[misc]
-            timed("get_measurements(20)", lambda: store.get_measurements(ids))
-            timed("categories", store.categories)
-            timed("vocabulary", store.vocabulary)
-            timed("priors_version", store.priors_version)
-            for prop in PROPERTIES:
-                category = CATEGORIES[r % len(CATEGORIES)]
-                timed(
-                    f"prior(·, {prop})",
-                    lambda c=category, p=prop: category_prior(store, c, p),  # type: ignore[misc]
-                )
-            timed(
-                "continuous_stats(density, [mug])",
-                lambda: store.continuous_stats("density", element="density", categories=["mug"]),
-            )
-            timed(
-                "label_stats(material, [mug])",
-                lambda: store.label_stats("material", categories=["mug"]),
-            )
-            # What each of the load test's requests asks of the store (the token's user first).
-            category = CATEGORIES[r % len(CATEGORIES)]
+
+        def category(r: int) -> str:
+            return CATEGORIES[r % len(CATEGORIES)]
+
+        def prior(prop: str) -> Callable[[int], Any]:
+            return lambda r: category_prior(store, category(r), prop)
+
+        # What each of the load test's requests asks of the store (the token's user first).
+        def upload_request(r: int) -> None:
+            store.user_for_token(hashed)
+            upload()
+
+        def page_request(r: int) -> None:
+            store.user_for_token(hashed)
+            store.list_measurements(MeasurementFilter(category=category(r)), first=20)
+            store.categories()
+
+        def prior_request(r: int) -> None:
+            store.user_for_token(hashed)
+            store.priors_version()
             prop = PROPERTIES[(r // len(CATEGORIES)) % len(PROPERTIES)]
+            category_prior(store, category(r), prop)
 
-            def upload_request() -> None:
-                store.user_for_token(hashed)
-                upload()
-
-            def page_request(c: str = category) -> None:
-                store.user_for_token(hashed)
-                store.list_measurements(MeasurementFilter(category=c), first=20)
-                store.categories()
-
-            def prior_request(c: str = category, p: str = prop) -> None:
-                store.user_for_token(hashed)
-                store.priors_version()
-                category_prior(store, c, p)
-
-            timed("request: upload", upload_request)
-            timed("request: page", page_request)
-            timed("request: prior", prior_request)
+        ops: list[tuple[str, Callable[[int], Any]]] = [
+            ("user_for_token", lambda r: store.user_for_token(hashed)),
+            ("write_measurement", upload),
+            ("list_measurements()", lambda r: store.list_measurements(first=20)),
+            (
+                "list_measurements(category)",
+                lambda r: store.list_measurements(
+                    MeasurementFilter(category=category(r)), first=20
+                ),
+            ),
+            ("get_measurements(20)", lambda r: store.get_measurements(ids)),
+            ("categories", lambda r: store.categories()),
+            ("vocabulary", lambda r: store.vocabulary()),
+            ("priors_version", lambda r: store.priors_version()),
+            *((f"prior(category, {prop})", prior(prop)) for prop in PROPERTIES),
+            (
+                "continuous_stats(density, [mug])",
+                lambda r: store.continuous_stats("density", element="density", categories=["mug"]),
+            ),
+            (
+                "label_stats(material, [mug])",
+                lambda r: store.label_stats("material", categories=["mug"]),
+            ),
+            ("request: upload", upload_request),
+            ("request: page", page_request),
+            ("request: prior", prior_request),
+        ]
+        for name, op in ops:
+            measure(name, op, args.repeats)
 
     summary: dict[str, dict[str, float]] = {}
     print(
         f"{args.backend}: {args.uploads + PRELOADED} measurements before timing, {args.repeats}"
-        " repeats"
+        " repeats of each operation"
     )
     print(
         f"{'operation':<34}{'p50 ms':>8}{'p90 ms':>8}{'cpu ms':>8}{'queries':>8}{'net rt':>8}"
@@ -229,7 +239,7 @@ def main() -> int:
             "cpu_ms": statistics.mean(c.cpu) * 1e3,
             "queries": statistics.mean(c.queries),
             "network": statistics.mean(c.network),
-            "server_cpu_ms": statistics.mean(c.server_cpu) * 1e3,
+            "server_cpu_ms": c.server_cpu * 1e3,
         }
         summary[name] = row
         print(
