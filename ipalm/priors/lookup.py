@@ -21,15 +21,23 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from collections.abc import Hashable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from datetime import datetime
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
 
 from ipalm.graph.errors import DocumentError, FieldError, NotFound
-from ipalm.graph.model import CategoryRecord, PropertyDef, ReferenceTableRecord
+from ipalm.graph.model import (
+    CategoryRecord,
+    MaterialRecord,
+    ObjectInstanceRecord,
+    PropertyDef,
+    ReferenceTableRecord,
+)
+from ipalm.graph.normalize import Vocabulary
 from ipalm.graph.store import GraphStore
 from ipalm.priors.categorical import DirichletPrior
 from ipalm.priors.continuous import (
@@ -57,6 +65,8 @@ MIXED_BY_MATERIAL = ("density",)
 MIN_SOFT_PROBABILITY = 1e-6
 #: Draws of the category proportions used for a categorical belief's credible intervals (seeded).
 BELIEF_DRAWS = 4000
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -123,6 +133,86 @@ class PriorAnswer:
         return {}
 
 
+# -- the store's reads ----------------------------------------------------------------------
+
+
+class _Reads:
+    """The store reads of one lookup, each made once however often the lookup needs it.
+
+    A prior reads the categories, the materials and the reference tables more than once (a
+    category without data of its own, once more per material), and the same statistics
+    again; a lookup's answer rests on one reading of each, so it never mixes two versions of
+    the categories either. A filter that can match nothing (no object ids) asks nothing.
+    """
+
+    def __init__(self, store: GraphStore) -> None:
+        self.store = store
+        self._memo: dict[Hashable, Any] = {}
+
+    def _once(self, key: Hashable, read: Callable[[], T]) -> T:
+        if key not in self._memo:
+            self._memo[key] = read()
+        found: T = self._memo[key]
+        return found
+
+    def vocabulary(self) -> Vocabulary:
+        """The store's vocabulary (the store keeps it)."""
+        return self.store.vocabulary()
+
+    def categories(self) -> list[CategoryRecord]:
+        """Every category."""
+        return self._once("categories", self.store.categories)
+
+    def materials(self) -> list[MaterialRecord]:
+        """Every material."""
+        return self._once("materials", self.store.materials)
+
+    def reference_tables(self) -> list[ReferenceTableRecord]:
+        """Every reference table."""
+        return self._once("tables", self.store.reference_tables)
+
+    def get_object_instances(self, ids: Sequence[str]) -> list[ObjectInstanceRecord | None]:
+        """Objects by id (not kept: a lookup reads its object once)."""
+        return self.store.get_object_instances(ids)
+
+    def continuous_stats(
+        self,
+        property: str,
+        *,
+        element: str | None = None,
+        categories: Sequence[str] | None = None,
+        object_ids: Sequence[str] | None = None,
+    ) -> list[ContinuousStat]:
+        """``GraphStore.continuous_stats``."""
+        if object_ids is not None and not object_ids:
+            return []
+        return self._once(
+            ("continuous", property, element, _key(categories), _key(object_ids)),
+            lambda: self.store.continuous_stats(
+                property, element=element, categories=categories, object_ids=object_ids
+            ),
+        )
+
+    def label_stats(
+        self,
+        property: str,
+        *,
+        categories: Sequence[str] | None = None,
+        object_ids: Sequence[str] | None = None,
+    ) -> list[LabelStat]:
+        """``GraphStore.label_stats``."""
+        if object_ids is not None and not object_ids:
+            return []
+        return self._once(
+            ("labels", property, _key(categories), _key(object_ids)),
+            lambda: self.store.label_stats(property, categories=categories, object_ids=object_ids),
+        )
+
+
+def _key(names: Sequence[str] | None) -> tuple[str, ...] | None:
+    return None if names is None else tuple(names)
+
+
 # -- the vocabulary -----------------------------------------------------------------------------
 
 
@@ -152,7 +242,7 @@ class _Tree:
         return sorted({p for name in names for p in self.parents.get(name, ())})
 
 
-def _property(store: GraphStore, name: str) -> PropertyDef:
+def _property(store: _Reads, name: str) -> PropertyDef:
     prop = store.vocabulary().resolve(name)
     if prop is None:
         raise NotFound(f"no property {name!r}")
@@ -171,11 +261,11 @@ def _element(prop: PropertyDef, element: str | None) -> str:
     return element
 
 
-def _tables(store: GraphStore) -> dict[str, ReferenceTableRecord]:
+def _tables(store: _Reads) -> dict[str, ReferenceTableRecord]:
     return {t.name: t for t in store.reference_tables()}
 
 
-def _labels(store: GraphStore, prop: PropertyDef) -> list[str]:
+def _labels(store: _Reads, prop: PropertyDef) -> list[str]:
     if prop.label_kind == "material":
         return [m.name for m in store.materials()]
     return [c.name for c in store.categories()]
@@ -282,7 +372,7 @@ class _Pool:
 
 
 def _pool(
-    store: GraphStore,
+    store: _Reads,
     prop: PropertyDef,
     element: str,
     categories: Sequence[str] | None,
@@ -293,7 +383,7 @@ def _pool(
 
 
 def _continuous_prior(
-    store: GraphStore,
+    store: _Reads,
     category: str | None,
     prop: PropertyDef,
     element: str,
@@ -384,7 +474,7 @@ def _lognormal_from_moments(mean: float, std: float) -> tuple[float, float]:
     return math.log(mean) - 0.5 * sigma2, math.sqrt(sigma2)
 
 
-def _hard_materials(store: GraphStore) -> dict[str, dict[str, float]]:
+def _hard_materials(store: _Reads) -> dict[str, dict[str, float]]:
     """Per instance with ground-truth material labels: each label's share (summing to 1)."""
     return {
         oid: {label: n / sum(by_label.values()) for label, n in by_label.items()}
@@ -392,7 +482,7 @@ def _hard_materials(store: GraphStore) -> dict[str, dict[str, float]]:
     }
 
 
-def _materials_below(store: GraphStore, material: str) -> set[str]:
+def _materials_below(store: _Reads, material: str) -> set[str]:
     """The material and every material below it (metal: steel, aluminium)."""
     children: dict[str, list[str]] = defaultdict(list)
     for m in store.materials():
@@ -425,6 +515,15 @@ def material_prior(
     distribution. Without one, the random-effects model of the instances. ``setup`` keeps only
     that setup's estimates (elasticity is on a per-gripper scale).
     """
+    return _material_prior(_Reads(store), material, property_name, setup)
+
+
+def _material_prior(
+    store: _Reads,
+    material: str,
+    property_name: str,
+    setup: str | None = None,
+) -> PriorAnswer:
     prop = _property(store, property_name)
     if prop.kind != "continuous" or not prop.positive:
         raise DocumentError(
@@ -491,7 +590,7 @@ def material_prior(
 
 
 def _material_mixture(
-    store: GraphStore,
+    store: _Reads,
     category: str,
     prop: PropertyDef,
     element: str,
@@ -500,7 +599,7 @@ def _material_mixture(
     """A category's prior of a material-determined property (density) with no own data:
     ``sum_m P(m | category) p(property | m)`` over the materials with a prior of it."""
     try:
-        materials = categorical_prior(store, category, "material", exclude=exclude)
+        materials = _categorical_prior(store, category, "material", exclude=exclude)
     except NotFound:  # fewer than two materials known: nothing to mix
         return None
     if materials.no_data:
@@ -514,7 +613,7 @@ def _material_mixture(
     for label in materials.probabilities:
         if label.p <= 0.0:
             continue
-        per = material_prior(store, label.label, prop.name)
+        per = _material_prior(store, label.label, prop.name)
         if per.no_data or per.distribution is None:
             continue
         dist = per.distribution
@@ -580,7 +679,7 @@ def _dirichlet(
 
 
 def _table_base(
-    store: GraphStore, category: str, prop: PropertyDef, labels: Sequence[str]
+    store: _Reads, category: str, prop: PropertyDef, labels: Sequence[str]
 ) -> tuple[npt.NDArray[np.float64] | None, ReferenceTableRecord | None]:
     """The reference table's pseudo-counts for this category (weight times its column)."""
     if prop.label_kind != "material":
@@ -597,6 +696,12 @@ def categorical_prior(
     store: GraphStore, category: str, property_name: str, exclude: str | None = None
 ) -> PriorAnswer:
     """A category's distribution over the labels of a categorical property."""
+    return _categorical_prior(_Reads(store), category, property_name, exclude)
+
+
+def _categorical_prior(
+    store: _Reads, category: str, property_name: str, exclude: str | None = None
+) -> PriorAnswer:
     prop = _property(store, property_name)
     tree = _Tree(store.categories())
     if category not in tree.parents:
@@ -650,7 +755,7 @@ def _label_intervals(
 
 
 def _categorical_belief(
-    store: GraphStore, object_id: str, category: str | None, prop: PropertyDef
+    store: _Reads, object_id: str, category: str | None, prop: PropertyDef
 ) -> PriorAnswer:
     """An instance's label distribution: its category's proportions (without it) updated with
     its own evidence. A ground-truth label settles it; each classifier source counts as one
@@ -658,7 +763,7 @@ def _categorical_belief(
     labels = sorted(set(_labels(store, prop)))
     own = [r for r in store.label_stats(prop.name, object_ids=[object_id]) if not r.empty]
     if category is not None:
-        prior = categorical_prior(store, category, prop.name, exclude=object_id)
+        prior = _categorical_prior(store, category, prop.name, exclude=object_id)
     else:
         rows = store.label_stats(prop.name)
         dirichlet, instances, count = _dirichlet(labels, rows, exclude=object_id)
@@ -740,9 +845,15 @@ def category_prior(
     element of a multi-element property (``size``). A category with no data answers from its
     ancestors (``based_on``) or with ``no_data`` and no numbers.
     """
+    return _category_prior(_Reads(store), category, property_name, element)
+
+
+def _category_prior(
+    store: _Reads, category: str, property_name: str, element: str | None = None
+) -> PriorAnswer:
     prop = _property(store, property_name)
     if prop.kind == "categorical":
-        return categorical_prior(store, category, prop.name)
+        return _categorical_prior(store, category, prop.name)
     if not prop.positive:
         raise DocumentError(
             [FieldError("property", f"{prop.name} is not a positive quantity: no prior")]
@@ -764,6 +875,12 @@ def instance_belief(
     unknown category starts from the prior of every instance (the root). NotFound for an
     unknown object or property.
     """
+    return _instance_belief(_Reads(store), object_id, property_name, element)
+
+
+def _instance_belief(
+    store: _Reads, object_id: str, property_name: str, element: str | None = None
+) -> PriorAnswer:
     (obj,) = store.get_object_instances([object_id])
     if obj is None:
         raise NotFound(f"no object instance {object_id!r}")
@@ -810,6 +927,10 @@ def prior_updated(store: GraphStore, category: str | None, property_name: str) -
 
     Cheap (no model is fitted): what a client checks before it trusts a cached prior.
     """
+    return _prior_updated(_Reads(store), category, property_name)
+
+
+def _prior_updated(store: _Reads, category: str | None, property_name: str) -> datetime | None:
     prop = _property(store, property_name)
     tree = _Tree(store.categories())
     if category is not None and category not in tree.parents:
