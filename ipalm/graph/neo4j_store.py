@@ -297,7 +297,11 @@ _LOCK_EVIDENCE = (
     " RETURN c, l"
 )
 
-_BUMP_PRIORS_VERSION = "MERGE (v:PriorsVersion {id: 1}) ON CREATE SET v.n = 0 SET v.n = v.n + 1"
+#: One more change to what priors are computed from: ``priors_version`` counts them. A node
+#: created per change rather than one counter node incremented: that node's write lock, held
+#: until the commit, serialized every upload and took part in deadlocks with the locks that
+#: committing uploads take on the shared nodes they link to (their user, setup, elements).
+_BUMP_PRIORS_VERSION = "CREATE (:PriorsChange)"
 
 
 def _evidence_keys(delta: EvidenceDelta) -> dict[str, list[str]]:
@@ -1263,14 +1267,20 @@ class Neo4jStore(GraphStore):
         self._write_stats(tx, changed_c, changed_l, bump=True)
 
     def _bump_priors_version(self, tx: ManagedTransaction) -> None:
-        """Inside ``tx``: the evidence of the priors changed. Its write lock is the last one a
-        transaction takes (held only until the commit), so it makes no deadlock."""
+        """Inside ``tx``: the evidence of the priors changed (no lock taken)."""
         self._run(tx, _BUMP_PRIORS_VERSION)
 
     def priors_version(self) -> int:
-        """The counter of changes to what priors are computed from."""
-        rows = self._query("MATCH (v:PriorsVersion {id: 1}) RETURN v.n AS n")
-        return int(rows[0]["n"]) if rows else 0
+        """The counter of changes to what priors are computed from.
+
+        The changes counted by the PriorsVersion node of stores written before they were
+        PriorsChange nodes, plus those nodes (from the count store: one lookup).
+        """
+        rows = self._query(
+            "OPTIONAL MATCH (v:PriorsVersion {id: 1})"
+            " RETURN coalesce(v.n, 0) + COUNT { (:PriorsChange) } AS n"
+        )
+        return int(rows[0]["n"])
 
     def _write_stats(
         self,
@@ -1387,7 +1397,7 @@ class Neo4jStore(GraphStore):
                 " t.source = $source, t.weight = $weight, t.created = $now, t.new = true"
                 " WITH t, coalesce(t.new, false) AS created REMOVE t.new"
                 " WITH created CALL (created) { WITH created WHERE created"
-                " MERGE (v:PriorsVersion {id: 1}) ON CREATE SET v.n = 0 SET v.n = v.n + 1 }"
+                " " + _BUMP_PRIORS_VERSION + " }"
                 " RETURN created",
                 name=name,
                 body=canonical_json(dict(body)),
