@@ -2054,13 +2054,11 @@ class Neo4jStore(GraphStore):
     # -- inspection ------------------------------------------------------------------------
 
     def counts(self) -> dict[str, int]:
-        """How many nodes of each kind are stored."""
-        rows = self._query("MATCH (n) UNWIND labels(n) AS label RETURN label, count(*) AS n")
-        by_label = {r["label"]: r["n"] for r in rows}
-        counts = {name: int(by_label.get(label, 0)) for name, label in _COUNTED.items()}
-        links = self._query("MATCH ()-[r:SAME_AS]->() RETURN count(r) AS n")
-        counts["sameObjectLinks"] = int(links[0]["n"])
-        return counts
+        """How many nodes of each kind are stored (from the count store, in one query)."""
+        columns = [f"COUNT {{ (:{label}) }} AS {name}" for name, label in _COUNTED.items()]
+        columns.append("COUNT { ()-[:SAME_AS]->() } AS sameObjectLinks")
+        (row,) = self._query("RETURN " + ", ".join(columns))
+        return {name: int(row[name]) for name in (*_COUNTED, "sameObjectLinks")}
 
     def content(self) -> list[str]:
         """Every node and relationship as canonical JSON, sorted, independent of internal ids."""
