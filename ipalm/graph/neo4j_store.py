@@ -255,8 +255,11 @@ _READ_SETUPS = (
     " COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
 )
 
-_IN_CATEGORY_OR_BELOW = (
-    "EXISTS { MATCH (o)-[:INSTANCE_OF]->(:Category)-[:IS_A*0..]->(:Category {name: $category}) }"
+#: Binds ``o`` to each instance of ``$category`` or of a category below it, once: from the
+#: category down, rather than from every instance up.
+_IN_CATEGORY = (
+    "MATCH (:Category {name: $category})<-[:IS_A*0..]-(k:Category)"
+    " WITH DISTINCT k MATCH (k)<-[:INSTANCE_OF]-(o:ObjectInstance) WITH DISTINCT o"
 )
 
 #: Continues a query that has bound ``o``, an ObjectInstance, with its category, file and owner.
@@ -1702,7 +1705,6 @@ class Neo4jStore(GraphStore):
             clauses.append("o.dataset = $dataset")
             params["dataset"] = where.dataset
         if where.category is not None:
-            clauses.append(_IN_CATEGORY_OR_BELOW)
             params["category"] = where.category
         if where.search:
             clauses.append(
@@ -1716,7 +1718,8 @@ class Neo4jStore(GraphStore):
                 + "EXISTS { MATCH (:Measurement)-[:OF]->(o) }"
             )
 
-        query, params = self._keyset("MATCH (o:ObjectInstance)", "o", clauses, params, first, after)
+        match = _IN_CATEGORY if where.category is not None else "MATCH (o:ObjectInstance)"
+        query, params = self._keyset(match, "o", clauses, params, first, after)
         (row,) = self._query(
             query + " CALL (page) { UNWIND page AS o" + _OBJECT_PARTS + " RETURN collect("
             "{o: o {.*}, category: c.name, file: f {.*}, owner: ou.username}) AS rows }"
@@ -1827,12 +1830,7 @@ class Neo4jStore(GraphStore):
         # Only the patterns a filter needs: an unfiltered count is then answered from the
         # count store, and an unfiltered page walks the index on Measurement.created.
         if where.category is not None:
-            # From the category down to its instances, rather than from every instance up.
-            match = (
-                "MATCH (:Category {name: $category})<-[:IS_A*0..]-(k:Category)"
-                " WITH DISTINCT k MATCH (k)<-[:INSTANCE_OF]-(o:ObjectInstance)"
-                " WITH DISTINCT o MATCH (m:Measurement)-[:OF]->(o)"
-            )
+            match = _IN_CATEGORY + " MATCH (m:Measurement)-[:OF]->(o)"
             params["category"] = where.category
         elif where.dataset is not None or where.object_instance is not None:
             match = "MATCH (m:Measurement)-[:OF]->(o:ObjectInstance)"
