@@ -8,6 +8,8 @@ Uniqueness constraints and indexes are created by ``setup()``, idempotently.
 from __future__ import annotations
 
 import json
+import random
+import time
 from collections import defaultdict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -20,6 +22,7 @@ import neo4j
 from neo4j import GraphDatabase, ManagedTransaction
 from neo4j.exceptions import (
     ConstraintError,
+    DriverError,
     Neo4jError,
     ResultFailedError,
     ServiceUnavailable,
@@ -79,6 +82,9 @@ from ipalm.graph.store import (
 from ipalm.priors.evidence import ContinuousStat, EvidenceDelta, LabelStat, apply_delta
 
 T = TypeVar("T")
+#: Seconds before the first retry of a failed auto-commit read, doubled for each next one (with
+#: 20 % jitter), as the driver does for managed transactions.
+_FIRST_RETRY_DELAY = 1.0
 #: Version 2 added the priors' statistics (PriorEvidence, LabelEvidence, ReferenceTable);
 #: version 3 the benchmark (BenchmarkTask, Submission, Score; constraints only); version 4 its
 #: counter (BenchmarkVersion, the token of the leaderboards' cache; a constraint only).
@@ -249,15 +255,61 @@ _READ_SETUPS = (
     " COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
 )
 
-_IN_CATEGORY_OR_BELOW = (
-    "EXISTS { MATCH (o)-[:INSTANCE_OF]->(:Category)-[:IS_A*0..]->(:Category {name: $category}) }"
+#: Binds ``o`` to each instance of ``$category`` or of a category below it, once: from the
+#: category down, rather than from every instance up.
+_IN_CATEGORY = (
+    "MATCH (:Category {name: $category})<-[:IS_A*0..]-(k:Category)"
+    " WITH DISTINCT k MATCH (k)<-[:INSTANCE_OF]-(o:ObjectInstance) WITH DISTINCT o"
+)
+
+#: Continues a query that has bound ``o``, an ObjectInstance, with its category, file and owner.
+_OBJECT_PARTS = (
+    " OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category) OPTIONAL MATCH (o)-[:STORED_IN]->(f:File)"
+    " OPTIONAL MATCH (ou:User {id: o.owner_id})"
 )
 
 _OBJECT_RETURN = (
-    "OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category) OPTIONAL MATCH (o)-[:STORED_IN]->(f:File)"
-    " OPTIONAL MATCH (ou:User {id: o.owner_id})"
-    " RETURN o {.*} AS o, c.name AS category, f {.*} AS file, ou.username AS owner"
+    _OBJECT_PARTS + " RETURN o {.*} AS o, c.name AS category, f {.*} AS file, ou.username AS owner"
 )
+
+#: Ends a ``Neo4jStore._keyset`` query that has collected the page's ``rows``.
+_PAGE_RETURN = (
+    " RETURN total, more, [n IN page | n.id] AS ids, [n IN page | n.created] AS created, rows"
+)
+
+
+def _page_info(row: Mapping[str, Any]) -> tuple[int, str | None, bool]:
+    """The total count, the end cursor and whether more follow, of a ``_PAGE_RETURN`` row."""
+    ids, created = row["ids"], row["created"]
+    end = encode_cursor(created[-1], ids[-1]) if ids else None
+    return int(row["total"]), end, bool(row["more"])
+
+
+#: The statistics rows a transaction has locked and read: continuous and label rows by key.
+_Evidence = tuple[dict[str, ContinuousStat], dict[str, LabelStat]]
+
+#: Write-locks the existing statistics nodes of ``$ckeys`` and ``$lkeys`` in key order, then
+#: returns them as ``c`` and ``l`` (alone, or after a query's ``WITH``). Locking before
+#: reading means two transactions updating one instance never lose an update; two creating
+#: the same node meet the uniqueness constraint, and the loser is retried.
+_LOCK_EVIDENCE = (
+    "CALL () { UNWIND $ckeys AS k MATCH (p:PriorEvidence {key: k}) SET p._LOCK_ = true"
+    " RETURN collect(p {.*}) AS c }"
+    " CALL () { UNWIND $lkeys AS k MATCH (q:LabelEvidence {key: k}) SET q._LOCK_ = true"
+    " RETURN collect(q {.*}) AS l }"
+    " RETURN c, l"
+)
+
+#: One more change to what priors are computed from: ``priors_version`` counts them. A node
+#: created per change rather than one counter node incremented: that node's write lock, held
+#: until the commit, serialized every upload and took part in deadlocks with the locks that
+#: committing uploads take on the shared nodes they link to (their user, setup, elements).
+_BUMP_PRIORS_VERSION = "CREATE (:PriorsChange)"
+
+
+def _evidence_keys(delta: EvidenceDelta) -> dict[str, list[str]]:
+    """The ``_LOCK_EVIDENCE`` parameters of a delta (keys sorted: the order locks are taken)."""
+    return {"ckeys": delta.continuous_keys(), "lkeys": delta.label_keys()}
 
 
 @dataclass
@@ -283,6 +335,7 @@ class Neo4jStore(GraphStore):
         super().__init__(files)
         uri, auth, self.database = _connection(url)
         self.uri = uri
+        self._max_retry_time = max_retry_time
         self._driver = GraphDatabase.driver(
             uri,
             auth=auth,
@@ -322,10 +375,15 @@ class Neo4jStore(GraphStore):
         self._down = True
         return StoreUnavailable(f"Neo4j at {self.uri} does not answer: {exc}")
 
+    def _session(self, mode: str) -> neo4j.Session:
+        # Every result is read whole: fetching it in one PULL spares a round trip per 1000 rows.
+        return self._driver.session(database=self.database, default_access_mode=mode, fetch_size=-1)
+
     def _read(self, work: Callable[[ManagedTransaction], T]) -> T:
+        """Run ``work`` in a managed read transaction (for reads of several queries)."""
         self._check_if_down()
         try:
-            with self._driver.session(database=self.database) as session:
+            with self._session(neo4j.READ_ACCESS) as session:
                 return session.execute_read(work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
             raise self._unavailable(exc) from exc
@@ -333,7 +391,7 @@ class Neo4jStore(GraphStore):
     def _write(self, work: Callable[[ManagedTransaction], T]) -> T:
         self._check_if_down()
         try:
-            with self._driver.session(database=self.database) as session:
+            with self._session(neo4j.WRITE_ACCESS) as session:
                 result = session.execute_write(work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
             raise self._unavailable(exc) from exc
@@ -341,7 +399,32 @@ class Neo4jStore(GraphStore):
         return result
 
     def _query(self, query: str, **params: Any) -> list[neo4j.Record]:
-        return self._read(lambda tx: self._run(tx, query, **params))
+        """The rows of one read query, in an auto-commit transaction.
+
+        One network round trip, where a managed transaction takes three (BEGIN, the query,
+        COMMIT). The driver retries only managed transactions, so errors it would retry
+        (transient ones, an unreachable server) are retried here in the same way, for up to
+        ``max_retry_time``.
+        """
+        self._check_if_down()
+        delay = _FIRST_RETRY_DELAY
+        started: float | None = None
+        while True:
+            try:
+                with self._session(neo4j.READ_ACCESS) as session:
+                    self.round_trips += 1
+                    return list(session.run(query, params))
+            except (DriverError, Neo4jError) as exc:
+                now = time.monotonic()
+                started = now if started is None else started
+                if not exc.is_retryable() or now - started > self._max_retry_time:
+                    if isinstance(exc, (ServiceUnavailable, SessionExpired)):
+                        raise self._unavailable(exc) from exc
+                    raise
+            except OSError as exc:
+                raise self._unavailable(exc) from exc
+            time.sleep(delay * random.uniform(0.8, 1.2))
+            delay *= 2
 
     def close(self) -> None:
         """Close the driver and its connections."""
@@ -721,13 +804,15 @@ class Neo4jStore(GraphStore):
         object_ids, warnings = self._objects_for(tx, todo, owner, now, lookup["objects"])
         setup_keys = self._setups_for(tx, todo, now, pending.setups, pending.elements)
         algorithm_ids = self._algorithms_for(tx, todo, pending.algorithms)
-        self._create_measurements(tx, todo, object_ids, setup_keys, algorithm_ids, owner, now)
         evidence = EvidenceDelta()
         for i, upload, _ in todo:
             key = setup_keys[i]
             setup_id = pending.setups.get(key) or self._known_setups[key]
             evidence.extend(self._plan_delta(upload.plan, object_ids[i], setup_id))
-        self._apply_evidence(tx, evidence, parse_time(now))
+        stored = self._create_measurements(
+            tx, todo, object_ids, setup_keys, algorithm_ids, owner, now, evidence
+        )
+        self._update_evidence(tx, evidence, stored, parse_time(now))
         for i, upload, mid in todo:
             results[i] = WriteResult(mid, upload.plan.upload_id, True, tuple(warnings[i]))
         return [r for r in results if r is not None]
@@ -975,13 +1060,25 @@ class Neo4jStore(GraphStore):
         algorithm_ids: Mapping[str, str],
         owner: UserRecord,
         now: str,
-    ) -> None:
-        """Create the measurements with all their parts in one query."""
+        evidence: EvidenceDelta,
+    ) -> _Evidence:
+        """Create the measurements with all their parts, then lock and read the statistics
+        ``evidence`` touches (as ``_lock_evidence``), in one query."""
         measurements = [
             self._measurement_param(upload, mid, object_ids[i], setup_keys[i], algorithm_ids)
             for i, upload, mid in todo
         ]
-        self._run(tx, _CREATE_MEASUREMENTS, measurements=measurements, owner=owner.id, now=now)
+        params = {"measurements": measurements, "owner": owner.id, "now": now}
+        if not evidence:
+            self._run(tx, _CREATE_MEASUREMENTS, **params)
+            return {}, {}
+        rows = self._run(
+            tx,
+            _CREATE_MEASUREMENTS + " WITH count(*) AS created " + _LOCK_EVIDENCE,
+            **params,
+            **_evidence_keys(evidence),
+        )
+        return self._locked(rows[0])
 
     @staticmethod
     def _measurement_param(
@@ -1101,7 +1198,7 @@ class Neo4jStore(GraphStore):
         statistics; shared nodes stay."""
 
         def work(tx: ManagedTransaction) -> bool:
-            (record,) = self._get_measurements(tx, [measurement_id], [measurement_id])
+            (record,) = self._get_measurements(tx, [measurement_id])
             if record is None:
                 return False
             self._apply_evidence(tx, self._record_delta(record, -1), utc_now())
@@ -1149,62 +1246,59 @@ class Neo4jStore(GraphStore):
         return row
 
     def _apply_evidence(self, tx: ManagedTransaction, delta: EvidenceDelta, now: datetime) -> None:
-        """Update the statistics nodes a delta touches, inside ``tx``.
-
-        The existing nodes are write-locked (in key order) before they are read, so that two
-        transactions updating one instance never lose an update; two creating the same node
-        meet the uniqueness constraint, and the loser is retried.
-        """
+        """Update the statistics nodes a delta touches, inside ``tx`` (two queries)."""
         if not delta:
             return
-        ckeys, lkeys = delta.continuous_keys(), delta.label_keys()
-        self._run(
-            tx,
-            "UNWIND $ckeys AS k MATCH (p:PriorEvidence {key: k}) SET p._LOCK_ = true"
-            " WITH count(*) AS locked"
-            " UNWIND $lkeys AS k MATCH (p:LabelEvidence {key: k}) SET p._LOCK_ = true",
-            ckeys=ckeys,
-            lkeys=lkeys,
+        rows = self._run(tx, _LOCK_EVIDENCE, **_evidence_keys(delta))
+        self._update_evidence(tx, delta, self._locked(rows[0]), now)
+
+    def _locked(self, row: Mapping[str, Any]) -> _Evidence:
+        """The statistics read by ``_LOCK_EVIDENCE``, by key."""
+        return (
+            {p["key"]: self._continuous_stat(p) for p in row["c"]},
+            {q["key"]: self._label_stat(q) for q in row["l"]},
         )
-        rows = self._run(
-            tx,
-            "OPTIONAL MATCH (p:PriorEvidence) WHERE p.key IN $ckeys"
-            " WITH collect(p {.*}) AS c"
-            " OPTIONAL MATCH (q:LabelEvidence) WHERE q.key IN $lkeys"
-            " RETURN c, collect(q {.*}) AS l",
-            ckeys=ckeys,
-            lkeys=lkeys,
-        )[0]
-        continuous = {p["key"]: self._continuous_stat(p) for p in rows["c"]}
-        labels = {q["key"]: self._label_stat(q) for q in rows["l"]}
-        changed_c, changed_l = apply_delta(delta, continuous, labels, now)
-        self._write_stats(tx, changed_c, changed_l)
-        self._bump_priors_version(tx)
+
+    def _update_evidence(
+        self, tx: ManagedTransaction, delta: EvidenceDelta, stored: _Evidence, now: datetime
+    ) -> None:
+        """Apply ``delta`` to the ``stored`` statistics it touches, locked and read by
+        ``_LOCK_EVIDENCE``, write the changed ones and bump the priors' version (one query)."""
+        if not delta:
+            return
+        changed_c, changed_l = apply_delta(delta, *stored, now)
+        self._write_stats(tx, changed_c, changed_l, bump=True)
 
     def _bump_priors_version(self, tx: ManagedTransaction) -> None:
-        """Inside ``tx``: the evidence of the priors changed. Its write lock is the last one a
-        transaction takes (held only until the commit), so it makes no deadlock."""
-        self._run(
-            tx,
-            "MERGE (v:PriorsVersion {id: 1}) ON CREATE SET v.n = 0 SET v.n = v.n + 1",
-        )
+        """Inside ``tx``: the evidence of the priors changed (no lock taken)."""
+        self._run(tx, _BUMP_PRIORS_VERSION)
 
     def priors_version(self) -> int:
-        """The counter of changes to what priors are computed from."""
-        rows = self._query("MATCH (v:PriorsVersion {id: 1}) RETURN v.n AS n")
-        return int(rows[0]["n"]) if rows else 0
+        """The counter of changes to what priors are computed from.
+
+        The changes counted by the PriorsVersion node of stores written before they were
+        PriorsChange nodes, plus those nodes (from the count store: one lookup).
+        """
+        rows = self._query(
+            "OPTIONAL MATCH (v:PriorsVersion {id: 1})"
+            " RETURN coalesce(v.n, 0) + COUNT { (:PriorsChange) } AS n"
+        )
+        return int(rows[0]["n"])
 
     def _write_stats(
         self,
         tx: ManagedTransaction,
         continuous: Sequence[ContinuousStat],
         labels: Sequence[LabelStat],
+        bump: bool = False,
     ) -> None:
+        """Write statistics rows (and, with ``bump``, bump the priors' version) in one query."""
         self._run(
             tx,
-            "UNWIND $c AS r MERGE (p:PriorEvidence {key: r.key}) SET p += r REMOVE p._LOCK_"
-            " WITH count(*) AS written"
-            " UNWIND $l AS r MERGE (p:LabelEvidence {key: r.key}) SET p += r REMOVE p._LOCK_",
+            "CALL () { UNWIND $c AS r MERGE (p:PriorEvidence {key: r.key})"
+            " SET p += r REMOVE p._LOCK_ }"
+            " CALL () { UNWIND $l AS r MERGE (p:LabelEvidence {key: r.key})"
+            " SET p += r REMOVE p._LOCK_ }" + (" " + _BUMP_PRIORS_VERSION if bump else ""),
             c=[
                 {
                     "key": r.key,
@@ -1291,8 +1385,7 @@ class Neo4jStore(GraphStore):
         def work(tx: ManagedTransaction) -> None:
             self._run(tx, "MATCH (p:PriorEvidence) DELETE p")
             self._run(tx, "MATCH (p:LabelEvidence) DELETE p")
-            self._write_stats(tx, continuous, labels)
-            self._bump_priors_version(tx)
+            self._write_stats(tx, continuous, labels, bump=True)
 
         self._write(work)
 
@@ -1307,7 +1400,7 @@ class Neo4jStore(GraphStore):
                 " t.source = $source, t.weight = $weight, t.created = $now, t.new = true"
                 " WITH t, coalesce(t.new, false) AS created REMOVE t.new"
                 " WITH created CALL (created) { WITH created WHERE created"
-                " MERGE (v:PriorsVersion {id: 1}) ON CREATE SET v.n = 0 SET v.n = v.n + 1 }"
+                " " + _BUMP_PRIORS_VERSION + " }"
                 " RETURN created",
                 name=name,
                 body=canonical_json(dict(body)),
@@ -1612,7 +1705,6 @@ class Neo4jStore(GraphStore):
             clauses.append("o.dataset = $dataset")
             params["dataset"] = where.dataset
         if where.category is not None:
-            clauses.append(_IN_CATEGORY_OR_BELOW)
             params["category"] = where.category
         if where.search:
             clauses.append(
@@ -1626,24 +1718,23 @@ class Neo4jStore(GraphStore):
                 + "EXISTS { MATCH (:Measurement)-[:OF]->(o) }"
             )
 
-        def work(tx: ManagedTransaction) -> Page[ObjectInstanceRecord]:
-            ids, total, end, has_next = self._keyset_page(
-                tx, "MATCH (o:ObjectInstance)", "o", clauses, params, first, after
-            )
-            rows = self._run(
-                tx, "UNWIND $ids AS i MATCH (o:ObjectInstance {id: i}) " + _OBJECT_RETURN, ids=ids
-            )
-            found = {
-                r["o"]["id"]: _object_record(r["o"], r["category"], r["file"], r["owner"])
-                for r in rows
-            }
-            return Page(tuple(found[i] for i in ids if i in found), total, end, has_next)
+        match = _IN_CATEGORY if where.category is not None else "MATCH (o:ObjectInstance)"
+        query, params = self._keyset(match, "o", clauses, params, first, after)
+        (row,) = self._query(
+            query + " CALL (page) { UNWIND page AS o" + _OBJECT_PARTS + " RETURN collect("
+            "{o: o {.*}, category: c.name, file: f {.*}, owner: ou.username}) AS rows }"
+            + _PAGE_RETURN,
+            **params,
+        )
+        found = {
+            r["o"]["id"]: _object_record(r["o"], r["category"], r["file"], r["owner"])
+            for r in row["rows"]
+        }
+        ids = row["ids"]
+        return Page(tuple(found[i] for i in ids if i in found), *_page_info(row))
 
-        return self._read(work)
-
-    def _keyset_page(
-        self,
-        tx: ManagedTransaction,
+    @staticmethod
+    def _keyset(
         match: str,
         alias: str,
         clauses: list[str],
@@ -1651,33 +1742,40 @@ class Neo4jStore(GraphStore):
         first: int,
         after: str | None,
         descending: bool = False,
-    ) -> tuple[list[str], int, str | None, bool]:
-        """Ids of one page ordered by (created, id), the total count, the end cursor, more?"""
-        params = dict(params)
+        indexed: bool = False,
+    ) -> tuple[str, dict[str, Any]]:
+        """The start of one query of a page ordered by (created, id), and its parameters.
+
+        It binds ``total`` (how many ``alias`` nodes match), ``page`` (the page's nodes, in
+        order) and ``more`` (whether more follow); ``_PAGE_RETURN`` ends it. ``indexed``: the
+        nodes have an index on ``created``, and every one a ``created``.
+        """
+        params = {**params, "lim": first + 1, "first": first}
         page_clauses = list(clauses)
+        if indexed and after is None:
+            # Always true, but without a predicate on created the planner sorts every match
+            # rather than walk the index in order.
+            page_clauses.append(f"{alias}.created IS NOT NULL")
         if after is not None:
             created, item_id = decode_cursor(after)
             op = "<" if descending else ">"
+            # The range on created alone lets the planner seek the index on it.
             page_clauses.append(
-                f"({alias}.created {op} $c_created OR ({alias}.created = $c_created"
-                f" AND {alias}.id {op} $c_id))"
+                f"{alias}.created {op}= $c_created AND ({alias}.created {op} $c_created"
+                f" OR {alias}.id {op} $c_id)"
             )
             params.update(c_created=created, c_id=item_id)
         where_all = (" WHERE " + " AND ".join(clauses)) if clauses else ""
         where_page = (" WHERE " + " AND ".join(page_clauses)) if page_clauses else ""
         direction = "DESC" if descending else "ASC"
-        total = self._run(tx, f"{match}{where_all} RETURN count({alias}) AS n", **params)[0]["n"]
-        rows = self._run(
-            tx,
-            f"{match}{where_page} RETURN {alias}.id AS id, {alias}.created AS created"
-            f" ORDER BY {alias}.created {direction}, {alias}.id {direction} LIMIT $lim",
-            lim=first + 1,
-            **params,
+        query = (
+            f"CALL () {{ {match}{where_all} RETURN count({alias}) AS total }}"
+            f" CALL () {{ {match}{where_page} WITH {alias}"
+            f" ORDER BY {alias}.created {direction}, {alias}.id {direction} LIMIT $lim"
+            f" RETURN collect({alias}) AS found }}"
+            " WITH total, found[..$first] AS page, size(found) > $first AS more"
         )
-        has_next = len(rows) > first
-        rows = rows[:first]
-        end = encode_cursor(rows[-1]["created"], rows[-1]["id"]) if rows else None
-        return [r["id"] for r in rows], int(total), end, has_next
+        return query, params
 
     def get_setups(self, ids: Sequence[str]) -> list[SetupRecord | None]:
         """Setups by id with their elements, in the order asked (None where unknown)."""
@@ -1689,106 +1787,33 @@ class Neo4jStore(GraphStore):
         """One page of setups, by creation time."""
         check_page_size(first)
 
-        def work(tx: ManagedTransaction) -> Page[SetupRecord]:
-            ids, total, end, has_next = self._keyset_page(
-                tx, "MATCH (s:Setup)", "s", [], {}, first, after
-            )
-            rows = self._run(tx, _READ_SETUPS, ids=ids)
-            found = {r["id"]: _setup_record(r["id"], r["elements"], r["created"]) for r in rows}
-            return Page(tuple(found[i] for i in ids), total, end, has_next)
-
-        return self._read(work)
+        query, params = self._keyset("MATCH (s:Setup)", "s", [], {}, first, after)
+        (row,) = self._query(
+            query + " CALL (page) { UNWIND page AS s RETURN collect({id: s.id,"
+            " created: s.created, elements: COLLECT { MATCH (s)-[:HAS]->(e:SetupElement)"
+            " RETURN e {.*} }}) AS rows }" + _PAGE_RETURN,
+            **params,
+        )
+        found = {r["id"]: _setup_record(r["id"], r["elements"], r["created"]) for r in row["rows"]}
+        return Page(tuple(found[i] for i in row["ids"]), *_page_info(row))
 
     # -- reads -----------------------------------------------------------------------------
 
     def get_measurements(self, ids: Sequence[str]) -> list[MeasurementRecord | None]:
-        """Measurements by id with all nested parts, in three queries."""
+        """Measurements by id with all nested parts, in one query."""
         unique = list(dict.fromkeys(ids))
         if not unique:
             return []
-        return self._read(lambda tx: self._get_measurements(tx, unique, ids))
+        rows = self._query(_READ_MEASUREMENTS, ids=unique)
+        records = {r["r"]["m"]["id"]: _measurement_record(r["r"]) for r in rows}
+        return [records.get(i) for i in ids]
 
     def _get_measurements(
-        self, tx: ManagedTransaction, unique: list[str], ids: Sequence[str]
+        self, tx: ManagedTransaction, ids: Sequence[str]
     ) -> list[MeasurementRecord | None]:
-        base = self._run(tx, _READ_MEASUREMENTS, ids=unique)
-        outputs: dict[str, list[SensorOutputRecord]] = defaultdict(list)
-        for r in self._run(tx, _READ_OUTPUTS, ids=unique):
-            so = r["so"]
-            outputs[r["mid"]].append(
-                SensorOutputRecord(
-                    so["id"],
-                    r["eid"],
-                    r["ename"],
-                    so["quantity"],
-                    so.get("unit"),
-                    tuple(so["values"]) if so.get("has_values") else None,
-                    _file(r["file"], so.get("file_name")),
-                    _load(so.get("parameters")),
-                )
-            )
-        estimates: dict[str, list[EstimateRecord]] = defaultdict(list)
-        for r in self._run(tx, _READ_ESTIMATES, ids=unique):
-            x = r["x"]
-            elements = sorted(r["elements"], key=lambda e: e["el"]["position"])
-            probs = sorted(r["probs"], key=lambda p: p["position"])
-            a = r["a"]
-            estimates[r["mid"]].append(
-                EstimateRecord(
-                    x["id"],
-                    r["mid"],
-                    r["property"],
-                    x["kind"],
-                    x.get("method"),
-                    bool(x["ground_truth"]),
-                    AlgorithmRecord(a["repository"], a.get("version")) if a else None,
-                    tuple(
-                        EstimateElementRecord(
-                            e["el"]["name"],
-                            e["el"]["mean"],
-                            e["el"].get("std"),
-                            e["el"]["unit"],
-                            e["el"].get("input_unit"),
-                            _load(e["el"].get("other")),
-                            _file(e["file"], e["el"].get("file_name")),
-                        )
-                        for e in elements
-                    ),
-                    tuple(LabelProbabilityRecord(p["label"], p["kind"], p["p"]) for p in probs),
-                    _load(x.get("other")),
-                )
-            )
-        records: dict[str, MeasurementRecord] = {}
-        for r in base:
-            m = r["m"]
-            mid = m["id"]
-            g = r["grasp"]
-            records[mid] = MeasurementRecord(
-                id=mid,
-                upload_id=m["upload_id"],
-                created=parse_time(m["created"]),
-                measured_at=parse_time(m["measured_at"]) if m.get("measured_at") else None,
-                owner=r["owner"],
-                object_instance=_object_record(r["o"], r["category"], r["ofile"], r["oowner"]),
-                setup=_setup_record(r["setup_id"], r["elements"], r["setup_created"]),
-                sensor_outputs=tuple(outputs.get(mid, ())),
-                estimates=tuple(estimates.get(mid, ())),
-                grasp=GraspRecord(
-                    _vec3(g["translation"]),
-                    _vec4(g["rotation"]),
-                    g.get("grasped"),
-                    g.get("closing_speed"),
-                    g.get("max_effort"),
-                    g.get("effort_unit"),
-                )
-                if g
-                else None,
-                object_pose=_pose(m, "object_pose"),
-                gripper_pose=_pose(m, "gripper_pose"),
-                ground_truth=bool(m["ground_truth"]),
-                method=m.get("method"),
-                image=_file(r["image"], m.get("image_name")),
-            )
+        """``get_measurements`` inside ``tx``."""
+        rows = self._run(tx, _READ_MEASUREMENTS, ids=list(dict.fromkeys(ids)))
+        records = {r["r"]["m"]["id"]: _measurement_record(r["r"]) for r in rows}
         return [records.get(i) for i in ids]
 
     def list_measurements(
@@ -1804,20 +1829,31 @@ class Neo4jStore(GraphStore):
         clauses, params = self._filter_cypher(where)
         # Only the patterns a filter needs: an unfiltered count is then answered from the
         # count store, and an unfiltered page walks the index on Measurement.created.
-        match = "MATCH (m:Measurement)"
+        if where.category is not None:
+            match = _IN_CATEGORY + " MATCH (m:Measurement)-[:OF]->(o)"
+            params["category"] = where.category
+        elif where.dataset is not None or where.object_instance is not None:
+            match = "MATCH (m:Measurement)-[:OF]->(o:ObjectInstance)"
+        else:
+            match = "MATCH (m:Measurement)"
         if where.owner is not None:
             match += " MATCH (u:User)-[:UPLOADED]->(m)"
-        if any(v is not None for v in (where.dataset, where.object_instance, where.category)):
-            match += " MATCH (m)-[:OF]->(o:ObjectInstance)"
-
-        def work(tx: ManagedTransaction) -> Page[MeasurementRecord]:
-            ids, total, end, has_next = self._keyset_page(
-                tx, match, "m", clauses, params, first, after, descending=order == "-created"
-            )
-            items = self._get_measurements(tx, ids, ids) if ids else []
-            return Page(tuple(x for x in items if x is not None), total, end, has_next)
-
-        return self._read(work)
+        query, params = self._keyset(
+            match, "m", clauses, params, first, after, descending=order == "-created", indexed=True
+        )
+        (row,) = self._query(
+            query
+            + " CALL (page) { UNWIND page AS m"
+            + _MEASUREMENT_PARTS
+            + " RETURN collect("
+            + _MEASUREMENT
+            + ") AS rows }"
+            + _PAGE_RETURN,
+            **params,
+        )
+        found = {r["m"]["id"]: _measurement_record(r) for r in row["rows"]}
+        items = (found.get(i) for i in row["ids"])
+        return Page(tuple(x for x in items if x is not None), *_page_info(row))
 
     def _filter_cypher(self, where: MeasurementFilter) -> tuple[list[str], dict[str, Any]]:
         clauses: list[str] = []
@@ -1828,9 +1864,6 @@ class Neo4jStore(GraphStore):
         if where.object_instance is not None:
             clauses.append("o.id = $object")
             params["object"] = where.object_instance
-        if where.category is not None:
-            clauses.append(_IN_CATEGORY_OR_BELOW)
-            params["category"] = where.category
         if where.property is not None:
             prop = self.vocabulary().resolve(where.property)
             if prop is None:
@@ -2019,13 +2052,11 @@ class Neo4jStore(GraphStore):
     # -- inspection ------------------------------------------------------------------------
 
     def counts(self) -> dict[str, int]:
-        """How many nodes of each kind are stored."""
-        rows = self._query("MATCH (n) UNWIND labels(n) AS label RETURN label, count(*) AS n")
-        by_label = {r["label"]: r["n"] for r in rows}
-        counts = {name: int(by_label.get(label, 0)) for name, label in _COUNTED.items()}
-        links = self._query("MATCH ()-[r:SAME_AS]->() RETURN count(r) AS n")
-        counts["sameObjectLinks"] = int(links[0]["n"])
-        return counts
+        """How many nodes of each kind are stored (from the count store, in one query)."""
+        columns = [f"COUNT {{ (:{label}) }} AS {name}" for name, label in _COUNTED.items()]
+        columns.append("COUNT { ()-[:SAME_AS]->() } AS sameObjectLinks")
+        (row,) = self._query("RETURN " + ", ".join(columns))
+        return {name: int(row[name]) for name in (*_COUNTED, "sameObjectLinks")}
 
     def content(self) -> list[str]:
         """Every node and relationship as canonical JSON, sorted, independent of internal ids."""
@@ -2210,8 +2241,8 @@ _GRASP_RETURN = (
     " u.username AS owner"
 )
 
-_READ_MEASUREMENTS = (
-    "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})"
+#: Continues a query that has bound ``m``, a Measurement, with what ``_MEASUREMENT`` reads.
+_MEASUREMENT_PARTS = (
     " MATCH (u:User)-[:UPLOADED]->(m) MATCH (m)-[:OF]->(o:ObjectInstance)"
     " MATCH (m)-[:ON]->(s:Setup)"
     " OPTIONAL MATCH (o)-[:INSTANCE_OF]->(c:Category)"
@@ -2219,28 +2250,113 @@ _READ_MEASUREMENTS = (
     " OPTIONAL MATCH (ou:User {id: o.owner_id})"
     " OPTIONAL MATCH (m)-[:IMAGE]->(img:File)"
     " OPTIONAL MATCH (m)-[:USED]->(g:Grasp)"
-    " RETURN m {.*} AS m, u.username AS owner, o {.*} AS o, c.name AS category,"
-    " ou.username AS oowner,"
-    " ofile {.*} AS ofile, s.id AS setup_id, s.created AS setup_created, img {.*} AS image,"
-    " g {.*} AS grasp,"
-    " COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
 )
 
-_READ_OUTPUTS = (
-    "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})-[:HAS_OUTPUT]->(so:SensorOutput)"
-    "-[:FROM]->(e:SetupElement) OPTIONAL MATCH (so)-[:STORED_IN]->(f:File)"
-    " RETURN mid, so {.*} AS so, e.id AS eid, e.name AS ename, f {.*} AS file"
-    " ORDER BY mid, so.position"
+#: A measurement with all its parts as one map (after ``_MEASUREMENT_PARTS``): read by
+#: ``_measurement_record``.
+_MEASUREMENT = (
+    "{m: m {.*}, owner: u.username, o: o {.*}, category: c.name, oowner: ou.username,"
+    " ofile: ofile {.*}, setup_id: s.id, setup_created: s.created, image: img {.*},"
+    " grasp: g {.*},"
+    " elements: COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} },"
+    " outputs: COLLECT { MATCH (m)-[:HAS_OUTPUT]->(so:SensorOutput)-[:FROM]->(e:SetupElement)"
+    "   OPTIONAL MATCH (so)-[:STORED_IN]->(f:File)"
+    "   RETURN {so: so {.*}, eid: e.id, ename: e.name, file: f {.*}} },"
+    " estimates: COLLECT { MATCH (m)-[:PRODUCED]->(x:Estimate)-[:OF_PROPERTY]->(p:Property)"
+    "   OPTIONAL MATCH (x)-[:BY]->(a:Algorithm)"
+    "   RETURN {x: x {.*}, property: p.name, a: a {.*},"
+    "   elements: COLLECT { MATCH (x)-[:HAS_ELEMENT]->(el:EstimateElement)"
+    "     OPTIONAL MATCH (el)-[:STORED_IN]->(f:File)"
+    "     RETURN {el: el {.*}, file: f {.*}} },"
+    "   probs: COLLECT { MATCH (x)-[r:P]->(l) RETURN {label: l.name, p: r.p,"
+    "     position: r.position, kind: CASE WHEN l:Category THEN 'category' ELSE 'material' END} }"
+    "   } }"
+    "}"
 )
 
-_READ_ESTIMATES = (
-    "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})-[:PRODUCED]->(x:Estimate)"
-    "-[:OF_PROPERTY]->(p:Property) OPTIONAL MATCH (x)-[:BY]->(a:Algorithm)"
-    " RETURN mid, x {.*} AS x, p.name AS property, a {.*} AS a,"
-    " COLLECT { MATCH (x)-[:HAS_ELEMENT]->(el:EstimateElement)"
-    "   OPTIONAL MATCH (el)-[:STORED_IN]->(f:File)"
-    "   RETURN {el: el {.*}, file: f {.*}} } AS elements,"
-    " COLLECT { MATCH (x)-[r:P]->(l) RETURN {label: l.name, p: r.p, position: r.position,"
-    "   kind: CASE WHEN l:Category THEN 'category' ELSE 'material' END} } AS probs"
-    " ORDER BY mid, x.position"
+_READ_MEASUREMENTS = (
+    "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})"
+    + _MEASUREMENT_PARTS
+    + " RETURN "
+    + _MEASUREMENT
+    + " AS r"
 )
+
+
+def _output_record(r: Mapping[str, Any]) -> SensorOutputRecord:
+    so = r["so"]
+    return SensorOutputRecord(
+        so["id"],
+        r["eid"],
+        r["ename"],
+        so["quantity"],
+        so.get("unit"),
+        tuple(so["values"]) if so.get("has_values") else None,
+        _file(r["file"], so.get("file_name")),
+        _load(so.get("parameters")),
+    )
+
+
+def _estimate_record(r: Mapping[str, Any], measurement_id: str) -> EstimateRecord:
+    x = r["x"]
+    elements = sorted(r["elements"], key=lambda e: e["el"]["position"])
+    probs = sorted(r["probs"], key=lambda p: p["position"])
+    a = r["a"]
+    return EstimateRecord(
+        x["id"],
+        measurement_id,
+        r["property"],
+        x["kind"],
+        x.get("method"),
+        bool(x["ground_truth"]),
+        AlgorithmRecord(a["repository"], a.get("version")) if a else None,
+        tuple(
+            EstimateElementRecord(
+                e["el"]["name"],
+                e["el"]["mean"],
+                e["el"].get("std"),
+                e["el"]["unit"],
+                e["el"].get("input_unit"),
+                _load(e["el"].get("other")),
+                _file(e["file"], e["el"].get("file_name")),
+            )
+            for e in elements
+        ),
+        tuple(LabelProbabilityRecord(p["label"], p["kind"], p["p"]) for p in probs),
+        _load(x.get("other")),
+    )
+
+
+def _measurement_record(r: Mapping[str, Any]) -> MeasurementRecord:
+    """The record of a ``_MEASUREMENT`` map."""
+    m = r["m"]
+    mid = m["id"]
+    g = r["grasp"]
+    outputs = sorted(r["outputs"], key=lambda o: o["so"]["position"])
+    estimates = sorted(r["estimates"], key=lambda e: e["x"]["position"])
+    return MeasurementRecord(
+        id=mid,
+        upload_id=m["upload_id"],
+        created=parse_time(m["created"]),
+        measured_at=parse_time(m["measured_at"]) if m.get("measured_at") else None,
+        owner=r["owner"],
+        object_instance=_object_record(r["o"], r["category"], r["ofile"], r["oowner"]),
+        setup=_setup_record(r["setup_id"], r["elements"], r["setup_created"]),
+        sensor_outputs=tuple(_output_record(o) for o in outputs),
+        estimates=tuple(_estimate_record(e, mid) for e in estimates),
+        grasp=GraspRecord(
+            _vec3(g["translation"]),
+            _vec4(g["rotation"]),
+            g.get("grasped"),
+            g.get("closing_speed"),
+            g.get("max_effort"),
+            g.get("effort_unit"),
+        )
+        if g
+        else None,
+        object_pose=_pose(m, "object_pose"),
+        gripper_pose=_pose(m, "gripper_pose"),
+        ground_truth=bool(m["ground_truth"]),
+        method=m.get("method"),
+        image=_file(r["image"], m.get("image_name")),
+    )
