@@ -215,7 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from ipalm.schema.workers import APP, serve_workers
+    from ipalm.schema.workers import APP, serve_options, serve_workers
 
     if args.store:
         os.environ["IPALM_STORE"] = args.store
@@ -223,14 +223,7 @@ def _serve(args: argparse.Namespace) -> int:
         os.environ["IPALM_FILES"] = args.files
     if args.workers > 1:
         return serve_workers(args.host, args.port, args.workers, args.log_level)
-    uvicorn.run(
-        APP,
-        factory=True,
-        host=args.host,
-        port=args.port,
-        log_level=args.log_level,
-        server_header=False,
-    )
+    uvicorn.run(APP, **serve_options(args.host, args.port, args.log_level))
     return 0
 
 

@@ -39,6 +39,7 @@ from ipalm.schema.types import (
     category_type,
     connection,
     material_type,
+    measurement_connection,
     measurement_type,
     object_type,
     property_type,
@@ -231,16 +232,7 @@ class Query:
     ) -> Connection[Measurement]:
         """A page of measurements with their parts (a fixed number of store round trips)."""
         where = (filter or MeasurementFilterInput()).to_store()
-        page = await store_call(
-            info.context.store,
-            info.context.store.list_measurements,
-            where,
-            first,
-            after,
-            sort.value,
-        )
-        info.context.loaders.measurements.prime_many({x.id: x for x in page.items})
-        return connection(page, [measurement_type(x) for x in page.items], after)
+        return await measurement_connection(info, where, first, after, sort)
 
     @strawberry.field(description="One measurement by id.")
     async def measurement(self, info: Ctx, id: strawberry.ID) -> Measurement:

@@ -352,15 +352,7 @@ class ObjectInstance(Node):
     ) -> Connection[Measurement]:
         """The measurements of this object."""
         where = MeasurementFilter(object_instance=self._record.id)
-        page = await store_call(
-            info.context.store,
-            info.context.store.list_measurements,
-            where,
-            first,
-            after,
-            sort.value,
-        )
-        return connection(page, [measurement_type(x) for x in page.items], after)
+        return await measurement_connection(info, where, first, after, sort)
 
     @strawberry.field(description="Proposed grasps of this object (by one gripper), best first.")
     async def grasp_proposals(
@@ -676,6 +668,17 @@ class Measurement(Node):
     def image(self, info: Ctx) -> File | None:
         """An image of the measurement."""
         return file_type(self._record.image, info)
+
+
+async def measurement_connection(
+    info: Ctx, where: MeasurementFilter, first: int, after: str | None, sort: Sort
+) -> Connection[Measurement]:
+    """One page of the measurements matching ``where`` (a fixed number of store round trips);
+    the request's measurement loader learns them."""
+    store = info.context.store
+    page = await store_call(store, store.list_measurements, where, first, after, sort.value)
+    info.context.loaders.measurements.prime_many({x.id: x for x in page.items})
+    return connection(page, [measurement_type(x) for x in page.items], after)
 
 
 def measurement_type(record: m.MeasurementRecord) -> Measurement:

@@ -34,6 +34,7 @@ import time
 from multiprocessing.connection import wait
 from multiprocessing.process import BaseProcess
 from types import FrameType
+from typing import Any
 
 import uvicorn
 from uvicorn.config import STARTUP_FAILURE
@@ -55,17 +56,21 @@ def reuseport_available() -> bool:
     return sys.platform.startswith("linux") and hasattr(socket, "SO_REUSEPORT")
 
 
+def serve_options(host: str, port: int, log_level: str, workers: int = 1) -> dict[str, Any]:
+    """uvicorn's options for ``ipalm serve`` with ``APP``: the app factory, no Server header."""
+    return {
+        "factory": True,
+        "host": host,
+        "port": port,
+        "workers": workers,
+        "log_level": log_level,
+        "server_header": False,
+    }
+
+
 def server_config(host: str, port: int, log_level: str, workers: int = 1) -> uvicorn.Config:
-    """The uvicorn configuration of ``ipalm serve`` (the app factory, no Server header)."""
-    return uvicorn.Config(
-        APP,
-        factory=True,
-        host=host,
-        port=port,
-        workers=workers,
-        log_level=log_level,
-        server_header=False,
-    )
+    """The uvicorn configuration of ``ipalm serve``."""
+    return uvicorn.Config(APP, **serve_options(host, port, log_level, workers))
 
 
 def bind_reuseport(host: str, port: int, count: int) -> list[socket.socket]:
@@ -238,15 +243,7 @@ def serve_workers(host: str, port: int, workers: int, log_level: str) -> int:
             "SO_REUSEPORT is not available here: uvicorn's workers share one socket, and"
             " connections may not spread over them"
         )
-        uvicorn.run(
-            APP,
-            factory=True,
-            host=host,
-            port=port,
-            workers=workers,
-            log_level=log_level,
-            server_header=False,
-        )
+        uvicorn.run(APP, **serve_options(host, port, log_level, workers))
         return 0
     try:
         sockets = bind_reuseport(host, port, workers)
