@@ -40,12 +40,11 @@ from pathlib import Path
 from typing import Any
 
 import aiohttp
-import httpx
 
 from ipalm.graph import open_store
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.schema import auth
-from ipalm.schema.launch import serve, store_url
+from ipalm.schema.launch import serve, store_url, stored_upload_ids
 
 UPLOAD = (
     "mutation U($document: JSONObject!, $files: [FileInput!]) {"
@@ -59,10 +58,6 @@ PAGE = (
 PRIOR = (
     "query Q($category: String!, $property: String!) {"
     " prior(category: $category, property: $property) { median instanceCount } }"
-)
-LIST_IDS = (
-    "query L($owner: String!, $after: String) { measurements(first: 500, after: $after,"
-    " filter: {owner: $owner}) { pageInfo { hasNextPage endCursor } edges { node { uploadId } } } }"
 )
 CATEGORIES = ("mug", "banana", "box", "sponge")
 PROPERTIES = ("density", "elasticity", "material", "mass")
@@ -185,24 +180,6 @@ async def run_client(
             else:
                 variables = {"category": rng.choice(CATEGORIES), "property": rng.choice(PROPERTIES)}
                 await request(session, "prior", stats, query_body(PRIOR, variables))
-
-
-def stored_upload_ids(base: str, token: str, owner: str) -> list[str]:
-    """Every upload id of ``owner``'s measurements, read through the API."""
-    ids: list[str] = []
-    after = None
-    with httpx.Client(base_url=base, timeout=120) as client:
-        while True:
-            body = client.post(
-                "/graphql",
-                json={"query": LIST_IDS, "variables": {"owner": owner, "after": after}},
-                headers={"Authorization": f"Bearer {token}"},
-            ).json()
-            page = body["data"]["measurements"]
-            ids += [e["node"]["uploadId"] for e in page["edges"]]
-            if not page["pageInfo"]["hasNextPage"]:
-                return ids
-            after = page["pageInfo"]["endCursor"]
 
 
 def report(stats: Stats, elapsed: float, clients: int) -> None:

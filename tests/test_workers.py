@@ -31,7 +31,7 @@ from ipalm.graph import open_store
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.graph.store import GraphStore
 from ipalm.schema import auth
-from ipalm.schema.launch import listening_sockets, store_url
+from ipalm.schema.launch import listening_sockets, store_url, stored_upload_ids
 from tests.server_process import ROOT, ServerProcess
 
 pytestmark = pytest.mark.skipif(
@@ -41,10 +41,6 @@ pytestmark = pytest.mark.skipif(
 UPLOAD = (
     "mutation U($document: JSONObject!, $files: [FileInput!]) {"
     " uploadMeasurement(document: $document, files: $files) { accepted created uploadId } }"
-)
-LIST_IDS = (
-    "query L($owner: String!, $after: String) { measurements(first: 500, after: $after,"
-    " filter: {owner: $owner}) { pageInfo { hasNextPage endCursor } edges { node { uploadId } } } }"
 )
 RETRYABLE = {"STORE_UNAVAILABLE", "RATE_LIMITED"}
 CONNECTIONS = 16
@@ -215,21 +211,6 @@ def upload(client: httpx.Client, doc: dict[str, Any]) -> dict[str, Any]:
     raise AssertionError(f"upload {doc['upload_id']} still retryable after 10 attempts")
 
 
-def stored_upload_ids(client: httpx.Client, owner: str) -> list[str]:
-    """Every upload id of ``owner``'s measurements, read through the API."""
-    ids: list[str] = []
-    after = None
-    while True:
-        body = client.post(
-            "/graphql", json={"query": LIST_IDS, "variables": {"owner": owner, "after": after}}
-        ).json()
-        page = body["data"]["measurements"]
-        ids += [e["node"]["uploadId"] for e in page["edges"]]
-        if not page["pageInfo"]["hasNextPage"]:
-            return ids
-        after = page["pageInfo"]["endCursor"]
-
-
 # -- the tests -----------------------------------------------------------------------------
 
 
@@ -275,7 +256,7 @@ def test_uploads_through_both_workers_all_land_once(served: Served) -> None:
         assert not errors, errors
         assert not any(t.is_alive() for t in threads)
         assert_spread(served, CONNECTIONS)  # the uploads came through both workers
-        stored = stored_upload_ids(clients[0], "alice")
+        stored = stored_upload_ids(served.server.base, served.token, "alice")
     sent = {doc["upload_id"] for batch in docs for doc in batch}
     acknowledged = {r["uploadId"] for batch in results for r in batch if r["accepted"]}
     assert acknowledged == sent

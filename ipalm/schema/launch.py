@@ -80,6 +80,32 @@ def wait_until_healthy(
         time.sleep(0.1)
 
 
+#: Every upload id of one owner's measurements, a page of 500 at a time.
+LIST_UPLOAD_IDS = (
+    "query L($owner: String!, $after: String) { measurements(first: 500, after: $after,"
+    " filter: {owner: $owner}) { pageInfo { hasNextPage endCursor } edges { node { uploadId } } } }"
+)
+
+
+def stored_upload_ids(base: str, token: str, owner: str) -> list[str]:
+    """Every upload id of ``owner``'s measurements on the server at ``base``, read through the
+    API with ``token`` (a count check after a load or crash run)."""
+    ids: list[str] = []
+    after = None
+    with httpx.Client(base_url=base, timeout=120) as client:
+        while True:
+            body = client.post(
+                "/graphql",
+                json={"query": LIST_UPLOAD_IDS, "variables": {"owner": owner, "after": after}},
+                headers={"Authorization": f"Bearer {token}"},
+            ).json()
+            page = body["data"]["measurements"]
+            ids += [e["node"]["uploadId"] for e in page["edges"]]
+            if not page["pageInfo"]["hasNextPage"]:
+                return ids
+            after = page["pageInfo"]["endCursor"]
+
+
 def listening_sockets(port: int) -> int | None:
     """How many sockets listen on TCP ``port`` (any address), from Linux's /proc/net/tcp and
     tcp6; None where those tables do not exist."""
