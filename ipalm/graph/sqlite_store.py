@@ -294,38 +294,44 @@ class SQLiteStore(GraphStore):
         # Threads of this process take turns on a lock before asking SQLite for its write
         # lock: SQLite's busy handler makes a waiting writer sleep in growing steps (up to
         # 100 ms), so under 32 concurrent uploads some waited seconds while others went first.
-        # Processes then take turns on an exclusive flock of the sidecar file <db>-writelock
-        # (ipalm serve --workers N). SQLite's lock stays the truth: a process without the
-        # flock (an older ipalm, the sqlite3 shell) still waits through the busy timeout, and
-        # where the sidecar cannot be opened (or there is no fcntl) this process does too.
-        with self._write_lock:
-            if _HAS_FLOCK and self._process_lock_pid != os.getpid():
-                try:
-                    fd: int | None = os.open(self._process_lock_path, os.O_RDWR | os.O_CREAT)
-                except OSError:
-                    fd = None
-                self._process_lock, self._process_lock_pid = fd, os.getpid()
-            lock = self._process_lock
-            if lock is not None:
-                try:
-                    fcntl.flock(lock, fcntl.LOCK_EX)
-                except OSError:  # e.g. ENOLCK: no turn-taking, SQLite's lock still holds
-                    lock = None
+        # Processes then take turns too (``_process_turn``).
+        with self._write_lock, self._process_turn():
             try:
-                try:
-                    conn.execute("BEGIN IMMEDIATE")
-                except sqlite3.OperationalError as exc:
-                    raise StoreUnavailable(f"the SQLite store is not writable: {exc}") from exc
-                try:
-                    yield conn
-                except BaseException:
-                    conn.execute("ROLLBACK")
-                    raise
-                conn.execute("COMMIT")
-                self.local_writes += 1
-            finally:
-                if lock is not None:
-                    fcntl.flock(lock, fcntl.LOCK_UN)
+                conn.execute("BEGIN IMMEDIATE")
+            except sqlite3.OperationalError as exc:
+                raise StoreUnavailable(f"the SQLite store is not writable: {exc}") from exc
+            try:
+                yield conn
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+            conn.execute("COMMIT")
+            self.local_writes += 1
+
+    @contextlib.contextmanager
+    def _process_turn(self) -> Iterator[None]:
+        """This process's turn among the processes writing the file (ipalm serve --workers N):
+        an exclusive flock of the sidecar file <db>-writelock, taken under ``_write_lock``.
+        SQLite's lock stays the truth: a process without the flock (an older ipalm, the sqlite3
+        shell) still waits through the busy timeout, and where the sidecar cannot be opened or
+        locked (or there is no fcntl) this process does too."""
+        if _HAS_FLOCK and self._process_lock_pid != os.getpid():
+            try:
+                fd: int | None = os.open(self._process_lock_path, os.O_RDWR | os.O_CREAT)
+            except OSError:
+                fd = None
+            self._process_lock, self._process_lock_pid = fd, os.getpid()
+        lock = self._process_lock
+        if lock is not None:
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+            except OSError:  # e.g. ENOLCK: no turn-taking, SQLite's lock still holds
+                lock = None
+        try:
+            yield
+        finally:
+            if lock is not None:
+                fcntl.flock(lock, fcntl.LOCK_UN)
 
     def close(self) -> None:
         """Close every connection this store opened."""

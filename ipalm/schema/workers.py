@@ -68,9 +68,9 @@ def serve_options(host: str, port: int, log_level: str, workers: int = 1) -> dic
     }
 
 
-def server_config(host: str, port: int, log_level: str, workers: int = 1) -> uvicorn.Config:
-    """The uvicorn configuration of ``ipalm serve``."""
-    return uvicorn.Config(APP, **serve_options(host, port, log_level, workers))
+def server_config(host: str, port: int, log_level: str) -> uvicorn.Config:
+    """The uvicorn configuration of one ``ipalm serve`` worker."""
+    return uvicorn.Config(APP, **serve_options(host, port, log_level))
 
 
 def bind_reuseport(host: str, port: int, count: int) -> list[socket.socket]:
