@@ -57,7 +57,10 @@ HOME_NAME = "home"
 TMP_NAME = "tmp"
 
 #: JVM options. Heap capped at 1 GiB; the serial GC and C1-only JIT start faster
-#: and keep RSS lower than the G1/C2 defaults for a short-lived test server. The
+#: and keep RSS lower than the G1/C2 defaults for a short-lived test server. C1-only
+#: reserves 48 MiB for compiled code by default, which Cypher's generated classes fill
+#: in a few minutes of varied load: the JVM then stops compiling and every new query
+#: runs interpreted (bench/load.py then ran at half its throughput). 240 MiB is C2's default. The
 #: ``--add-opens`` flags are the ones Neo4j's own start script passes; without them
 #: the page cache and transaction log fall back to slower code paths and log
 #: warnings. ``IPALM_NEO4J_JAVA_OPTS`` is appended (so it wins, e.g. ``-Xmx2g``).
@@ -65,6 +68,7 @@ JAVA_OPTS: tuple[str, ...] = (
     "-Xmx1g",
     "-XX:+UseSerialGC",
     "-XX:TieredStopAtLevel=1",
+    "-XX:ReservedCodeCacheSize=240m",
     "--add-opens=java.base/java.nio=ALL-UNNAMED",
     "--add-opens=java.base/java.io=ALL-UNNAMED",
     "--add-opens=java.base/sun.nio.ch=ALL-UNNAMED",
