@@ -8,13 +8,18 @@ throughput, p50/p95/p99 latency per operation and the error counts, then checks 
 holds exactly the uploads it acknowledged (plus the preloaded ones); the exit status is 1 when
 there was an unexpected error or the check failed.
 
-    python bench/load.py [--clients 32] [--seconds 60] [--backend sqlite|neo4j]
+    python bench/load.py [--clients 32] [--seconds 60] [--warmup 10] [--backend sqlite|neo4j]
     python bench/load.py --server http://127.0.0.1:8000 --token ipalm_...
 
 Without ``--server`` it fills a fresh store (SQLite in a temporary directory, or the Neo4j of
 ``--neo4j-uri``/IPALM_TEST_NEO4J_URI, whose data is DELETED) with 40 documents and starts
 ``ipalm serve`` on it. Retryable answers (HTTP 429/503, STORE_UNAVAILABLE) are counted apart
 and retried, as the client and the uploader do.
+
+The clients first run for ``--warmup`` seconds (default 10) whose latencies are not counted:
+a freshly started server compiles each query on first use (Neo4j's Cypher planner takes up
+to 3 s for the first requests), which a long-running service has long done. Everything else
+counts from the start: errors, the request budget, and the uploads the count check expects.
 
 The clients are aiohttp sessions: client and server share the same cores, and httpx spent
 1.5 ms of CPU per request (aiohttp: 0.3 ms), a sixth of the machine taken from the server.
@@ -70,6 +75,8 @@ class Stats:
     """Latencies and outcomes of every request."""
 
     latencies: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    #: Latencies of requests started before this ``time.monotonic()`` are not recorded.
+    measure_from: float = float("-inf")
     retryable: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     unexpected: list[str] = field(default_factory=list)
     acknowledged: set[str] = field(default_factory=set)
@@ -96,7 +103,7 @@ async def request(
     headers = {"Content-Type": content_type} if content_type else {}
     for attempt in range(10):
         stats.requests += 1
-        started = time.perf_counter()
+        started = time.monotonic()
         try:
             async with session.post("/graphql", data=body(), headers=headers) as response:
                 status = response.status
@@ -104,7 +111,8 @@ async def request(
         except (aiohttp.ClientError, TimeoutError) as exc:
             stats.unexpected.append(f"{op}: {type(exc).__name__}: {exc}")
             return None
-        stats.latencies[op].append(time.perf_counter() - started)
+        if started >= stats.measure_from:
+            stats.latencies[op].append(time.monotonic() - started)
         try:
             answer: dict[str, Any] = json.loads(text)
         except ValueError:
@@ -182,10 +190,13 @@ async def run_client(
                 await request(session, "prior", stats, query_body(PRIOR, variables))
 
 
-def report(stats: Stats, elapsed: float, clients: int) -> None:
-    """Print throughput, latency percentiles and error counts."""
+def report(stats: Stats, elapsed: float, clients: int, warmup: float) -> None:
+    """Print throughput, latency percentiles and error counts (of the measured time)."""
     total = sum(len(v) for v in stats.latencies.values())
-    print(f"{clients} clients, {elapsed:.1f} s, {total} requests, {total / elapsed:.1f} req/s")
+    print(
+        f"{clients} clients, {elapsed:.1f} s after {warmup:g} s of warm-up, {total} requests,"
+        f" {total / elapsed:.1f} req/s"
+    )
     print(
         f"{'operation':<10}{'count':>8}{'req/s':>9}{'p50 ms':>9}{'p95 ms':>9}{'p99 ms':>9}"
         f"{'max ms':>9}{'retried':>9}"
@@ -208,7 +219,10 @@ def main() -> int:
     """Run the load test; 0 when there was no unexpected error and the count check passed."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--clients", type=int, default=32)
-    parser.add_argument("--seconds", type=float, default=60.0)
+    parser.add_argument("--seconds", type=float, default=60.0, help="measured time")
+    parser.add_argument(
+        "--warmup", type=float, default=10.0, help="seconds of load before the measured time"
+    )
     parser.add_argument("--max-requests", type=int, default=200_000, help="request budget")
     parser.add_argument("--backend", choices=("sqlite", "neo4j"), default="sqlite")
     parser.add_argument("--neo4j-uri", default=os.environ.get("IPALM_TEST_NEO4J_URI"))
@@ -255,8 +269,8 @@ def main() -> int:
             base = stack.enter_context(
                 serve(store_url(store), store.files.root, workers=args.workers)
             )
-        stats = Stats()
-        started = time.monotonic()
+        started = time.monotonic() + args.warmup
+        stats = Stats(measure_from=started)
         deadline = started + args.seconds
 
         async def everyone() -> None:
@@ -269,7 +283,7 @@ def main() -> int:
 
         asyncio.run(everyone())
         elapsed = time.monotonic() - started
-        report(stats, elapsed, args.clients)
+        report(stats, elapsed, args.clients, args.warmup)
         stored = stored_upload_ids(base, token, owner)
         expected = preloaded | stats.acknowledged
         duplicates = len(stored) - len(set(stored))

@@ -18,7 +18,8 @@ from tests.server_process import ROOT
 def test_a_short_load_run_passes_its_count_check(backend: str) -> None:
     if backend == "neo4j" and not NEO4J_URI:
         pytest.skip("no Neo4j configured")
-    args = ["--seconds", "4", "--clients", "6", "--workers", "2", "--backend", backend]
+    args = ["--seconds", "3", "--warmup", "1", "--clients", "6", "--workers", "2"]
+    args += ["--backend", backend]
     run = subprocess.run(
         [sys.executable, "bench/load.py", *args, "--seed", "7"],
         cwd=ROOT,

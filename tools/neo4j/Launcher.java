@@ -21,6 +21,7 @@
 
 import java.io.InputStream;
 import java.nio.file.Path;
+import java.time.Duration;
 import java.util.concurrent.CountDownLatch;
 import java.util.concurrent.atomic.AtomicBoolean;
 import org.neo4j.configuration.GraphDatabaseInternalSettings;
@@ -78,6 +79,11 @@ public final class Launcher {
                     .setConfig(GraphDatabaseSettings.memory_transaction_global_max_size, 256 * MIB)
                     .setConfig(GraphDatabaseSettings.preallocate_logical_logs, false)
                     .setConfig(GraphDatabaseSettings.logical_log_rotation_threshold, 16 * MIB)
+                    // By default a cached plan is replanned every 10 s while the statistics
+                    // change, which a fast-growing test database always does: each replan of
+                    // ipalm's larger queries blocks the request for 0.1-1 s of planning. Their
+                    // plans are index-driven and do not improve with fresher statistics.
+                    .setConfig(GraphDatabaseSettings.cypher_min_replan_interval, Duration.ofMinutes(10))
                     // Bolt's Netty event loops otherwise idle for a 5 s "quiet period"
                     // each on shutdown, which makes every stop take ~10 s.
                     .setConfig(GraphDatabaseInternalSettings.netty_server_shutdown_quiet_period, 0)
