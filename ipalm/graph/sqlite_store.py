@@ -1729,10 +1729,13 @@ class SQLiteStore(GraphStore):
         check_page_size(first)
         where = where or MeasurementFilter()
         clauses, params = self._filter_sql(where)
-        table = (
-            "measurements m JOIN object_instances o ON o.id = m.object_id"
-            " JOIN users u ON u.id = m.owner_id"
-        )
+        # Only the joins a filter needs (every measurement has its object and owner: NOT NULL
+        # foreign keys): the count of a page is then a scan of one index, not a three-way join.
+        table = "measurements m"
+        if where.dataset is not None or where.category is not None:
+            table += " JOIN object_instances o ON o.id = m.object_id"
+        if where.owner is not None:
+            table += " JOIN users u ON u.id = m.owner_id"
         ids, total, end, has_next = self._keyset_page(
             table, "m", clauses, params, first, after, descending=order == "-created"
         )
