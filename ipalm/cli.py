@@ -47,8 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--workers",
         type=int,
         default=1,
-        help="worker processes, each with its own SO_REUSEPORT socket (Linux spreads"
-        " connections over them) and its own connection to the store",
+        help="worker processes, each with its own connection to the store; the parent"
+        " accepts the connections and deals them to the workers in turn",
     )
     serve.add_argument("--log-level", default="info")
     _store_arg(serve)

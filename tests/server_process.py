@@ -12,7 +12,6 @@ from ipalm.schema.launch import (
     free_port,
     serve_command,
     wait_until_healthy,
-    wait_until_listening,
 )
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -43,9 +42,8 @@ class ServerProcess:
                 stderr=subprocess.STDOUT,
                 env=env,
             )
+        # With workers, the parent only listens once every worker has started its app.
         wait_until_healthy(self.base, self.process, self.log, timeout)
-        if self.workers > 1:
-            wait_until_listening(self.port, self.workers, self.process, timeout)
 
     def kill(self) -> None:
         """SIGKILL the server (no shutdown of any kind) and reap it."""

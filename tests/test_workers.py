@@ -1,4 +1,4 @@
-"""``ipalm serve --workers 2`` on SQLite, as real processes: connections spread over both
+"""``ipalm serve --workers 2`` on SQLite, as real processes: connections dealt evenly to both
 workers, uploads through both all land exactly once, SIGTERM stops everything and frees the
 port, a SIGKILLed worker is replaced; and the SQLite store's cross-process write lock.
 
@@ -35,7 +35,8 @@ from ipalm.schema.launch import listening_sockets, store_url, stored_upload_ids
 from tests.server_process import ROOT, ServerProcess
 
 pytestmark = pytest.mark.skipif(
-    not sys.platform.startswith("linux"), reason="SO_REUSEPORT balancing and /proc are Linux's"
+    not sys.platform.startswith("linux"),
+    reason="handing connections to workers, and /proc, are Linux's",
 )
 
 UPLOAD = (
@@ -166,7 +167,7 @@ def open_connections(served: Served, stack: ExitStack, count: int) -> None:
 
 
 def assert_spread(served: Served, count: int) -> None:
-    """Both workers hold some of the ``count`` open connections, and together all of them."""
+    """The two workers hold the ``count`` open connections, dealt in turn: half each."""
     per_worker: dict[int, int] = {}
 
     def all_seen() -> bool:
@@ -176,7 +177,7 @@ def assert_spread(served: Served, count: int) -> None:
 
     wait_for(all_seen, 10, f"{count} established connections, have {per_worker}")
     assert len(per_worker) == 2, per_worker
-    assert all(n > 0 for n in per_worker.values()), per_worker
+    assert max(per_worker.values()) - min(per_worker.values()) <= 1, per_worker
 
 
 # -- uploads -------------------------------------------------------------------------------
@@ -216,7 +217,7 @@ def upload(client: httpx.Client, doc: dict[str, Any]) -> dict[str, Any]:
 
 def test_keep_alive_connections_spread_over_both_workers(served: Served) -> None:
     assert len(worker_pids(served.pid)) == 2
-    assert listening_sockets(served.server.port) == 2  # each worker listens once it is ready
+    assert listening_sockets(served.server.port) == 1  # the parent's, dealing connections
     with ExitStack() as stack:
         open_connections(served, stack, CONNECTIONS)
         assert_spread(served, CONNECTIONS)
@@ -271,7 +272,7 @@ def test_a_killed_worker_is_replaced_and_the_server_keeps_answering(served: Serv
     assert len(before) == 2
     os.kill(before[1], signal.SIGKILL)
     with ExitStack() as stack:
-        # Connections meant for the dead worker's socket wait for its replacement.
+        # The surviving worker takes every connection until the replacement has started.
         open_connections(served, stack, 4)
     wait_for(
         lambda: len(now := worker_pids(served.pid)) == 2 and before[1] not in now,
@@ -279,6 +280,13 @@ def test_a_killed_worker_is_replaced_and_the_server_keeps_answering(served: Serv
         "a replacement worker",
     )
     replacement = (set(worker_pids(served.pid)) - set(before)).pop()
+
+    def replacement_serves() -> bool:
+        with ExitStack() as stack:
+            open_connections(served, stack, 2)
+            return connections_per_worker(served).get(replacement, 0) > 0
+
+    wait_for(replacement_serves, 60, "the replacement to take connections")
     with ExitStack() as stack:
         open_connections(served, stack, CONNECTIONS)
         assert_spread(served, CONNECTIONS)

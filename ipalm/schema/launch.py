@@ -123,20 +123,6 @@ def listening_sockets(port: int) -> int | None:
     return count
 
 
-def wait_until_listening(
-    port: int, workers: int, process: subprocess.Popen[bytes], timeout: float = 120.0
-) -> None:
-    """Wait until ``workers`` sockets listen on ``port`` (every worker of ``ipalm serve
-    --workers`` has started its app); at once where that cannot be seen (not Linux)."""
-    deadline = time.monotonic() + timeout
-    while (found := listening_sockets(port)) is not None and found < workers:
-        if process.poll() is not None:
-            raise RuntimeError(f"ipalm serve exited with {process.returncode}")
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"only {found} of {workers} workers listen after {timeout} s")
-        time.sleep(0.1)
-
-
 @contextmanager
 def serve(url: str, files: Path, timeout: float = 120.0, workers: int = 1) -> Iterator[str]:
     """Start ``ipalm serve`` (with ``workers`` processes) on a free port; yield its base URL
@@ -150,9 +136,8 @@ def serve(url: str, files: Path, timeout: float = 120.0, workers: int = 1) -> It
     )
     base = f"http://127.0.0.1:{port}"
     try:
+        # With workers, the parent only listens once every worker has started its app.
         wait_until_healthy(base, process, Path(log.name), timeout)
-        if workers > 1:
-            wait_until_listening(port, workers, process, timeout)
         yield base
     finally:
         process.terminate()
