@@ -4,7 +4,8 @@ uvicorn's own multi-worker mode hands one listening socket to every worker, and 
 every pending connection at once: a burst of new keep-alive connections (32 clients starting
 together) all go to whichever worker woke first, and the others idle. One ``SO_REUSEPORT``
 socket per worker spreads them by a hash of their addresses, which is no better than chance:
-32 clients split 20/12 as often as not, and the busier worker's clients waited 70 % longer.
+32 load clients split between 18/14 and 21/11 in six runs, and the busier worker's clients
+waited 70 % longer (a median of 136 against 80 ms).
 
 So the parent listens on the one socket, accepts each connection and hands it, over a Unix
 socket (``SCM_RIGHTS``), to the next worker in turn that is up; the worker serves it as if it
@@ -113,7 +114,11 @@ def _die_with_parent(parent: int) -> None:
 class HandedServer(uvicorn.Server):
     """A uvicorn server without a listening socket: it serves the connections that the
     parent accepts and sends over ``channel`` (one descriptor per message), and says
-    ``_READY`` on it once its app has started. It stops when the channel closes."""
+    ``_READY`` on it once its app has started. It stops when the channel closes.
+
+    uvicorn has no public call to serve an accepted connection, so this builds the protocol
+    as uvicorn's start-up does (its ``http_protocol_class``, ``server_state`` and lifespan
+    state: stable across the pinned versions, and tests/test_workers.py fails if not)."""
 
     def __init__(self, config: uvicorn.Config, channel: socket.socket) -> None:
         super().__init__(config)
