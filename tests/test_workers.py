@@ -9,6 +9,7 @@ of ``/proc/net/tcp`` whose local port is the server's.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -31,7 +32,7 @@ from ipalm.graph import open_store
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.graph.store import GraphStore
 from ipalm.schema import auth
-from ipalm.schema.launch import listening_sockets, store_url, stored_upload_ids
+from ipalm.schema.launch import store_url, stored_upload_ids
 from tests.server_process import ROOT, ServerProcess
 
 pytestmark = pytest.mark.skipif(
@@ -131,6 +132,23 @@ def established(pid: int, port: int) -> int:
             local, state, inode = fields[1], fields[3], fields[9]
             if state == "01" and int(local.rsplit(":", 1)[1], 16) == port and inode in inodes:
                 count += 1
+    return count
+
+
+def listening_sockets(port: int) -> int | None:
+    """How many sockets listen on TCP ``port`` (any address), from Linux's /proc/net/tcp and
+    tcp6; None where those tables do not exist."""
+    tables = [Path("/proc/net/tcp"), Path("/proc/net/tcp6")]
+    if not any(t.exists() for t in tables):
+        return None
+    count = 0
+    for table in tables:
+        with contextlib.suppress(OSError):
+            for line in table.read_text().splitlines()[1:]:
+                fields = line.split()
+                # fields[1] is "ADDRESS:PORT" in hex, fields[3] the state (0A: LISTEN)
+                if fields[3] == "0A" and int(fields[1].rsplit(":", 1)[1], 16) == port:
+                    count += 1
     return count
 
 

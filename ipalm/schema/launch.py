@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import socket
 import subprocess
 import sys
@@ -104,23 +103,6 @@ def stored_upload_ids(base: str, token: str, owner: str) -> list[str]:
             if not page["pageInfo"]["hasNextPage"]:
                 return ids
             after = page["pageInfo"]["endCursor"]
-
-
-def listening_sockets(port: int) -> int | None:
-    """How many sockets listen on TCP ``port`` (any address), from Linux's /proc/net/tcp and
-    tcp6; None where those tables do not exist."""
-    tables = [Path("/proc/net/tcp"), Path("/proc/net/tcp6")]
-    if not any(t.exists() for t in tables):
-        return None
-    count = 0
-    for table in tables:
-        with contextlib.suppress(OSError):
-            for line in table.read_text().splitlines()[1:]:
-                fields = line.split()
-                # fields[1] is "ADDRESS:PORT" in hex, fields[3] the state (0A: LISTEN)
-                if fields[3] == "0A" and int(fields[1].rsplit(":", 1)[1], 16) == port:
-                    count += 1
-    return count
 
 
 @contextmanager
