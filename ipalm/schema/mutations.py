@@ -243,7 +243,7 @@ class Mutation:
         if wait > 0:
             raise RateLimited(f"too many failed logins; try again in {wait:.0f} s", wait)
         store = info.context.store
-        user = await store_call(info.context.store, store.get_user, username)
+        user = await store_call(store, store.get_user, username)
         ok = await run_in_threadpool(
             auth.verify_password, user.password_hash if user else None, password
         )
@@ -255,9 +255,7 @@ class Mutation:
         limiter.succeeded(username)
         info.context.user = user  # the payload's user may see their own email
         token = auth.new_token()
-        await store_call(
-            info.context.store, store.create_token, user.username, auth.token_hash(token), "login"
-        )
+        await store_call(store, store.create_token, user.username, auth.token_hash(token), "login")
         return LoginPayload(token=token, user=user_type(user))
 
     @strawberry.mutation(description="Revoke a token of yours (by default the one in use).")
@@ -347,9 +345,9 @@ class Mutation:
         if not user.is_admin and all(r is not None and r.owner != user.username for r in found):
             raise Forbidden("you own neither of these objects")
         store = info.context.store
-        await store_call(info.context.store, store.mark_same_object, ids[0], ids[1])
-        group = await store_call(info.context.store, store.same_objects, ids[0])
-        records = await store_call(info.context.store, store.get_object_instances, [ids[0], *group])
+        await store_call(store, store.mark_same_object, ids[0], ids[1])
+        group = await store_call(store, store.same_objects, ids[0])
+        records = await store_call(store, store.get_object_instances, [ids[0], *group])
         return [object_type(r) for r in records if r is not None]
 
     @strawberry.mutation(description="Delete a measurement of yours with everything it owns.")
