@@ -13,7 +13,7 @@ there was an unexpected error or the check failed.
 
 Without ``--server`` it fills a fresh store (SQLite in a temporary directory, or the Neo4j of
 ``--neo4j-uri``/IPALM_TEST_NEO4J_URI, whose data is DELETED) with 40 documents and starts
-``ipalm serve`` on it. Retryable answers (HTTP 429/503, STORE_UNAVAILABLE) are counted apart
+``ipalm serve`` on it. Retryable answers (``ipalm.client.is_retryable``) are counted apart
 and retried, as the client and the uploader do.
 
 The clients first run for ``--warmup`` seconds (default 10) whose latencies are not counted:
@@ -46,6 +46,7 @@ from typing import Any
 
 import aiohttp
 
+from ipalm.client import is_retryable
 from ipalm.graph import open_store
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.schema import auth
@@ -67,7 +68,6 @@ PRIOR = (
 CATEGORIES = ("mug", "banana", "box", "sponge")
 PROPERTIES = ("density", "elasticity", "material", "mass")
 PRELOADED = 40
-RETRYABLE_CODES = {"STORE_UNAVAILABLE", "RATE_LIMITED"}
 
 
 @dataclass
@@ -121,7 +121,7 @@ async def request(
         codes = {e.get("extensions", {}).get("code") for e in answer.get("errors") or []}
         if status == 200 and not codes:
             return answer
-        if status in (429, 503) or (codes and codes <= RETRYABLE_CODES):
+        if is_retryable(status, codes):
             stats.retryable[op] += 1
             await asyncio.sleep(min(2.0, 0.05 * 2**attempt))
             continue

@@ -28,7 +28,7 @@ import math
 import os
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from types import MappingProxyType, TracebackType
@@ -58,6 +58,7 @@ __all__ = [
     "SetupBias",
     "StoreUnavailableError",
     "UnauthenticatedError",
+    "is_retryable",
 ]
 
 DEFAULT_SERVER: Final = "http://127.0.0.1:8000"
@@ -214,6 +215,18 @@ _STATUS_CODES: Final[Mapping[int, str]] = MappingProxyType(
         504: "SERVICE_UNAVAILABLE",
     }
 )
+
+
+#: HTTP statuses of answers to try again later: rate limited, or the service or its store down.
+RETRYABLE_STATUSES: Final = frozenset({429, 502, 503, 504})
+#: Error codes of answers to try again later (a request that failed before changing anything).
+RETRYABLE_CODES: Final = frozenset({"RATE_LIMITED", "STORE_UNAVAILABLE"})
+
+
+def is_retryable(status: int, codes: Collection[str | None]) -> bool:
+    """Whether an answer with HTTP ``status`` and the error codes ``codes`` may be retried:
+    a retryable status, or errors whose codes are all retryable."""
+    return status in RETRYABLE_STATUSES or (bool(codes) and set(codes) <= RETRYABLE_CODES)
 
 
 def error_for(

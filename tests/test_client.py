@@ -31,6 +31,7 @@ from ipalm.client import (
     ServiceUnavailableError,
     StoreUnavailableError,
     UnauthenticatedError,
+    is_retryable,
 )
 from ipalm.graph.store import GraphStore, UploadItem
 from ipalm.priors.cache import VERSION_TTL
@@ -496,6 +497,25 @@ PRIOR_JSON: dict[str, Any] = {
 
 def mock_client(handler: Any, **kwargs: Any) -> Client:
     return Client("http://ipalm.test", transport=httpx.MockTransport(handler), **kwargs)
+
+
+@pytest.mark.parametrize(
+    ("status", "codes", "retryable"),
+    [
+        (429, set(), True),
+        (503, {"STORE_UNAVAILABLE"}, True),
+        (502, set(), True),
+        (200, {"STORE_UNAVAILABLE"}, True),  # a resolver's store call failed, nothing written
+        (200, {"RATE_LIMITED", "STORE_UNAVAILABLE"}, True),
+        (200, {"STORE_UNAVAILABLE", "BAD_USER_INPUT"}, False),  # one error is the request's
+        (400, set(), False),
+        (200, set(), False),
+        (500, {"INTERNAL_SERVER_ERROR"}, False),
+        (401, {"UNAUTHENTICATED"}, False),
+    ],
+)
+def test_which_answers_are_retryable(status: int, codes: set[str], retryable: bool) -> None:
+    assert is_retryable(status, codes) is retryable
 
 
 def test_http_failures_are_client_errors() -> None:

@@ -1,7 +1,7 @@
 """Many clients uploading to the same objects and categories at once, with reads in between.
 
 Against a real ``ipalm serve`` on each backend: every upload ends accepted (the uploader
-retries documented retryable answers: HTTP 429/502/503/504 and STORE_UNAVAILABLE), reads only
+retries documented retryable answers, ``ipalm.client.is_retryable``), reads only
 ever fail with retryable answers (retried here), nothing deadlocks, and afterwards the priors'
 statistics equal a rebuild from the stored measurements (no lost update).
 """
@@ -15,6 +15,7 @@ from typing import Any
 
 import httpx
 
+from ipalm.client import is_retryable
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.graph.store import GraphStore
 from ipalm.ingest.uploader import PreparedDocument, Uploader
@@ -25,7 +26,6 @@ from tests.test_crash import prepared
 
 CLIENTS = 8
 DOCUMENTS_EACH = 12
-RETRYABLE = {"STORE_UNAVAILABLE", "RATE_LIMITED"}
 READS = [
     '{ measurements(first: 20, filter: {category: "mug"}) { totalCount edges { node { id'
     " estimates { property { name } } } } } }",
@@ -43,7 +43,7 @@ def read(client: httpx.Client, query: str, problems: list[str]) -> None:
         codes = {e.get("extensions", {}).get("code") for e in body.get("errors", [])}
         if response.status_code == 200 and not codes:
             return
-        if response.status_code in (429, 502, 503, 504) or codes <= RETRYABLE:
+        if is_retryable(response.status_code, codes):
             time.sleep(0.1 * 2**attempt)
             continue
         problems.append(f"{response.status_code} {body}")

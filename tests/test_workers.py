@@ -28,6 +28,7 @@ from typing import Any
 import httpx
 import pytest
 
+from ipalm.client import is_retryable
 from ipalm.graph import open_store
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.graph.store import GraphStore
@@ -44,7 +45,6 @@ UPLOAD = (
     "mutation U($document: JSONObject!, $files: [FileInput!]) {"
     " uploadMeasurement(document: $document, files: $files) { accepted created uploadId } }"
 )
-RETRYABLE = {"STORE_UNAVAILABLE", "RATE_LIMITED"}
 CONNECTIONS = 16
 
 
@@ -225,7 +225,7 @@ def upload(client: httpx.Client, doc: dict[str, Any]) -> dict[str, Any]:
         if response.status_code == 200 and not codes:
             result: dict[str, Any] = body["data"]["uploadMeasurement"]
             return result
-        assert response.status_code in (429, 503) or (codes and codes <= RETRYABLE), body
+        assert is_retryable(response.status_code, codes), body
         time.sleep(0.05 * 2**attempt)
     raise AssertionError(f"upload {doc['upload_id']} still retryable after 10 attempts")
 

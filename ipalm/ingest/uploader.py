@@ -19,6 +19,7 @@ from typing import Any
 
 import httpx
 
+from ipalm.client import RETRYABLE_STATUSES, is_retryable
 from ipalm.graph.errors import FieldError
 
 DEFAULT_SERVER = "http://127.0.0.1:8000"
@@ -226,7 +227,7 @@ class Uploader:
             except httpx.TransportError as exc:
                 last = f"{type(exc).__name__}: {exc}"
                 continue
-            if response.status_code in (429, 502, 503, 504):
+            if response.status_code in RETRYABLE_STATUSES:
                 last = f"HTTP {response.status_code}"
                 continue
             try:
@@ -235,8 +236,8 @@ class Uploader:
                 raise UploadFailed(f"HTTP {response.status_code}: not a JSON answer") from None
             if body.get("errors"):
                 messages = "; ".join(e.get("message", "?") for e in body["errors"])
-                code = body["errors"][0].get("extensions", {}).get("code")
-                if code == "STORE_UNAVAILABLE":
+                codes = {e.get("extensions", {}).get("code") for e in body["errors"]}
+                if is_retryable(response.status_code, codes):
                     last = messages
                     continue
                 raise UploadFailed(f"the server refused the request: {messages}")
