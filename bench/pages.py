@@ -25,7 +25,7 @@ from pathlib import Path
 
 from ipalm.benchmark import seed_benchmark
 from ipalm.benchmark.service import submit_file
-from ipalm.benchmark.submissions import to_csv
+from ipalm.benchmark.submissions import scaled_truth_csv
 from ipalm.benchmark.tasks import load_task
 from ipalm.graph.model import MeasurementFilter
 from ipalm.graph.samples import legacy_shaped_document, sample_files
@@ -56,25 +56,13 @@ def submit_entries(store: GraphStore, entries: int = 12) -> None:
     modalities = ("rgb", "depth", "force-torque", "gripper")
     for k in range(entries):
         scale, rel_std = 1.0 + 0.02 * (k - entries / 2), 0.01 + 0.01 * k
-        estimates = [
-            {
-                "dataset": o.dataset,
-                "dataset_id": o.dataset_id,
-                "trial": 0,
-                "mean": o.value * scale,
-                "std": o.value * rel_std,
-                "time_s": 0.5,
-            }
-            for o in task.objects
-            if o.value is not None
-        ]
         submit_file(
             store,
             task="ycb-mass",
             setup=f"bench setup {k}",
             algorithm=f"https://example.org/bench/{k}",
             modality=modalities[k % len(modalities)],
-            text=to_csv(task, estimates),
+            text=scaled_truth_csv(task, scale, rel_std),
             owner="bench",
         )
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from ipalm.benchmark import seed_benchmark
 from ipalm.benchmark.service import submit_file
-from ipalm.benchmark.submissions import to_csv
+from ipalm.benchmark.submissions import scaled_truth_csv
 from ipalm.benchmark.tasks import load_task
 from ipalm.graph.model import GraspOutcome, GraspProposalInput
 from ipalm.graph.samples import legacy_shaped_document, sample_files
@@ -120,19 +120,7 @@ def submit_mass(
     """A ycb-mass submission of the first 20 objects: each true mass times ``scale``, with a
     std of ``rel_std`` of it, through the benchmark's own CSV path."""
     task = load_task(store, "ycb-mass")
-    estimates = [
-        {
-            "dataset": o.dataset,
-            "dataset_id": o.dataset_id,
-            "trial": 0,
-            "mean": o.value * scale,
-            "std": o.value * rel_std,
-            "time_s": 0.5,
-        }
-        for o in task.objects[:20]
-        if o.value is not None
-    ]
-    text = to_csv(task, estimates) + "ycb,no-such-object,0,1.0,0.1,kg,\n"
+    text = scaled_truth_csv(task, scale, rel_std, objects=20) + "ycb,no-such-object,0,1.0,0.1,kg,\n"
     submit_file(
         store,
         task="ycb-mass",

@@ -10,7 +10,7 @@ import pytest
 from ipalm.benchmark import metrics
 from ipalm.benchmark.ground_truth import GroundTruth
 from ipalm.benchmark.scoring import score
-from ipalm.benchmark.submissions import parse_submission
+from ipalm.benchmark.submissions import parse_submission, scaled_truth_csv
 from ipalm.benchmark.tasks import BenchmarkTask
 from ipalm.graph.errors import DocumentError
 
@@ -165,3 +165,16 @@ def test_a_wrong_header_refuses_the_file() -> None:
     with pytest.raises(DocumentError) as info:
         parse_submission("dataset,dataset_id,trial,label,p,time_s\n", _task())
     assert info.value.errors[0].path == "file"
+
+
+def test_a_scaled_truth_file_parses_back_to_the_scaled_values() -> None:
+    task = _task("continuous")
+    parsed = parse_submission(scaled_truth_csv(task, 1.1, 0.05, objects=2), task)
+    assert parsed.rejected == [] and parsed.rows == 2
+    got = {e["dataset_id"]: (e["mean"], e["std"]) for e in parsed.estimates}
+    assert got.keys() == {"a", "b"}
+    for o in task.objects[:2]:
+        assert o.value is not None
+        assert got[o.dataset_id] == pytest.approx((o.value * 1.1, o.value * 0.05))
+    with pytest.raises(ValueError, match="continuous"):
+        scaled_truth_csv(_task("categorical"), 1.0, 0.1)

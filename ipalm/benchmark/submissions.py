@@ -339,3 +339,27 @@ def to_csv(task: BenchmarkTask, estimates: list[JsonObject]) -> str:
             for label, p in e["probabilities"].items():
                 writer.writerow([e["dataset"], e["dataset_id"], e["trial"], label, repr(p), time_s])
     return buffer.getvalue()
+
+
+def scaled_truth_csv(
+    task: BenchmarkTask, scale: float, rel_std: float, objects: int | None = None
+) -> str:
+    """A synthetic submission file of a continuous task, for demos, tests and benchmarks: the
+    true value of each of the first ``objects`` objects (all by default) times ``scale``, with
+    a std of ``rel_std`` of that value and 0.5 s per estimate. Objects without a value are left
+    out."""
+    if task.kind != "continuous":
+        raise ValueError(f"task {task.name!r} is {task.kind}: scaled values need a continuous one")
+    estimates: list[JsonObject] = [
+        {
+            "dataset": o.dataset,
+            "dataset_id": o.dataset_id,
+            "trial": 0,
+            "mean": o.value * scale,
+            "std": o.value * rel_std,
+            "time_s": 0.5,
+        }
+        for o in task.objects[:objects]
+        if o.value is not None
+    ]
+    return to_csv(task, estimates)
