@@ -8,7 +8,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from ipalm.benchmark.metrics import DEFAULT_METRIC, MetricInfo, metric_infos
-from ipalm.benchmark.tasks import BenchmarkTask, load_task, resolve_modality
+from ipalm.benchmark.tasks import BenchmarkTask, load_task, task_and_modality
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.graph.model import JsonObject, SubmissionRecord
 from ipalm.graph.store import GraphStore
@@ -148,19 +148,7 @@ def board(
     problem of the first two at once). ``load`` reads the task (``tasks.load_task``).
     ``ipalm.benchmark.cache.BoardCache`` keeps the result until a task or submission is added.
     """
-    errors: list[FieldError] = []
-    the_task = None
-    try:
-        the_task = load(store, task)
-    except DocumentError as exc:
-        errors.extend(exc.errors)
-    if modality is not None:
-        try:
-            modality = resolve_modality(modality)
-        except DocumentError as exc:
-            errors.extend(exc.errors)
-    if errors or the_task is None:
-        raise DocumentError(errors)
+    the_task, modality = task_and_modality(store, task, modality, load=load)
     info = metric_info(the_task.kind, order_by)
     entries = rank(store.submissions(the_task.name, modality), info)
     return Board(the_task, modality, info, tuple(entries), tuple(groups(entries, info)))

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from ipalm.benchmark.scoring import score
 from ipalm.benchmark.submissions import ParsedSubmission, parse_submission
-from ipalm.benchmark.tasks import BenchmarkTask, load_task, resolve_modality
+from ipalm.benchmark.tasks import BenchmarkTask, task_and_modality
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.graph.model import JsonObject, LabelKind, SubmissionRecord
 from ipalm.graph.normalize import canonical_json
@@ -99,17 +99,7 @@ def submit_file(
     errors: list[FieldError] = []
     setup = _text(setup, "setup", errors)
     algorithm = _text(algorithm, "algorithm", errors)
-    the_task: BenchmarkTask | None = None
-    try:
-        the_task = load_task(store, task)
-    except DocumentError as exc:
-        errors.extend(exc.errors)
-    try:
-        modality = resolve_modality(modality)
-    except DocumentError as exc:
-        errors.extend(exc.errors)
-    if errors or the_task is None:
-        raise DocumentError(errors)
+    the_task, modality = task_and_modality(store, task, modality, errors)
     parsed = parse_submission(text, the_task, label_aliases(store, the_task))
     if not parsed.estimates:
         problems = [FieldError(f"file.{e.path}", e.message) for e in parsed.rejected]

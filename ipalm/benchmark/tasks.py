@@ -4,8 +4,9 @@ truth source; and the input modalities that entries are grouped by."""
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import overload
 
 from ipalm.benchmark.ground_truth import (
     MEASURED,
@@ -224,3 +225,49 @@ def load_task(store: GraphStore, name: str, path: str = "task") -> BenchmarkTask
         known = ", ".join(t.name for t in store.benchmark_tasks()) or "none"
         raise DocumentError([FieldError(path, f"unknown task {name!r} (known: {known})")])
     return BenchmarkTask.from_record(record)
+
+
+@overload
+def task_and_modality(
+    store: GraphStore,
+    task: str,
+    modality: str,
+    errors: Sequence[FieldError] = (),
+    load: Callable[[GraphStore, str], BenchmarkTask] = load_task,
+) -> tuple[BenchmarkTask, str]: ...
+
+
+@overload
+def task_and_modality(
+    store: GraphStore,
+    task: str,
+    modality: str | None,
+    errors: Sequence[FieldError] = (),
+    load: Callable[[GraphStore, str], BenchmarkTask] = load_task,
+) -> tuple[BenchmarkTask, str | None]: ...
+
+
+def task_and_modality(
+    store: GraphStore,
+    task: str,
+    modality: str | None,
+    errors: Sequence[FieldError] = (),
+    load: Callable[[GraphStore, str], BenchmarkTask] = load_task,
+) -> tuple[BenchmarkTask, str | None]:
+    """The task named ``task`` (read by ``load``) and the key of ``modality`` (None stays
+    None). DocumentError with every problem at once: those of the task, of the modality, and
+    ``errors`` that the caller found before."""
+    problems = list(errors)
+    the_task: BenchmarkTask | None = None
+    try:
+        the_task = load(store, task)
+    except DocumentError as exc:
+        problems.extend(exc.errors)
+    if modality is not None:
+        try:
+            modality = resolve_modality(modality)
+        except DocumentError as exc:
+            problems.extend(exc.errors)
+    if problems or the_task is None:
+        raise DocumentError(problems)
+    return the_task, modality
