@@ -1,5 +1,6 @@
-"""Entries from the simulated lab: a small seeded run (three objects weighed at two noise
-levels) on a real SQLite store, scored against the simulation's truth."""
+"""Entries from the simulated lab: small seeded runs (three objects weighed, two squeezed and
+looked at, one measured, at two noise levels) on a real SQLite store, scored against the
+simulation's truth."""
 
 from __future__ import annotations
 
@@ -129,6 +130,62 @@ def test_the_cli_submits_lab_folders(
     board = json.loads(capsys.readouterr().out)
     assert [e["setup"].rsplit(" ", 1)[1] for e in board] == ["x1", "x30"]
     assert main(["bench", "sim", "--from", str(tmp_path / "nothing"), *where]) == 1
+
+
+@pytest.fixture(scope="module")
+def squeeze_and_look(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[SimEntry]]:
+    """The foam brick and the potted meat can squeezed and looked at, at two noise levels."""
+    tmp = tmp_path_factory.mktemp("sim-squeeze-look")
+    store = _open(tmp)
+    entries = run_and_submit(
+        store, ["061", "010"], ["squeeze", "look"], NOISE, out_dir=tmp / "lab", echo=lambda _: None
+    )
+    store.close()
+    return tmp / "lab", entries
+
+
+def test_squeeze_and_look_give_one_task_per_property(
+    squeeze_and_look: tuple[Path, list[SimEntry]],
+) -> None:
+    _, entries = squeeze_and_look
+    by_property: dict[str, list[SimEntry]] = {}
+    for e in entries:
+        by_property.setdefault(e.task.rsplit("-", 1)[0], []).append(e)
+    assert set(by_property) == {"sim-stiffness", "sim-category", "sim-material"}
+    for prop, found in by_property.items():
+        # Every noise level is an entry of the same task, whatever failed at one of them.
+        assert len({e.task for e in found}) == 1, prop
+        assert [e.noise_scale for e in found] == NOISE, prop
+    for e in by_property["sim-stiffness"]:
+        score = e.submission.score
+        assert e.submission.modality == "gripper"
+        assert score["n"] + score["missing"] == 2 and score["mae"] >= 0
+    for e in by_property["sim-category"]:
+        score = e.submission.score
+        assert e.submission.modality == "rgb"
+        assert score["n"] == 2 and 0.0 <= score["accuracy"] <= 1.0 and score["log_loss"] > 0
+
+
+def test_a_failed_squeeze_counts_as_missing_in_the_same_task(
+    squeeze_and_look: tuple[Path, list[SimEntry]], tmp_path: Path
+) -> None:
+    root, entries = squeeze_and_look
+    (full,) = [e for e in entries if e.task.startswith("sim-stiffness") and e.noise_scale == 1]
+    assert full.submission.score["n"] == 2
+    copy = tmp_path / "copy"
+    shutil.copytree(root / "noise-1", copy)
+    squeezes = sorted(copy.rglob("stiffness_0"))
+    assert len(squeezes) == 2
+    shutil.rmtree(squeezes[0])  # as if the lab had skipped it: the object slipped
+    store = _open(tmp_path)
+    try:
+        found = submit_lab_run(store, _folders(copy))
+        (stiffness,) = [e for e in found if e.task.startswith("sim-stiffness")]
+        assert stiffness.task == full.task
+        assert stiffness.submission.score["n"] == 1 and stiffness.submission.score["missing"] == 1
+        assert len(load_task(store, stiffness.task).objects) == 2
+    finally:
+        store.close()
 
 
 def test_the_noise_scale_reaches_the_size_measurement(tmp_path: Path) -> None:

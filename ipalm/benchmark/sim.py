@@ -184,13 +184,15 @@ def read_lab_run(experiment_dirs: Sequence[Path]) -> tuple[list[JsonObject], lis
     return truths, [levels[k] for k in sorted(levels)]
 
 
-def sim_task(
-    recorded: str, truths: Sequence[JsonObject], keys: set[tuple[str, str]]
-) -> BenchmarkTask:
-    """The task of one recorded property over the objects ``keys`` (dataset, id), with the
-    simulation's truth; named ``sim-<property>-<8 hex of its ground truth>``."""
+def sim_task(recorded: str, truths: Sequence[JsonObject]) -> BenchmarkTask:
+    """The task of one recorded property over every object of ``truths`` that the simulation
+    has a value of, with that value; named ``sim-<property>-<8 hex of its ground truth>``.
+
+    An object whose action failed at one noise level (a squeeze that slipped) stays in the
+    task and counts as missing in that level's entry, so that every level of one run is an
+    entry of the same task."""
     prop = SIM_PROPERTIES[recorded]
-    objects = [g for g in simulation(truths, prop.task_property) if g.key in keys]
+    objects = simulation(truths, prop.task_property)
     if prop.task_property == "material":
         objects = [
             GroundTruth(g.dataset, g.dataset_id, SIMULATION, label=_material(g.label or ""))
@@ -241,11 +243,8 @@ def submit_lab_run(
     if not (std_scale > 0 and math.isfinite(std_scale)):
         raise DocumentError([FieldError("std_scale", f"must be positive, got {std_scale!r}")])
     truths, levels = read_lab_run(experiment_dirs)
-    by_property: dict[str, set[tuple[str, str]]] = defaultdict(set)
-    for level in levels:
-        for recorded, items in level.estimates.items():
-            by_property[recorded].update((e["dataset"], e["dataset_id"]) for e in items)
-    tasks = {recorded: sim_task(recorded, truths, keys) for recorded, keys in by_property.items()}
+    recorded_properties = {recorded for level in levels for recorded in level.estimates}
+    tasks = {recorded: sim_task(recorded, truths) for recorded in sorted(recorded_properties)}
     install_tasks(store, [t for t in tasks.values() if t.objects])
     out: list[SimEntry] = []
     for level in levels:
