@@ -13,7 +13,7 @@ import pytest
 pytest.importorskip("pybullet")
 
 from ipalm.benchmark import leaderboard as lb
-from ipalm.benchmark.ground_truth import SIMULATION
+from ipalm.benchmark.ground_truth import SIMULATION, simulation
 from ipalm.benchmark.sim import SimEntry, run_and_submit, submit_lab_run
 from ipalm.benchmark.tasks import load_task
 from ipalm.cli import main
@@ -205,3 +205,36 @@ def test_the_noise_scale_reaches_the_size_measurement(tmp_path: Path) -> None:
     # The same scene seen with 30 times the disparity error: another estimate (it once was
     # the same, the noise scale did not reach measure_size's own depth noise).
     assert low["mae"] != high["mae"]
+
+
+def test_curved_objects_are_measured_against_the_same_box(tmp_path: Path) -> None:
+    store = _open(tmp_path)
+    try:
+        (entry,) = run_and_submit(
+            store, ["011", "025"], ["measure_size"], [1.0], out_dir=tmp_path / "lab"
+        )
+        task = load_task(store, entry.task)
+    finally:
+        store.close()
+    # The banana's and the mug's longest sides on the upright box, not on the scan's extents
+    # (178 and 117 mm, which measure_size missed by 18 and 13 mm).
+    truth = {g.dataset_id: g.value for g in task.objects}
+    assert truth == {
+        "011_banana": pytest.approx(0.1976, abs=0.001),
+        "025_mug": pytest.approx(0.1053, abs=0.001),
+    }
+    score = entry.submission.score
+    assert score["n"] == 2 and score["mae"] < 0.003 and score["coverage95"] == 1.0
+
+
+def test_the_truth_of_an_object_whose_every_action_failed_is_its_models() -> None:
+    model = {"mass_kg": 0.1, "stiffness_n_per_m": 800.0, "size_m": [0.2, 0.07, 0.04]}
+    failed = {"object": "011_banana", "noise_scale": 30.0, "model": model, "truth": []}
+    (mass,) = simulation([failed], "mass")
+    assert (mass.dataset_id, mass.value) == ("011_banana", 0.1)
+    (size,) = simulation([failed], "size")
+    assert size.value == 0.2
+    # A folder written before the lab recorded the model and size_m: the action's extents.
+    old = {"object": "025_mug", "truth": [{"action": "weigh", "extents_m": [0.09, 0.117, 0.08]}]}
+    assert [g.value for g in simulation([old], "size")] == [0.117]
+    assert simulation([{"object": "025_mug", "truth": []}], "size") == []

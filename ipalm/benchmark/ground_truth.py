@@ -125,8 +125,11 @@ _SIM_KEYS = {"mass": "mass_kg", "stiffness": "stiffness_n_per_m"}
 def simulation(truth_documents: Iterable[JsonObject], property_name: str) -> list[GroundTruth]:
     """The simulated lab's true values (``truth.json`` documents), one per object, exact.
 
-    ``size`` is the longest side of the object's extents; ``category`` and ``material`` the
-    labels the scene was built with. Objects appear once (the first truth of each).
+    ``size`` is the longest side of the object's upright box (``size_m``: the box rule of
+    ``measure_size`` on the exact mesh), or of its mesh's extents in folders written before the
+    lab recorded ``size_m``; ``category`` and ``material`` the labels the scene was built with.
+    Each document's action truths are read first, then its ``model`` truth (written also when
+    every action failed). Objects appear once (the first truth of each).
     """
     from ipalm.priors.seed import YCB_DATASET, ycb_reference_rows
 
@@ -136,7 +139,8 @@ def simulation(truth_documents: Iterable[JsonObject], property_name: str) -> lis
     for doc in truth_documents:
         name = str(doc.get("object"))
         dataset_id = ids.get(name, name)
-        for truth in doc.get("truth", []):
+        model = doc.get("model")
+        for truth in [*doc.get("truth", []), *([model] if isinstance(model, dict) else [])]:
             if dataset_id in seen:
                 break
             item = _sim_item(truth, property_name, YCB_DATASET, dataset_id)
@@ -152,8 +156,9 @@ def _sim_item(truth: JsonObject, prop: str, dataset: str, dataset_id: str) -> Gr
         if value is None:
             return None
         return GroundTruth(dataset, dataset_id, SIMULATION, float(value), 0.0, category=category)
-    if prop == "size" and truth.get("extents_m"):
-        side = max(float(v) for v in truth["extents_m"])
+    sides = truth.get("size_m") or truth.get("extents_m")
+    if prop == "size" and sides:
+        side = max(float(v) for v in sides)
         return GroundTruth(dataset, dataset_id, SIMULATION, side, 0.0, category=category)
     if prop in ("category", "material") and truth.get(prop):
         return GroundTruth(dataset, dataset_id, SIMULATION, label=str(truth[prop]))

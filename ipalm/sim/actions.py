@@ -64,6 +64,7 @@ __all__ = [
     "squeeze_model_rel_std",
     "true_size",
     "true_stiffness",
+    "upright_size",
     "weigh",
     "world_vertices",
 ]
@@ -932,6 +933,24 @@ def _box_sides(points: np.ndarray, floor: float) -> tuple[float, float, float, f
     with x the long and y the short horizontal side, z the height above the plane."""
     la, lb, theta = _min_area_rectangle(points[:, :2])
     return la, lb, float(points[:, 2].max() - floor), theta
+
+
+def upright_size(model: Any) -> dict[str, float]:
+    """The size of an object model (``ipalm.sim.assets.ObjectModel``) standing upright as
+    scanned, in any yaw: ``measure_size``'s box rule on its visual mesh, with the bottom at the
+    lowest vertex. The simulated lab's ground truth of size: unlike the mesh's axis-aligned
+    extents, it does not depend on how the scan's axes lie around a curved object (a banana's
+    long side is 198 mm on this box, 178 mm on the extents)."""
+    return dict(zip(("x", "y", "z"), _upright_sides(str(model.visual_path)), strict=True))
+
+
+@cache
+def _upright_sides(visual_path: str) -> tuple[float, float, float]:
+    import trimesh
+
+    v = np.asarray(trimesh.load_mesh(visual_path, process=False).vertices, dtype=float)
+    x, y, z, _ = _box_sides(v, float(v[:, 2].min()))
+    return x, y, z
 
 
 def true_size(scene: SceneLike, body: int) -> dict[str, float]:

@@ -10,8 +10,10 @@ identity (dataset ``ycb``, its 3-digit id). ``ipalm format`` and ``ipalm upload`
 like any lab's folders.
 
 What the simulation was configured with (the true mass, the contact stiffness set from the
-material, the true labels) is written beside, in ``truth.json`` of each experiment folder, never
-into the measurements: the benchmark's simulated ground truth.
+material, the true labels, the size) is written beside, in ``truth.json`` of each experiment
+folder, never into the measurements: the benchmark's simulated ground truth. ``model`` holds the
+object's (``model_truth``), written even when every action failed; ``truth`` one entry per
+action that ran, with the same values.
 """
 
 from __future__ import annotations
@@ -219,6 +221,23 @@ def noise_options(action: str, noise_scale: float) -> dict[str, Any]:
     return {name: parameters[name].default * noise_scale for name in NOISE_PARAMETERS[action]}
 
 
+def model_truth(model: Any) -> dict[str, Any]:
+    """What the simulation knows of an object model whatever its actions give: the mass (None
+    when the YCB table has none), the contact stiffness the squeeze sets, the true labels, the
+    mesh's axis-aligned extents and its size (``actions.upright_size``, longest side first)."""
+    from ipalm.sim import actions
+
+    size = actions.upright_size(model)
+    return {
+        "mass_kg": model.mass_kg if model.mass_known else None,
+        "stiffness_n_per_m": STIFFNESS_BY_MATERIAL.get(model.material or "", DEFAULT_STIFFNESS),
+        "category": model.category,
+        "material": model.material,
+        "extents_m": list(model.extents_m),
+        "size_m": sorted(size.values(), reverse=True),
+    }
+
+
 def _act(
     action: str, model: Any, seed: int, noise_scale: float = 1.0
 ) -> tuple[list[tuple[str, Any]], dict[str, Any]]:
@@ -228,7 +247,7 @@ def _act(
     from ipalm.sim.gripper import Gripper
     from ipalm.sim.scene import Scene
 
-    stiffness = STIFFNESS_BY_MATERIAL.get(model.material or "", DEFAULT_STIFFNESS)
+    truth = model_truth(model)
     with Scene(seed) as scene:
         scene.add_table()
         # Upright (the scan's own pose) with a random yaw: dropped in any orientation, lying
@@ -237,17 +256,10 @@ def _act(
         if action == "squeeze":
             # Soft contacts only for the squeeze: under a 20 N grip the pads would sink
             # centimetres into a foam object and bias the wrist reading of a weigh.
-            actions.set_stiffness(scene, body, stiffness)
+            actions.set_stiffness(scene, body, truth["stiffness_n_per_m"])
         scene.settle()
         if not scene.on_table(body):
             raise actions.ActionFailed(f"{model.name} fell off the table")
-        truth: dict[str, Any] = {
-            "mass_kg": model.mass_kg if model.mass_known else None,
-            "stiffness_n_per_m": stiffness,
-            "category": model.category,
-            "material": model.material,
-            "extents_m": list(model.extents_m),
-        }
         options = noise_options(action, noise_scale)
         if action == "weigh":
             return [("mass", actions.weigh(scene, Gripper(scene), body, **options))], truth
@@ -400,7 +412,12 @@ def run_lab(
             if experiment is not None and experiment.exists():
                 (experiment / "truth.json").write_text(
                     json.dumps(
-                        {"object": model.name, "noise_scale": noise_scale, "truth": truths},
+                        {
+                            "object": model.name,
+                            "noise_scale": noise_scale,
+                            "model": model_truth(model),
+                            "truth": truths,
+                        },
                         indent=1,
                     ),
                     "utf-8",
