@@ -221,6 +221,11 @@ def noise_options(action: str, noise_scale: float) -> dict[str, Any]:
     return {name: parameters[name].default * noise_scale for name in NOISE_PARAMETERS[action]}
 
 
+def contact_stiffness(model: Any) -> float:
+    """The contact stiffness (N/m) the squeeze gives an object model, from its material."""
+    return STIFFNESS_BY_MATERIAL.get(model.material or "", DEFAULT_STIFFNESS)
+
+
 def model_truth(model: Any) -> dict[str, Any]:
     """What the simulation knows of an object model whatever its actions give: the mass (None
     when the YCB table has none), the contact stiffness the squeeze sets, the true labels, the
@@ -230,7 +235,7 @@ def model_truth(model: Any) -> dict[str, Any]:
     size = actions.upright_size(model)
     return {
         "mass_kg": model.mass_kg if model.mass_known else None,
-        "stiffness_n_per_m": STIFFNESS_BY_MATERIAL.get(model.material or "", DEFAULT_STIFFNESS),
+        "stiffness_n_per_m": contact_stiffness(model),
         "category": model.category,
         "material": model.material,
         "extents_m": list(model.extents_m),
@@ -238,16 +243,13 @@ def model_truth(model: Any) -> dict[str, Any]:
     }
 
 
-def _act(
-    action: str, model: Any, seed: int, noise_scale: float = 1.0
-) -> tuple[list[tuple[str, Any]], dict[str, Any]]:
-    """Run one action in a fresh scene: [(recorded property name, result)], truth."""
+def _act(action: str, model: Any, seed: int, noise_scale: float = 1.0) -> list[tuple[str, Any]]:
+    """Run one action in a fresh scene: [(recorded property name, result)]."""
     from ipalm.sim import actions
     from ipalm.sim.camera import D435_DISPARITY_SIGMA_PX, Camera, DepthNoise
     from ipalm.sim.gripper import Gripper
     from ipalm.sim.scene import Scene
 
-    truth = model_truth(model)
     with Scene(seed) as scene:
         scene.add_table()
         # Upright (the scan's own pose) with a random yaw: dropped in any orientation, lying
@@ -256,15 +258,15 @@ def _act(
         if action == "squeeze":
             # Soft contacts only for the squeeze: under a 20 N grip the pads would sink
             # centimetres into a foam object and bias the wrist reading of a weigh.
-            actions.set_stiffness(scene, body, truth["stiffness_n_per_m"])
+            actions.set_stiffness(scene, body, contact_stiffness(model))
         scene.settle()
         if not scene.on_table(body):
             raise actions.ActionFailed(f"{model.name} fell off the table")
         options = noise_options(action, noise_scale)
         if action == "weigh":
-            return [("mass", actions.weigh(scene, Gripper(scene), body, **options))], truth
+            return [("mass", actions.weigh(scene, Gripper(scene), body, **options))]
         if action == "squeeze":
-            return [("stiffness", actions.squeeze(scene, Gripper(scene), body, **options))], truth
+            return [("stiffness", actions.squeeze(scene, Gripper(scene), body, **options))]
         if action == "measure_size":
             sigma = D435_DISPARITY_SIGMA_PX * noise_scale
             camera = Camera(noise=DepthNoise(scene.rng, disparity_sigma_px=sigma))
@@ -272,11 +274,11 @@ def _act(
             noise: Any = (
                 True if noise_scale == 1.0 else DepthNoise(scene.rng, disparity_sigma_px=sigma)
             )
-            return [("size", actions.measure_size(scene, camera, body, noise=noise))], truth
+            return [("size", actions.measure_size(scene, camera, body, noise=noise))]
         if action == "look":
             material = _canonical_material(model.material)
             result = actions.look(scene, body, model.category, material, confusion=classifiers())
-            return [("look", result)], truth
+            return [("look", result)]
     raise ValueError(action)
 
 
@@ -359,6 +361,7 @@ def run_lab(
         try:
             with timed(run.seconds, "models"):
                 model = load_model(name)
+                truth = model_truth(model)
         except (UnknownObject, ModelError) as exc:
             run.skipped.append((name, str(exc)))
             echo(f"skipped {name}: {exc}")
@@ -381,7 +384,7 @@ def run_lab(
                     continue
                 try:
                     with timed(run.seconds, action):
-                        results, truth = _act(
+                        results = _act(
                             action, model, _seed(seed, model.name, action, repeat), noise_scale
                         )
                 except ActionFailed as exc:
@@ -415,7 +418,7 @@ def run_lab(
                         {
                             "object": model.name,
                             "noise_scale": noise_scale,
-                            "model": model_truth(model),
+                            "model": truth,
                             "truth": truths,
                         },
                         indent=1,
