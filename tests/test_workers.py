@@ -9,7 +9,6 @@ of ``/proc/net/tcp`` whose local port is the server's.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import re
@@ -115,6 +114,20 @@ def worker_pids(parent: int) -> list[int]:
     return sorted(found)
 
 
+#: The states of /proc/net/tcp's ``st`` column that the tests look for.
+ESTABLISHED, LISTEN = "01", "0A"
+
+
+def tcp_sockets(tables: list[Path]) -> Iterator[tuple[int, str, str]]:
+    """(local port, state, inode) of every socket in Linux's /proc TCP ``tables`` (``tcp``,
+    ``tcp6``)."""
+    for table in tables:
+        for line in table.read_text().splitlines()[1:]:
+            fields = line.split()
+            # fields[1] is "ADDRESS:PORT" in hex, fields[3] the state, fields[9] the inode
+            yield int(fields[1].rsplit(":", 1)[1], 16), fields[3], fields[9]
+
+
 def established(pid: int, port: int) -> int:
     """How many ESTABLISHED TCP connections to local ``port`` process ``pid`` holds."""
     inodes = set()
@@ -125,31 +138,21 @@ def established(pid: int, port: int) -> int:
             continue
         if target.startswith("socket:["):
             inodes.add(target[len("socket:[") : -1])
-    count = 0
-    for table in ("tcp", "tcp6"):
-        for line in Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]:
-            fields = line.split()
-            local, state, inode = fields[1], fields[3], fields[9]
-            if state == "01" and int(local.rsplit(":", 1)[1], 16) == port and inode in inodes:
-                count += 1
-    return count
+    tables = [Path(f"/proc/{pid}/net/tcp"), Path(f"/proc/{pid}/net/tcp6")]
+    return sum(
+        1
+        for local, state, inode in tcp_sockets(tables)
+        if state == ESTABLISHED and local == port and inode in inodes
+    )
 
 
 def listening_sockets(port: int) -> int | None:
     """How many sockets listen on TCP ``port`` (any address), from Linux's /proc/net/tcp and
     tcp6; None where those tables do not exist."""
-    tables = [Path("/proc/net/tcp"), Path("/proc/net/tcp6")]
-    if not any(t.exists() for t in tables):
+    tables = [t for t in (Path("/proc/net/tcp"), Path("/proc/net/tcp6")) if t.exists()]
+    if not tables:
         return None
-    count = 0
-    for table in tables:
-        with contextlib.suppress(OSError):
-            for line in table.read_text().splitlines()[1:]:
-                fields = line.split()
-                # fields[1] is "ADDRESS:PORT" in hex, fields[3] the state (0A: LISTEN)
-                if fields[3] == "0A" and int(fields[1].rsplit(":", 1)[1], 16) == port:
-                    count += 1
-    return count
+    return sum(1 for local, state, _ in tcp_sockets(tables) if state == LISTEN and local == port)
 
 
 def connections_per_worker(served: Served) -> dict[int, int]:
