@@ -29,6 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 import pybullet as p
 
 from ipalm.grasping.candidates import Candidate
@@ -118,11 +119,13 @@ def _min_jerk(s: float) -> float:
     return float(10 * s**3 - 15 * s**4 + 6 * s**5)
 
 
-def _horizontal(v: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    h = np.array([v[0], v[1], 0.0])
+def _horizontal(
+    v: npt.NDArray[np.float64], fallback: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
+    h: npt.NDArray[np.float64] = np.array([v[0], v[1], 0.0], dtype=np.float64)
     n = float(np.linalg.norm(h))
     if n < 0.2:
-        h = np.array([fallback[0], fallback[1], 0.0])
+        h = np.array([fallback[0], fallback[1], 0.0], dtype=np.float64)
         n = float(np.linalg.norm(h))
     if n < 1e-6:
         return np.array([1.0, 0.0, 0.0])

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+import numpy.typing as npt
 import pybullet as p
 
 from ipalm.sim.scene import FLOOR_DEPTH_M, FLOOR_RGBA, TABLE_RGBA, Scene, Vector
@@ -120,7 +121,7 @@ D435_DISPARITY_SIGMA_PX = 0.08
 0.08 px as typical for a textured, well-lit scene; 0.05-0.1 px for good conditions)."""
 
 
-def _normalized(v: np.ndarray) -> np.ndarray:
+def _normalized(v: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
     n = float(np.linalg.norm(v))
     if n < 1e-12:
         raise ValueError("a zero-length direction")
