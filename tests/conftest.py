@@ -1,8 +1,13 @@
 """Shared fixtures: a real SQLite file and, when configured, a real Neo4j server.
 
-The Neo4j tests run when ``IPALM_TEST_NEO4J_URI`` names a server (``.ci/run`` starts one with
+The Neo4j tests run when ``IPALM_TEST_NEO4J_URI`` names a server (``.ci/run`` starts them with
 ``tools/neo4j/neo4j_server.py``); then a server that does not answer fails the run. Without the
 variable they are skipped with a one-line reason.
+
+The suite runs in pytest-xdist workers, and every test empties the Neo4j database it uses, so
+each worker needs a server of its own: ``IPALM_TEST_NEO4J_URI`` holds one URI per worker,
+comma-separated, and worker ``gwN`` takes the N-th. ``-n auto`` starts no more workers than there
+are servers.
 """
 
 from __future__ import annotations
@@ -15,12 +20,47 @@ import pytest
 
 from ipalm.graph.files import FileStore
 from ipalm.graph.store import GraphStore, open_store
+from tests.snapshots import StoreSnapshots, empty_neo4j
 
-NEO4J_URI = os.environ.get("IPALM_TEST_NEO4J_URI")
+NEO4J_URIS = [uri.strip() for uri in os.environ.get("IPALM_TEST_NEO4J_URI", "").split(",")]
+NEO4J_URIS = [uri for uri in NEO4J_URIS if uri]
 NEO4J_SKIP = (
     "no Neo4j configured: set IPALM_TEST_NEO4J_URI (start one with"
     " `python tools/neo4j/neo4j_server.py start`)"
 )
+
+
+def xdist_worker_index() -> int:
+    """This process's pytest-xdist worker number (``gw3`` is 3), 0 outside xdist."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    return int(worker.removeprefix("gw")) if worker.startswith("gw") else 0
+
+
+def worker_neo4j_uri() -> str | None:
+    """The Neo4j server of this worker, ``None`` if none is configured.
+
+    A worker with no server of its own would share another worker's database, whose tests empty
+    it under each other, so that is a usage error rather than a skip.
+    """
+    if not NEO4J_URIS:
+        return None
+    index = xdist_worker_index()
+    if index >= len(NEO4J_URIS):
+        raise pytest.UsageError(
+            f"IPALM_TEST_NEO4J_URI names {len(NEO4J_URIS)} Neo4j server(s) but worker gw{index}"
+            " needs one of its own: start one server per worker (comma-separated URIs) or run"
+            f" with -n {len(NEO4J_URIS)}"
+        )
+    return NEO4J_URIS[index]
+
+
+NEO4J_URI = worker_neo4j_uri()
+
+
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
+    """``-n auto``: one worker per core, but no more than there are Neo4j servers."""
+    cores = len(os.sched_getaffinity(0))
+    return min(cores, len(NEO4J_URIS)) if NEO4J_URIS else cores
 
 
 @pytest.fixture(scope="session")
@@ -36,6 +76,14 @@ def neo4j_session(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GraphSto
     store.close()
 
 
+@pytest.fixture(scope="session")
+def store_snapshots(tmp_path_factory: pytest.TempPathFactory) -> Iterator[StoreSnapshots]:
+    """This worker's seeded stores, built once and restored for each test (``tests/snapshots``)."""
+    snapshots = StoreSnapshots(tmp_path_factory.mktemp("snapshots"), NEO4J_URI)
+    yield snapshots
+    snapshots.close()
+
+
 def make_store(backend: str, tmp_path: Path, request: pytest.FixtureRequest) -> GraphStore:
     """A freshly set-up, empty store of one backend with its files under ``tmp_path``."""
     if backend == "sqlite":
@@ -46,7 +94,7 @@ def make_store(backend: str, tmp_path: Path, request: pytest.FixtureRequest) -> 
 
         store = request.getfixturevalue("neo4j_session")
         assert isinstance(store, Neo4jStore)
-        store.drop_everything()
+        empty_neo4j(store)
         store.files = FileStore(tmp_path / "files")
         store.round_trips = 0
     store.setup()
@@ -68,6 +116,9 @@ def store(bare_store: GraphStore) -> GraphStore:
 
 def pytest_report_header(config: pytest.Config) -> str:
     """Say in one line which Neo4j the contract tests run against, or why they are skipped."""
-    if NEO4J_URI:
-        return f"neo4j: {NEO4J_URI} (mandatory: a server that does not answer fails the run)"
+    if NEO4J_URIS:
+        return (
+            f"neo4j: {', '.join(NEO4J_URIS)} (one per worker; mandatory: a server that does not"
+            " answer fails the run)"
+        )
     return f"neo4j: skipped, {NEO4J_SKIP}"

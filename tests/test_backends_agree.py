@@ -92,13 +92,15 @@ def test_sqlite_and_neo4j_return_the_same_records(
 
 
 def test_a_configured_neo4j_that_does_not_answer_fails_the_run(tmp_path: Path) -> None:
-    env = {**os.environ, "IPALM_TEST_NEO4J_URI": "bolt://127.0.0.1:1"}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST_XDIST")}
+    env["IPALM_TEST_NEO4J_URI"] = "bolt://127.0.0.1:1"
     result = subprocess.run(
         [
             sys.executable,
             "-m",
             "pytest",
             "-q",
+            "-n0",
             "-p",
             "no:cacheprovider",
             "tests/test_store_contract.py::test_setup_is_idempotent",

@@ -19,11 +19,40 @@ from ipalm.graph.store import GraphStore, UploadItem
 from ipalm.schema.app import create_app
 from ipalm.schema.settings import Settings
 from tests.explorer_data import NASTY_NAME, Browsed, populate, seed_leaderboards
+from tests.snapshots import StoreSnapshots
+
+
+def populate_twelve(store: GraphStore) -> Browsed:
+    return populate(store, uploads=12)
+
+
+def populate_with_boards(store: GraphStore) -> Browsed:
+    browsed = populate(store, uploads=12)
+    seed_leaderboards(store)
+    return browsed
+
+
+@pytest.fixture(params=["sqlite", "neo4j"])
+def populated(
+    request: pytest.FixtureRequest, tmp_path: Path, store_snapshots: StoreSnapshots
+) -> tuple[GraphStore, Browsed]:
+    """A store of each backend with the explorer's data (``populate``), and the leaderboards
+    (``seed_leaderboards``) when the test asks for ``boards``; restored from a snapshot."""
+    if "boards" in request.fixturenames:
+        return store_snapshots.restore(
+            request.param, "explorer-boards", populate_with_boards, tmp_path, request
+        )
+    return store_snapshots.restore(request.param, "explorer", populate_twelve, tmp_path, request)
 
 
 @pytest.fixture
-def browsed(store: GraphStore) -> Browsed:
-    return populate(store, uploads=12)
+def store(populated: tuple[GraphStore, Browsed]) -> GraphStore:
+    return populated[0]
+
+
+@pytest.fixture
+def browsed(populated: tuple[GraphStore, Browsed]) -> Browsed:
+    return populated[1]
 
 
 @pytest.fixture
@@ -214,9 +243,9 @@ def test_an_object_with_1000_measurements_pages(tmp_path: Path) -> None:
 
 
 @pytest.fixture
-def boards(store: GraphStore, browsed: Browsed) -> GraphStore:
-    """The seeded tasks with their baselines and three ycb-mass entries (``seed_leaderboards``)."""
-    seed_leaderboards(store)
+def boards(store: GraphStore) -> GraphStore:
+    """The seeded tasks with their baselines and three ycb-mass entries (``seed_leaderboards``),
+    which ``populated`` adds for the tests that ask for this fixture."""
     return store
 
 

@@ -20,6 +20,8 @@ def test_a_short_load_run_passes_its_count_check(backend: str) -> None:
         pytest.skip("no Neo4j configured")
     args = ["--seconds", "3", "--warmup", "1", "--clients", "6", "--workers", "2"]
     args += ["--backend", backend]
+    if backend == "neo4j":
+        args += ["--neo4j-uri", str(NEO4J_URI)]
     run = subprocess.run(
         [sys.executable, "bench/load.py", *args, "--seed", "7"],
         cwd=ROOT,

@@ -2083,15 +2083,20 @@ class Neo4jStore(GraphStore):
 
         return self._read(work)
 
-    def drop_everything(self) -> None:
-        """Delete every node and relationship (for tests and benchmarks on a scratch database)."""
-        self._drop()
+    def drop_everything(self, *, keep_query_plans: bool = False) -> None:
+        """Delete every node and relationship (for tests and benchmarks on a scratch database).
+
+        The server's cached query plans are cleared too, since plans made for the old data (an
+        empty graph, say) would otherwise stay in use; ``keep_query_plans`` keeps them, for a
+        caller that puts back data like the old (a test suite restoring the same snapshot).
+        """
+        self._drop(clear_query_plans=not keep_query_plans)
         self._known_setups.clear()
         self._known_algorithms.clear()
         self._known_elements.clear()
         self._vocabulary = None
 
-    def _drop(self) -> None:
+    def _drop(self, clear_query_plans: bool) -> None:
         with self._driver.session(database=self.database) as session:
             # Relationships first, in batches: a node with 100,000 relationships (the setup of a
             # big bench) would not fit one transaction's memory pool.
@@ -2101,8 +2106,8 @@ class Neo4jStore(GraphStore):
             session.run(
                 "MATCH (n) CALL (n) { DETACH DELETE n } IN TRANSACTIONS OF 2000 ROWS"
             ).consume()
-            # Plans made for the old data (an empty graph, say) would otherwise stay cached.
-            session.run("CALL db.clearQueryCaches()").consume()
+            if clear_query_plans:
+                session.run("CALL db.clearQueryCaches()").consume()
 
 
 def _vec3(values: Sequence[float]) -> tuple[float, float, float]:
