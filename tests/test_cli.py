@@ -1,4 +1,4 @@
-"""The ``ipalm`` command, run as a real subprocess."""
+"""The ``ipalm`` command: once as a real subprocess (the entry point), then in-process."""
 
 from __future__ import annotations
 
@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from tests.cli_runner import run_ipalm
 
 
 def ipalm(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
@@ -35,76 +37,44 @@ def test_schema_prints_the_sdl() -> None:
 def test_user_and_token_create(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path}/cli.db"
     common = ["--store", url, "--files", str(tmp_path / "files")]
-    created = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "ipalm.cli",
-            "user",
-            "create",
-            "admin",
-            "--email",
-            "admin@example.org",
-            "--organization",
-            "CTU",
-            "--admin",
-            "--password-stdin",
-            *common,
-        ],
-        input="a long enough passphrase\n",
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    user = ["user", "create"]
+    created = run_ipalm(
+        *user, "admin", "--email", "admin@example.org", "--organization", "CTU", "--admin",
+        "--password-stdin", *common, stdin="a long enough passphrase\n",
+    )  # fmt: skip
     assert created.returncode == 0, created.stderr
     assert "created administrator admin" in created.stdout
-    weak = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "ipalm.cli",
-            "user",
-            "create",
-            "weak",
-            "--email",
-            "weak@example.org",
-            "--organization",
-            "CTU",
-            "--password-stdin",
-            *common,
-        ],
-        input="short\n",
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    weak = run_ipalm(
+        *user, "weak", "--email", "weak@example.org", "--organization", "CTU",
+        "--password-stdin", *common, stdin="short\n",
+    )  # fmt: skip
     assert weak.returncode == 1 and "input.password" in weak.stderr
-    token = ipalm("token", "create", "admin", *common)
+    token = run_ipalm("token", "create", "admin", *common)
     assert token.returncode == 0 and token.stdout.startswith("ipalm_")
-    missing = ipalm("token", "create", "nobody", *common)
+    missing = run_ipalm("token", "create", "nobody", *common)
     assert missing.returncode == 1 and "no user" in missing.stderr
 
 
 def test_store_setup_and_stats(tmp_path: Path) -> None:
     url = f"sqlite:///{tmp_path}/cli.db"
-    setup = ipalm("store", "setup", "--store", url, "--files", str(tmp_path / "files"))
+    setup = run_ipalm("store", "setup", "--store", url, "--files", str(tmp_path / "files"))
     assert setup.returncode == 0, setup.stderr
-    stats = ipalm("store", "stats", "--store", url, "--files", str(tmp_path / "files"))
+    stats = run_ipalm("store", "stats", "--store", url, "--files", str(tmp_path / "files"))
     assert stats.returncode == 0, stats.stderr
     counts = json.loads(stats.stdout)
     assert counts["properties"] >= 9 and counts["measurements"] == 0
 
 
 def test_a_bad_store_url_is_a_clear_error() -> None:
-    result = ipalm("store", "setup", "--store", "mysql://x")
+    result = run_ipalm("store", "setup", "--store", "mysql://x")
     assert result.returncode == 1
     assert "unsupported store URL" in result.stderr
 
 
 def test_priors_show(tmp_path: Path) -> None:
     common = ["--store", f"sqlite:///{tmp_path}/cli.db", "--files", str(tmp_path / "files")]
-    assert ipalm("seed", *common).returncode == 0
-    shown = ipalm("priors", "show", "mug", *common)
+    assert run_ipalm("seed", *common).returncode == 0
+    shown = run_ipalm("priors", "show", "mug", *common)
     assert shown.returncode == 0, shown.stderr
     mass = next(line for line in shown.stdout.splitlines() if line.startswith("mass "))
     assert "(1 instances, 1 measurements, 0 flagged)" in mass
@@ -112,5 +82,5 @@ def test_priors_show(tmp_path: Path) -> None:
     assert "elasticity     no data" in shown.stdout
     density = next(line for line in shown.stdout.splitlines() if line.startswith("density "))
     assert "(from P(material | mug))" in density and "kg/m^3" in density
-    unknown = ipalm("priors", "show", "teapot", *common)
+    unknown = run_ipalm("priors", "show", "teapot", *common)
     assert unknown.returncode == 1 and "no category 'teapot'" in unknown.stderr

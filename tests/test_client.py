@@ -38,7 +38,9 @@ from ipalm.priors.cache import VERSION_TTL
 from ipalm.priors.seed import seed_reference_data
 from ipalm.schema import auth
 from ipalm.schema.ids import to_global_id
-from ipalm.schema.launch import free_port, serve, store_url
+from ipalm.schema.launch import free_port, store_url
+from tests.live_server import serve_in_thread
+from tests.snapshots import StoreSnapshots
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -114,14 +116,25 @@ class Served:
         return to_global_id("ObjectInstance", record.id)
 
 
-@pytest.fixture
-def served(store: GraphStore, tmp_path: Path) -> Iterator[Served]:
-    """The reference data and the teacups, served by ``ipalm serve`` on the same store."""
+def seed_teacups(store: GraphStore) -> str:
+    """The reference data, alice and her teacups; alice's new token."""
+    store.create_user("alice", "alice@example.org", "CTU")
     seed_reference_data(store)
     store.write_measurements([UploadItem(d) for d in teacups()], "alice")
     token = auth.new_token()
     store.create_token("alice", auth.token_hash(token), "test")
-    with serve(store_url(store), tmp_path / "files") as base:
+    return token
+
+
+@pytest.fixture(params=["sqlite", "neo4j"])
+def served(
+    request: pytest.FixtureRequest, tmp_path: Path, store_snapshots: StoreSnapshots
+) -> Iterator[Served]:
+    """The reference data and the teacups, served by ``ipalm serve`` on the same store."""
+    store, token = store_snapshots.restore(
+        request.param, "teacups", seed_teacups, tmp_path, request
+    )
+    with serve_in_thread(store_url(store), tmp_path / "files") as base:
         yield Served(base, store, token)
 
 

@@ -22,8 +22,10 @@ from ipalm.ingest.uploader import Uploader
 from ipalm.schema import auth
 from ipalm.schema.app import create_app
 from ipalm.schema.ids import parse_global_id
-from ipalm.schema.launch import serve, store_url
+from ipalm.schema.launch import store_url
 from ipalm.schema.settings import Settings
+from tests.cli_runner import CliResult, run_ipalm
+from tests.live_server import serve_in_thread
 
 LEGACY = Path(__file__).parent / "data" / "legacy"
 SETUP = {
@@ -92,7 +94,7 @@ def test_legacy_documents_import_through_a_real_server(
     shutil.copytree(LEGACY, legacy)
     (legacy / "img_cam1.png").write_bytes(b"\x89PNG the camera frame")
     paths = sorted(legacy.glob("upload_dict_*.json"))
-    with serve(store_url(bare_store), tmp_path / "files") as base:
+    with serve_in_thread(store_url(bare_store), tmp_path / "files") as base:
         with Uploader(base, token, tmp_path / "ledger.jsonl") as uploader:
             strict = prepare(paths)
             assert [o.source for o in strict.refused] == [str(paths[1])]  # the NaN mean
@@ -294,29 +296,20 @@ def test_format_upload_read_round_trips(
 
 
 def test_the_format_and_upload_commands(bare_store: GraphStore, tmp_path: Path) -> None:
-    import subprocess
-    import sys
-
     token = token_for(bare_store)
     session = record(tmp_path, runs=2)
     legacy = tmp_path / "legacy"
     shutil.copytree(LEGACY, legacy)
 
-    def ipalm(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "ipalm.cli", *args],
-            capture_output=True,
-            text=True,
-            timeout=300,
-            cwd=tmp_path,
-        )
+    def ipalm(*args: str) -> CliResult:
+        return run_ipalm(*args, cwd=tmp_path)
 
     formatted = ipalm("format", str(session), "--out", str(tmp_path / "out"))
     assert formatted.returncode == 0, formatted.stderr
     assert "formatted 2, could not format 0" in formatted.stdout
     bundles = sorted(str(p) for p in (tmp_path / "out").glob("upload_*.json"))
     assert len(bundles) == 2
-    with serve(store_url(bare_store), tmp_path / "files") as base:
+    with serve_in_thread(store_url(bare_store), tmp_path / "files") as base:
         common = ["--server", base, "--token", token, "--quiet"]
         first = ipalm("upload", *bundles, *sorted(map(str, legacy.glob("*.json"))), *common)
         assert first.returncode == 1  # the elasticity document's NaN mean is rejected

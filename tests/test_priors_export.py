@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -18,13 +16,22 @@ from ipalm.priors.export import actsel_files, priors_json
 from ipalm.priors.seed import seed_reference_data
 from ipalm.schema.app import create_app
 from ipalm.schema.settings import Settings
+from tests.cli_runner import run_ipalm
+from tests.snapshots import StoreSnapshots
 
 
-@pytest.fixture
-def seeded(bare_store: GraphStore) -> GraphStore:
-    seed_reference_data(bare_store)
-    bare_store.create_user("lab", "lab@example.org", "Lab")
-    return bare_store
+def seed_with_lab(store: GraphStore) -> None:
+    seed_reference_data(store)
+    store.create_user("lab", "lab@example.org", "Lab")
+
+
+@pytest.fixture(params=["sqlite", "neo4j"])
+def seeded(
+    request: pytest.FixtureRequest, tmp_path: Path, store_snapshots: StoreSnapshots
+) -> GraphStore:
+    """The reference data and the user ``lab``, restored from a snapshot."""
+    store, _ = store_snapshots.restore(request.param, "lab", seed_with_lab, tmp_path, request)
+    return store
 
 
 def labelled(
@@ -117,11 +124,7 @@ def test_the_cli_exports_actsel_files_and_json_and_checks_a_rebuild(
     store = f"sqlite:///{tmp_path}/cli.db"
     env = ["--store", store, "--files", str(tmp_path / "files")]
 
-    def ipalm(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "ipalm.cli", *args], capture_output=True, text=True, check=False
-        )
-
+    ipalm = run_ipalm
     assert ipalm("seed", *env).returncode == 0
     out = ipalm("priors", "export", str(tmp_path / "actsel"), *env)
     assert out.returncode == 0, out.stderr

@@ -1,0 +1,47 @@
+"""A real uvicorn on 127.0.0.1, in a thread of the test process, over a store opened from its URL.
+
+The same app as ``ipalm serve`` (``create_app`` over its own store object, so its caches only see
+other writers' changes as a separate server would), without the 2-3 s of a new interpreter's
+imports. Tests of the server process itself (start-up, workers, signals, crashes) use
+``ipalm.schema.launch.serve`` or ``tests.server_process`` instead.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import uvicorn
+
+from ipalm.schema.app import create_app
+from ipalm.schema.launch import free_port
+from ipalm.schema.settings import Settings
+
+
+@contextmanager
+def serve_in_thread(url: str, files: Path, timeout: float = 60.0) -> Iterator[str]:
+    """Serve the store at ``url`` (files under ``files``) on a free port; yield the base URL
+    once uvicorn has started, stop it afterwards."""
+    port = free_port()
+    app = create_app(Settings(store_url=url, files_dir=str(files)))
+    config = uvicorn.Config(
+        app, host="127.0.0.1", port=port, log_level="warning", server_header=False
+    )
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, name=f"uvicorn-{port}", daemon=True)
+    thread.start()
+    deadline = time.monotonic() + timeout
+    while not server.started:
+        if not thread.is_alive():
+            raise RuntimeError("uvicorn stopped before it started")
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"uvicorn did not start in {timeout} s")
+        time.sleep(0.01)
+    try:
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        server.should_exit = True
+        thread.join(timeout=30)
