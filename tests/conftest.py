@@ -20,7 +20,7 @@ import pytest
 
 from ipalm.graph.files import FileStore
 from ipalm.graph.store import GraphStore, open_store
-from tests.snapshots import StoreSnapshots, empty_neo4j
+from tests.snapshots import StoreSnapshots
 
 NEO4J_URIS = [uri.strip() for uri in os.environ.get("IPALM_TEST_NEO4J_URI", "").split(",")]
 NEO4J_URIS = [uri for uri in NEO4J_URIS if uri]
@@ -94,9 +94,10 @@ def make_store(backend: str, tmp_path: Path, request: pytest.FixtureRequest) -> 
 
         store = request.getfixturevalue("neo4j_session")
         assert isinstance(store, Neo4jStore)
-        empty_neo4j(store)
         store.files = FileStore(tmp_path / "files")
+        request.getfixturevalue("store_snapshots").set_up_neo4j(store)
         store.round_trips = 0
+        return store
     store.setup()
     return store
 

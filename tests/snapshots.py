@@ -93,6 +93,8 @@ def restore_graph(driver: Driver, dump: GraphDump) -> None:
             for rel_type, rows in dump.relationships.items()
             for row in rows
         ]
+        if not relationships:
+            return
         tx.run(
             "UNWIND $rows AS row MATCH (a) WHERE elementId(a) = row.a"
             " MATCH (b) WHERE elementId(b) = row.b"
@@ -100,8 +102,9 @@ def restore_graph(driver: Driver, dump: GraphDump) -> None:
             rows=relationships,
         ).consume()
 
-    with driver.session() as session:
-        session.execute_write(work)
+    if nodes:
+        with driver.session() as session:
+            session.execute_write(work)
 
 
 #: The snapshot that this worker's Neo4j database was last restored from, while its cached query
@@ -130,6 +133,27 @@ class StoreSnapshots:
         self.root = root
         self._driver = GraphDatabase.driver(neo4j_uri, auth=None) if neo4j_uri else None
         self._built: dict[tuple[str, str], Snapshot] = {}
+        self._set_up: tuple[GraphDump, str] | None = None
+        self._set_up_checked = False
+
+    def set_up_neo4j(self, store: Neo4jStore) -> None:
+        """Empty the worker's Neo4j database and bring it to what ``store.setup()`` makes.
+
+        ``setup`` runs once per worker; afterwards its nodes (the property definitions, the
+        schema version) are restored, since its constraints and indexes outlive
+        ``drop_everything``: one query instead of ~30 schema statements, each planned anew.
+        """
+        assert self._driver is not None
+        empty_neo4j(store)
+        if self._set_up is None:
+            store.setup()
+            self._set_up = (dump_graph(self._driver), store.digest())
+            return
+        dump, digest = self._set_up
+        restore_graph(self._driver, dump)
+        if not self._set_up_checked:
+            assert store.digest() == digest, "the set-up Neo4j snapshot lost data"
+            self._set_up_checked = True
 
     def close(self) -> None:
         """Close the Neo4j driver, if any."""

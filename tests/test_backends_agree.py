@@ -91,6 +91,7 @@ def test_sqlite_and_neo4j_return_the_same_records(
     assert len(views[0][0]) == 25
 
 
+@pytest.mark.slow
 def test_a_configured_neo4j_that_does_not_answer_fails_the_run(tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST_XDIST")}
     env["IPALM_TEST_NEO4J_URI"] = "bolt://127.0.0.1:1"

@@ -38,6 +38,7 @@ def _mass(
     }
 
 
+@pytest.mark.slow
 def test_flagged_measurements_are_ground_truth_and_take_precedence(store: GraphStore) -> None:
     seed_reference_data(store)
     assert measured(store, "mass") == []  # the seeded YCB table is not a measurement
@@ -93,6 +94,7 @@ def test_flagged_measurements_are_ground_truth_and_take_precedence(store: GraphS
     assert load_task(store, name).truth("ycb", "011_banana").value == pytest.approx(0.071)  # type: ignore[union-attr]
 
 
+@pytest.mark.slow
 def test_the_2022_documents_give_one_entry(store: GraphStore) -> None:
     seed_reference_data(store)
     skipped = []

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import pytest
 
 from ipalm.client import is_retryable
 from ipalm.graph.samples import legacy_shaped_document, sample_files
@@ -23,6 +24,8 @@ from ipalm.schema import auth
 from ipalm.schema.launch import store_url
 from tests.server_process import ServerProcess
 from tests.test_crash import prepared
+
+pytestmark = pytest.mark.slow  # concurrent uploads to a server process
 
 CLIENTS = 8
 DOCUMENTS_EACH = 12

@@ -13,6 +13,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from ipalm.graph.model import MeasurementFilter
 from ipalm.graph.samples import legacy_shaped_document, sample_files
 from ipalm.graph.store import GraphStore
@@ -20,6 +22,8 @@ from ipalm.ingest.uploader import PreparedDocument, Uploader
 from ipalm.schema import auth
 from ipalm.schema.launch import store_url
 from tests.server_process import ServerProcess
+
+pytestmark = pytest.mark.slow  # SIGKILLs of a serving process
 
 KILLS = 10
 DOCUMENTS = 150

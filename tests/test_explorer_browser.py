@@ -23,7 +23,10 @@ from tests.test_playground import CHROMIUM, FLAGS
 
 SCREENSHOTS = Path(__file__).resolve().parent.parent / "test-output" / "explorer"
 
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no chromium (apt-get install chromium)")
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(CHROMIUM is None, reason="no chromium (apt-get install chromium)"),
+]  # headless Chromium
 
 
 @pytest.fixture(scope="module")

@@ -58,6 +58,7 @@ def test_an_unknown_object_or_scorer_is_a_clear_error(seeded: GraphStore) -> Non
         propose_for_object(seeded, "005", owner=SYSTEM_USER, scorer="psychic")
 
 
+@pytest.mark.slow
 def test_the_command_line(tmp_path: Path) -> None:
     common = ["--store", f"sqlite:///{tmp_path}/c.db", "--files", str(tmp_path / "files")]
 

@@ -86,6 +86,7 @@ def app_client(bare_store: GraphStore) -> Iterator[TestClient]:
         yield client
 
 
+@pytest.mark.slow
 def test_legacy_documents_import_through_a_real_server(
     bare_store: GraphStore, tmp_path: Path
 ) -> None:
@@ -295,6 +296,7 @@ def test_format_upload_read_round_trips(
     assert bare_store.list_measurements(MeasurementFilter(property="elasticity")).total_count >= 1
 
 
+@pytest.mark.slow
 def test_the_format_and_upload_commands(bare_store: GraphStore, tmp_path: Path) -> None:
     token = token_for(bare_store)
     session = record(tmp_path, runs=2)

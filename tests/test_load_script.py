@@ -13,6 +13,8 @@ import pytest
 from tests.conftest import NEO4J_URI
 from tests.server_process import ROOT
 
+pytestmark = pytest.mark.slow  # load runs of bench/load.py
+
 
 @pytest.mark.parametrize("backend", ["sqlite", "neo4j"])
 def test_a_short_load_run_passes_its_count_check(backend: str) -> None:

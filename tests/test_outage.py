@@ -29,10 +29,13 @@ from tests.test_crash import prepared
 sys.path.insert(0, str(ROOT / "tools" / "neo4j"))
 import neo4j_server
 
-pytestmark = pytest.mark.skipif(
-    not NEO4J_URI or shutil.which("java") is None,
-    reason="needs Java and a Neo4j setup (IPALM_TEST_NEO4J_URI set)",
-)
+pytestmark = [
+    pytest.mark.slow,  # stops and restarts a Neo4j server
+    pytest.mark.skipif(
+        not NEO4J_URI or shutil.which("java") is None,
+        reason="needs Java and a Neo4j setup (IPALM_TEST_NEO4J_URI set)",
+    ),
+]
 
 READ = '{ measurements(filter: {owner: "alice"}) { totalCount } }'
 

@@ -23,7 +23,10 @@ FLAGS = [
     "--disable-sync",
 ]
 
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no chromium (apt-get install chromium)")
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(CHROMIUM is None, reason="no chromium (apt-get install chromium)"),
+]  # headless Chromium
 
 
 def test_the_playground_runs_a_query_with_nothing_from_the_internet(tmp_path: Path) -> None:

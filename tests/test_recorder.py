@@ -47,6 +47,12 @@ GLOBAL_SAMPLES: dict[str, Any] = {}
 
 
 @pytest.fixture(autouse=True)
+def empty_global_samples() -> None:
+    """Each test starts with an empty ``GLOBAL_SAMPLES``, whatever ran before it."""
+    GLOBAL_SAMPLES.clear()
+
+
+@pytest.fixture(autouse=True)
 def _fresh_registrations() -> Iterator[None]:
     recorder.clear_registrations()
     yield

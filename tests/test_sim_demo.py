@@ -13,6 +13,8 @@ from ipalm.graph import open_store
 from ipalm.graph.model import MeasurementFilter
 from ipalm.sim.demo import print_report, run_demo
 
+pytestmark = pytest.mark.slow  # the simulated lab end to end
+
 OBJECTS = ["005_tomato_soup_can", "061_foam_brick", "025_mug"]
 
 

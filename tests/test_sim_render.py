@@ -399,6 +399,7 @@ def test_the_cache_is_reused_without_a_second_decomposition(
     assert not list(model.urdf_path.parent.glob("*.tmp"))
 
 
+@pytest.mark.slow
 def test_concurrent_processes_build_one_model_safely(tmp_path: Path) -> None:
     code = (
         "import json, sys; from pathlib import Path; from ipalm.sim.assets import load_model; "

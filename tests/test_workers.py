@@ -35,10 +35,13 @@ from ipalm.schema import auth
 from ipalm.schema.launch import store_url, stored_upload_ids
 from tests.server_process import ROOT, ServerProcess
 
-pytestmark = pytest.mark.skipif(
-    not sys.platform.startswith("linux"),
-    reason="handing connections to workers, and /proc, are Linux's",
-)
+pytestmark = [
+    pytest.mark.slow,  # multi-process servers
+    pytest.mark.skipif(
+        not sys.platform.startswith("linux"),
+        reason="handing connections to workers, and /proc, are Linux's",
+    ),
+]
 
 UPLOAD = (
     "mutation U($document: JSONObject!, $files: [FileInput!]) {"
