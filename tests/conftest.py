@@ -115,6 +115,17 @@ def store(bare_store: GraphStore) -> GraphStore:
     return bare_store
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Files with slow tests first, each file's tests in their order.
+
+    ``--dist loadfile`` hands out whole files in this order as workers come free, so the long
+    files start early and the short ones fill in at the end, instead of one long file running
+    alone on one worker while the other has nothing left to do.
+    """
+    slow_files = {item.path for item in items if item.get_closest_marker("slow")}
+    items.sort(key=lambda item: item.path not in slow_files)
+
+
 def pytest_report_header(config: pytest.Config) -> str:
     """Say in one line which Neo4j the contract tests run against, or why they are skipped."""
     if NEO4J_URIS:
