@@ -22,8 +22,7 @@ from ipalm.graph.files import FileStore
 from ipalm.graph.store import GraphStore, open_store
 from tests.snapshots import StoreSnapshots
 
-NEO4J_URIS = [uri.strip() for uri in os.environ.get("IPALM_TEST_NEO4J_URI", "").split(",")]
-NEO4J_URIS = [uri for uri in NEO4J_URIS if uri]
+NEO4J_URIS = [u.strip() for u in os.environ.get("IPALM_TEST_NEO4J_URI", "").split(",") if u.strip()]
 NEO4J_SKIP = (
     "no Neo4j configured: set IPALM_TEST_NEO4J_URI (start one with"
     " `python tools/neo4j/neo4j_server.py start`)"

@@ -130,7 +130,8 @@ def seed_teacups(store: GraphStore) -> str:
 def served(
     request: pytest.FixtureRequest, tmp_path: Path, store_snapshots: StoreSnapshots
 ) -> Iterator[Served]:
-    """The reference data and the teacups, served by ``ipalm serve`` on the same store."""
+    """The reference data and the teacups, restored from a snapshot and served by a real
+    uvicorn on 127.0.0.1 (``serve_in_thread``) over the same store."""
     store, token = store_snapshots.restore(
         request.param, "teacups", seed_teacups, tmp_path, request
     )

@@ -10,6 +10,8 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from packaging.requirements import Requirement
+from packaging.utils import canonicalize_name
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
@@ -20,11 +22,11 @@ PIN = re.compile(r"^([A-Za-z0-9._-]+)==([^\s\\]+)")
 
 def pins(path: Path) -> dict[str, str]:
     """Package name (normalised) -> version of every requirement in a lock file."""
-    found = {}
+    found: dict[str, str] = {}
     for line in path.read_text().splitlines():
         match = PIN.match(line)
         if match:
-            found[re.sub(r"[-_.]+", "-", match.group(1)).lower()] = match.group(2)
+            found[canonicalize_name(match.group(1))] = match.group(2)
     return found
 
 
@@ -65,8 +67,7 @@ def test_every_declared_dependency_is_locked() -> None:
         assert extra in ("sim", "grasp", "test")
     full = pins(lock.LOCK_DIR / "test-sim-grasp.txt")
     for requirement in declared:
-        name = re.sub(r"[-_.]+", "-", re.split(r"[<>=!~\[; ]", requirement)[0]).lower()
-        assert name in full, requirement
+        assert canonicalize_name(Requirement(requirement).name) in full, requirement
 
 
 def copy_of_the_repo(tmp_path: Path) -> Path:
