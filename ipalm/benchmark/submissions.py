@@ -21,7 +21,7 @@ from ipalm.graph.units import UnitError, conversion_factor
 
 CONTINUOUS_COLUMNS = ("dataset", "dataset_id", "trial", "mean", "std", "unit", "time_s")
 CATEGORICAL_COLUMNS = ("dataset", "dataset_id", "trial", "label", "p", "time_s")
-#: Probabilities of one estimate must sum to 1 within this (DESIGN.md §8).
+#: Probabilities of one estimate must sum to 1 within this (the same tolerance as uploads).
 PROBABILITY_TOLERANCE = 1e-3
 #: The most rows a submission file may have.
 MAX_ROWS = 200_000

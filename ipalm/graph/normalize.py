@@ -151,7 +151,7 @@ def _digest(*parts: str) -> str:
 def identity_key(
     dataset: str | None, dataset_id: str | None, maker: str | None, common_name: str | None
 ) -> str | None:
-    """The identity rule of DESIGN.md §4: (dataset, dataset id), else (maker, common name)."""
+    """The identity rule of an object instance: (dataset, dataset id), else (maker, common name)."""
     if dataset is not None and dataset_id is not None:
         return canonical_json(["dataset", dataset, dataset_id])
     if maker and common_name:

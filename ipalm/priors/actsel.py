@@ -4,7 +4,7 @@
 models from ``configs/nodes.json``, ``configs/transitions.json`` and ``configs/actions.json``
 (plus optional ``configs/templates/*.json``). This module writes those files from an
 :class:`ActselPriors` and checks every invariant of the format (described in
-``/work/shared/reference/actsel-format.md``); no actsel code is used, only the format.
+the docstrings below); no actsel code is used, only the format.
 
 Pure: no store access. The engineer builds :class:`ActselPriors` from ipalm's priors elsewhere;
 :func:`stock_priors` gives the published stock values (for tests and as a documented fallback).

@@ -1,4 +1,4 @@
-"""The Query type: the read side of DESIGN.md §6. Anyone may read."""
+"""The Query type: the read side of the GraphQL API (docs/api.md). Anyone may read."""
 
 from __future__ import annotations
 

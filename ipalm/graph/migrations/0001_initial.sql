@@ -1,4 +1,4 @@
--- ipalm SQLite schema, version 1: the graph of DESIGN.md section 4 as tables.
+-- ipalm SQLite schema, version 1: the graph of docs/store.md as tables.
 -- Ids are opaque text; times are fixed-width ISO 8601 UTC text (text order is time order);
 -- JSON columns hold canonical JSON text.
 
