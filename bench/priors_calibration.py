@@ -1,20 +1,8 @@
 """Leave-one-out calibration of the continuous priors on the YCB reference data.
 
-On a freshly seeded SQLite store, for every YCB object with a reference value of a property
-(mass, and each element of size): the prior of its category computed without that object
-(``category_prior(..., exclude=...)``: the object's evidence and that of its same-object links
-left out, which is what deleting its reference measurement leaves), and where the object's
-value falls in it. Objects are counted when the category, or the ancestor the lookup falls back
-to, has at least 3 other instances. Each is in one case:
-
-- ``own``: the category has at least 3 other instances of its own;
-- ``pooled``: it has 1 or 2 (their location, the parent's spread);
-- ``ancestor``: none; the answer is an ancestor's (``based_on``).
-
-Prints per property and case: the objects, the coverage of the central 50 % and 90 %
-intervals, the mean log predictive density (of the log value, so comparable across units) and
-a 10-bin histogram of the probability integral transform (PIT, ``F(value)``; a calibrated
-prior gives about n/10 in each bin).
+Seeds a fresh SQLite store and prints ``ipalm.benchmark.calibration``'s table: per property
+and case (own / pooled / ancestor, and all), the objects, the coverage of the central 50 % and
+90 % intervals, the mean log predictive density and the 10-bin PIT histogram.
 
     python bench/priors_calibration.py
 """
@@ -22,57 +10,10 @@ prior gives about n/10 in each bin).
 from __future__ import annotations
 
 import tempfile
-from collections import defaultdict
-from collections.abc import Callable
-from dataclasses import dataclass
 
-import numpy as np
-
-from ipalm.benchmark.baselines import left_out_instances
+from ipalm.benchmark.calibration import calibration
 from ipalm.graph.registry import open_store
-from ipalm.graph.store import GraphStore
-from ipalm.priors.lookup import category_prior
-from ipalm.priors.seed import YCB_DATASET, YcbRow, seed_reference_data, ycb_reference_rows
-
-#: (property, element, the row's value of it in SI units).
-PROPERTIES: tuple[tuple[str, str | None, Callable[[YcbRow], float | None]], ...] = (
-    ("mass", None, lambda row: row.mass_kg),
-    *(
-        # ipalm's size convention, as the seed stores it: x the longest side, z the shortest
-        ("size", e, lambda row, i=i: sorted(row.size_m, reverse=True)[i] if row.size_m else None)
-        for i, e in enumerate("xyz")
-    ),
-)
-MIN_OTHERS = 3
-
-
-@dataclass
-class Outcome:
-    """Where one object's reference value fell in its leave-one-out prior."""
-
-    pit: float
-    log_density: float
-
-
-def leave_one_out(
-    store: GraphStore, dataset_id: str, category: str, prop: str, element: str | None, value: float
-) -> tuple[str, Outcome] | None:
-    """The case and outcome of one object, None when too little else is known."""
-    left_out = left_out_instances(store, YCB_DATASET, dataset_id)
-    if not left_out:
-        return None
-    answer = category_prior(store, category, prop, element, exclude=left_out)
-    dist = answer.distribution
-    if answer.no_data or dist is None:
-        return None
-    if answer.based_on:
-        if answer.instance_count < MIN_OTHERS:
-            return None
-        case = "ancestor"
-    else:
-        case = "own" if answer.instance_count >= MIN_OTHERS else "pooled"
-    log_density = float(np.log(dist.pdf(value)[()] * value))  # the density of log(value)
-    return case, Outcome(float(dist.cdf(value)[()]), log_density)
+from ipalm.priors.seed import seed_reference_data
 
 
 def main() -> None:
@@ -81,28 +22,13 @@ def main() -> None:
     store = open_store(f"sqlite:///{root}/ipalm.db", f"{root}/files")
     store.setup()
     seed_reference_data(store)
-    results: dict[tuple[str, str], list[Outcome]] = defaultdict(list)
-    for row in ycb_reference_rows():
-        for prop, element, value_of in PROPERTIES:
-            value = value_of(row)
-            if value is None or not row.category:
-                continue
-            found = leave_one_out(store, row.ycb_id, row.category, prop, element, value)
-            if found is not None:
-                name = prop if element is None else f"{prop}.{element}"
-                results[(name, found[0])].append(found[1])
-                results[(name, "all")].append(found[1])
+    rows = calibration(store)
     store.close()
     print(f"{'property':<8} {'case':<9} {'n':>3} {'cov50':>6} {'cov90':>6} {'mlpd':>7}  PIT bins")
-    for (name, case), outs in sorted(results.items()):
-        pits = np.array([o.pit for o in outs])
-        cov50 = float(np.mean((pits > 0.25) & (pits < 0.75)))
-        cov90 = float(np.mean((pits > 0.05) & (pits < 0.95)))
-        mlpd = float(np.mean([o.log_density for o in outs]))
-        hist = np.histogram(pits, bins=10, range=(0.0, 1.0))[0]
+    for r in rows:
         print(
-            f"{name:<8} {case:<9} {len(outs):>3} {cov50:>6.1%} {cov90:>6.1%} {mlpd:>7.2f}  "
-            + " ".join(f"{h:>2d}" for h in hist)
+            f"{r.property:<8} {r.case:<9} {r.n:>3} {r.coverage_50:>6.1%} {r.coverage_90:>6.1%}"
+            f" {r.mean_log_density:>7.2f}  " + " ".join(f"{h:>2d}" for h in r.pit_histogram)
         )
 
 

@@ -27,7 +27,8 @@ Everything here is pure and store-independent:
 - :class:`InstanceStats`: the sufficient statistics of one instance (``n``, ``W``, ``S``).
 - :class:`CategoryGrid`: the four additive per-grid sums of one (category, property); adding or
   removing an instance is O(G) and exact up to float rounding; JSON-serialisable.
-- :func:`predictive`, :func:`robust_predictive`, :func:`with_parent`: the reads.
+- :func:`predictive`, :func:`robust_predictive`, :func:`with_parent`: the reads;
+  :func:`new_category_predictive`: a category without data, from its sibling categories.
 
 Randomness only ever comes from a passed :class:`numpy.random.Generator`.
 """
@@ -63,6 +64,14 @@ SCREEN_TAIL_P = 1e-3
 SCREEN_MIN_INSTANCES = 3
 #: ``with_parent`` borrows the parent's tau posterior below this many instances.
 PARTIAL_POOLING_MAX_K = 3
+#: Between-category spread omega (log units) of the category means below an ancestor, for a
+#: category with no data of its own (:func:`new_category_predictive`): its grid's upper bound and
+#: its half-normal prior's scale (see the module docstring).
+OMEGA_MAX = 1.5
+OMEGA_PRIOR_SCALE = 1.0
+#: The within-category spread's posterior enters a new category's predictive in this many
+#: equal-mass bins (each keeps its mass and mean tau^2), so the mixture stays small.
+WITHIN_BINS = 12
 #: Grid points whose posterior mass is below this are dropped from a predictive: they change
 #: its CDF by less than ~1e-7 but would otherwise dominate the natural-units mean and std.
 PRUNE_MASS = 1e-9
@@ -139,6 +148,7 @@ class InstanceStats:
 
 
 _DEFAULT_TAU = np.geomspace(TAU_MIN, TAU_MAX, TAU_GRID_SIZE)
+_OMEGA_GRID = np.geomspace(TAU_MIN, OMEGA_MAX, TAU_GRID_SIZE)
 
 
 def _logsumexp(x: FloatArray) -> float:
@@ -240,9 +250,23 @@ class CategoryGrid:
         ys: npt.ArrayLike,
         vs: npt.ArrayLike,
         tau_prior_scale: float = TAU_PRIOR_SCALE,
+        tau: npt.ArrayLike | None = None,
     ) -> CategoryGrid:
-        """Build the sums from scratch (a rebuild), vectorised over instances."""
-        grid = cls(c=c, tau_prior_scale=tau_prior_scale)
+        """Build the sums from scratch (a rebuild), vectorised over instances; ``tau`` is the
+        grid (the default one when None)."""
+        grid = (
+            cls(c=c, tau_prior_scale=tau_prior_scale)
+            if tau is None
+            else cls(
+                c=c,
+                tau_prior_scale=tau_prior_scale,
+                tau=np.asarray(tau, dtype=np.float64),
+                A=np.zeros(np.shape(tau)),
+                B=np.zeros(np.shape(tau)),
+                C=np.zeros(np.shape(tau)),
+                D=np.zeros(np.shape(tau)),
+            )
+        )
         y = np.asarray(ys, dtype=np.float64).reshape(-1)
         v = np.asarray(vs, dtype=np.float64).reshape(-1)
         if y.shape != v.shape:
@@ -274,13 +298,19 @@ class CategoryGrid:
         (BDA3 section 5.4). ``log_prior_mass`` overrides the half-normal prior (a parent's
         posterior, see :func:`with_parent`); it already includes the grid Jacobian.
         """
-        if self.k == 0:
-            raise NoData("category has no instances")
         lp = self.log_tau_prior_mass() if log_prior_mass is None else log_prior_mass
-        quad = np.maximum(self.C - self.B * self.B / self.A, 0.0)
-        logpost = lp - 0.5 * self.D - 0.5 * quad - 0.5 * np.log(self.A)
+        logpost = lp + self.log_tau_likelihood()
         w: FloatArray = np.exp(logpost - _logsumexp(logpost))
         return w
+
+    def log_tau_likelihood(self) -> FloatArray:
+        """The log marginal likelihood of each grid point of tau (``mu`` integrated out under its
+        flat prior), up to a constant; 0 everywhere for one instance."""
+        if self.k == 0:
+            raise NoData("category has no instances")
+        quad = np.maximum(self.C - self.B * self.B / self.A, 0.0)
+        out: FloatArray = -0.5 * self.D - 0.5 * quad - 0.5 * np.log(self.A)
+        return out
 
     def sums_close(self, other: CategoryGrid, rtol: float) -> bool:
         """True when ``k`` is equal and the sums agree with ``other``'s to relative ``rtol``."""
@@ -456,6 +486,80 @@ def with_parent(grid: CategoryGrid, parent: CategoryGrid) -> PredictiveDistribut
         raise ValueError("parent and child grids differ")
     log_mass = np.log(np.maximum(parent.tau_posterior(), 1e-300))
     return predictive(grid, log_mass)
+
+
+def _within_posterior(grids: Sequence[CategoryGrid]) -> FloatArray:
+    """The posterior of one within-category spread tau shared by ``grids`` (each with its own
+    mean): the tau prior times every grid's likelihood."""
+    first = grids[0]
+    if any(g.c != first.c or not np.array_equal(g.tau, first.tau) for g in grids):
+        raise ValueError("category grids differ in reference or tau grid")
+    log_post = first.log_tau_prior_mass() + sum(
+        (g.log_tau_likelihood() for g in grids), np.zeros_like(first.tau)
+    )
+    out: FloatArray = np.exp(log_post - _logsumexp(log_post))
+    return out
+
+
+def _between(grids: Sequence[CategoryGrid], rho: FloatArray) -> CategoryGrid:
+    """The grid of the between-category spread omega whose instances are the means of
+    ``grids``: each mean's posterior mean and variance with tau (posterior ``rho``) integrated
+    out."""
+    centre = np.array([float(rho @ (g.B / g.A)) for g in grids])
+    second = np.array([float(rho @ (1.0 / g.A + (g.B / g.A) ** 2)) for g in grids])
+    variance = np.maximum(second - centre**2, 1e-12)
+    return CategoryGrid.from_instances(0.0, centre, variance, OMEGA_PRIOR_SCALE, _OMEGA_GRID)
+
+
+def new_category_predictive(
+    siblings: Sequence[CategoryGrid], families: Sequence[Sequence[CategoryGrid]] = ()
+) -> PredictiveDistribution:
+    """The predictive of an instance of a category with no data, from its sibling categories.
+
+    Two levels in log space: ``theta_j ~ N(mu_c, tau^2)`` within category ``c``, and
+    ``mu_c ~ N(m_f, omega^2)`` between the categories of one family ``f`` (the siblings, and
+    each of ``families``: the other groups of categories under one parent in the graph). One
+    ``tau`` is shared by every category and one ``omega`` by every family, each family with its
+    own flat ``m_f``: ``tau``'s posterior is the tau prior times every category's likelihood,
+    ``omega``'s (on its own grid up to ``OMEGA_MAX``, half-normal(``OMEGA_PRIOR_SCALE``) prior)
+    the prior times every family's, so that a few siblings do not leave either spread to a
+    vague prior. Each category enters its family's level as its mean's posterior (mean and
+    variance, ``tau`` integrated out). The answer is
+    ``sum_{h,g} pi_h rho_g N(m_h, s_h^2 + tau_g^2)``: the predictive of a new sibling's mean,
+    widened by the within-category spread. Pooling the siblings' instances instead would let
+    the category with most instances set the location and lose the spread between categories.
+    Every grid shares one ``c`` and tau grid.
+    """
+    grids = [g for g in siblings if g.k > 0]
+    if not grids:
+        raise NoData("no sibling category has instances")
+    others = [[g for g in family if g.k > 0] for family in families]
+    others = [family for family in others if family]
+    rho = _within_posterior([*grids, *(g for family in others for g in family)])
+    between = _between(grids, rho)
+    log_omega = between.log_tau_prior_mass() + sum(
+        (_between(family, rho).log_tau_likelihood() for family in others),
+        np.zeros_like(between.tau),
+    )
+    top = predictive(between, log_omega - _logsumexp(log_omega))
+    mass, tau2 = _equal_mass_bins(rho, grids[0].tau ** 2, WITHIN_BINS)
+    weights = np.outer(top.weights, mass)
+    means = np.broadcast_to(grids[0].c + top.means[:, None], weights.shape)
+    sds = np.sqrt(top.sds[:, None] ** 2 + tau2[None, :])
+    return PredictiveDistribution(weights.ravel(), means.ravel(), sds.ravel())
+
+
+def _equal_mass_bins(
+    weights: FloatArray, values: FloatArray, bins: int
+) -> tuple[FloatArray, FloatArray]:
+    """A distribution on sorted ``values`` merged into about ``bins`` bins of equal mass, each
+    with its mass and its mass-weighted mean value."""
+    cumulative = np.cumsum(weights) - 0.5 * weights
+    index = np.minimum((cumulative * bins).astype(int), bins - 1)
+    mass: FloatArray = np.bincount(index, weights, bins).astype(np.float64)
+    total: FloatArray = np.bincount(index, weights * values, bins).astype(np.float64)
+    keep = mass > 0
+    return mass[keep], total[keep] / mass[keep]
 
 
 def robust_predictive(

@@ -46,6 +46,7 @@ from ipalm.priors.continuous import (
     CategoryGrid,
     InstanceStats,
     PredictiveDistribution,
+    new_category_predictive,
     robust_predictive,
     with_parent,
 )
@@ -463,6 +464,7 @@ def _continuous_prior(
         mixture = _material_mixture(store, category, prop, element, exclude)
         if mixture is not None:
             return mixture
+    root = _pool(store, prop, element, None, exclude)
     level = [category]
     while True:
         level = tree.above(level)
@@ -471,35 +473,84 @@ def _continuous_prior(
         upper = _pool(store, prop, element, tree.below(level), exclude)
         if upper.instances:
             return _borrowed(
+                store,
                 base,
                 upper,
-                ", ".join(level),
-                f"no instance of {category} has a {prop.name}: this is the prior of"
-                f" {', '.join(level)}",
+                root,
+                level,
+                f"no instance of {category} has a {prop.name}: this is the prior of a new kind"
+                f" of {', '.join(level)}",
             )
-    root = _pool(store, prop, element, None, exclude)
     if not root.instances:
         return base
     return _borrowed(
+        store,
         base,
         root,
-        "(every category)",
+        root,
+        (),
         f"no instance of {category} or its ancestors has a {prop.name}:"
-        " this is the prior of every instance measured",
+        " this is the prior of a new kind of object",
     )
 
 
-def _borrowed(base: PriorAnswer, pool: _Pool, based_on: str, note: str) -> PriorAnswer:
-    """``base`` answered with the robust prior of another group of categories."""
-    dist, flagged = _robust(pool.instances)
+def _category_grids(
+    store: _Reads, instances: Mapping[str, InstanceStats]
+) -> tuple[dict[str, CategoryGrid], list[tuple[str, str]]]:
+    """``instances`` grouped by their category, each group's grid without the outliers its own
+    prior's robust screen flags, and those flags."""
+    keys = sorted(instances)
+    groups: dict[str, dict[str, InstanceStats]] = defaultdict(dict)
+    for key, obj in zip(keys, store.get_object_instances(keys), strict=True):
+        groups[(obj.category if obj is not None else None) or ""][key] = instances[key]
+    grids: dict[str, CategoryGrid] = {}
+    flagged: list[tuple[str, str]] = []
+    for name in sorted(groups):
+        _, outliers = _robust(groups[name])
+        flagged.extend((str(k), r) for k, r in outliers)
+        out = {str(k) for k, _ in outliers}
+        grids[name] = _grid({k: s for k, s in groups[name].items() if k not in out})
+    return grids, flagged
+
+
+def _borrowed(
+    store: _Reads,
+    base: PriorAnswer,
+    pool: _Pool,
+    root: _Pool,
+    level: Sequence[str],
+    note: str,
+) -> PriorAnswer:
+    """``base`` answered for a category without data from ``pool``, the instances of the
+    ancestors ``level`` (every category when empty) and of the categories below them.
+
+    The instances are taken by category. When they are all of the ancestors themselves, a new
+    kind of them is like them: the answer is the ancestors' own prior. Otherwise it is
+    :func:`new_category_predictive` of those categories, the other categories with data
+    (``root``'s, in families of one parent set) informing both spreads: it carries the spread
+    between categories, not only between their instances.
+    """
+    siblings, flagged = _category_grids(store, pool.instances)
+    if len(siblings) == 1 and next(iter(siblings)) in level:
+        dist, outliers = _robust(pool.instances)
+        flagged = [(str(k), r) for k, r in outliers]
+    else:
+        everywhere, _ = _category_grids(store, root.instances)
+        parents = {c.name: c.parents for c in store.categories()}
+        families: dict[tuple[str, ...], list[CategoryGrid]] = defaultdict(list)
+        for name, grid in everywhere.items():
+            if name not in siblings:
+                families[parents.get(name, ())].append(grid)
+        dist = new_category_predictive(list(siblings.values()), list(families.values()))
+        note += f" (the spread between its {len(siblings)} categories with data, and within them)"
     return _answer(
         dist,
         base,
         instance_count=len(pool.instances),
         measurement_count=sum(s.n for s in pool.instances.values()),
         sources=tuple(sorted({r.source for r in pool.rows if r.n > 0})),
-        flagged=tuple((str(k), r) for k, r in flagged),
-        based_on=based_on,
+        flagged=tuple(flagged),
+        based_on=", ".join(level) if level else "(every category)",
         notes=(*_notes(pool.rows), note),
     )
 

@@ -21,6 +21,7 @@ from ipalm.priors.continuous import (
     InstanceStats,
     NoData,
     PredictiveDistribution,
+    new_category_predictive,
     predictive,
     robust_predictive,
     with_parent,
@@ -347,6 +348,46 @@ def test_with_parent_borrows_tau() -> None:
     for y in (0.1, 0.3):
         child.add_instance(y, 1e-4)
     assert with_parent(child, parent).median() == predictive(child).median()
+
+
+def new_category_coverage(siblings: int, k: int, omega: float, seed: int, trials: int) -> float:
+    """90 % coverage of a new category's instance, from ``siblings`` categories of ``k``
+    instances each (and 6 families of 4 categories elsewhere), in a two-level world (tau
+    0.4)."""
+    rng = np.random.default_rng(seed)
+    hits = 0
+    for _ in range(trials):
+
+        def category(centre: float) -> CategoryGrid:
+            mu = centre + omega * rng.standard_normal()
+            y = mu + 0.4 * rng.standard_normal(k) + 0.05 * rng.standard_normal(k)
+            return CategoryGrid.from_instances(0.0, y, np.full(k, 0.05**2))
+
+        centre = rng.normal(0.0, 1.0)
+        near = [category(centre) for _ in range(siblings)]
+        far = [[category(c) for _ in range(4)] for c in rng.normal(0.0, 1.0, 6)]
+        new = centre + omega * rng.standard_normal() + 0.4 * rng.standard_normal()
+        hits += 0.05 < float(new_category_predictive(near, far).log_cdf_at(new)) < 0.95
+    return hits / trials
+
+
+@pytest.mark.parametrize(("siblings", "omega"), [(2, 0.8), (5, 0.8), (5, 1.2), (12, 0.5)])
+def test_a_new_category_carries_the_spread_between_categories(siblings: int, omega: float) -> None:
+    assert 0.84 <= new_category_coverage(siblings, 3, omega, seed=siblings, trials=400) <= 0.97
+
+
+def test_a_new_category_is_not_located_by_its_most_numerous_sibling() -> None:
+    many = CategoryGrid.from_instances(0.0, np.full(30, -3.0), np.full(30, 0.01))
+    few = CategoryGrid.from_instances(0.0, np.array([0.0, 0.1]), np.full(2, 0.01))
+    pooled = CategoryGrid.from_instances(0.0, [*([-3.0] * 30), 0.0, 0.1], np.full(32, 0.01))
+    two_level = new_category_predictive([many, few])
+    # as one category, the 30 instances at -3 put its median near -3; as two categories the
+    # median of a new one is between them
+    assert predictive(pooled).log_median() < -2.5
+    assert -2.5 < two_level.log_median() < -0.5
+    assert two_level.log_std() > 1.0
+    with pytest.raises(NoData):
+        new_category_predictive([CategoryGrid(c=0.0)])
 
 
 # -- categorical ---------------------------------------------------------------------------
