@@ -117,10 +117,11 @@ def populate(store: GraphStore, uploads: int = 40, user: str = "alice") -> Brows
 def submit_mass(
     store: GraphStore, setup: str, modality: str, scale: float, rel_std: float, algorithm: str
 ) -> None:
-    """A ycb-mass submission of the first 20 objects: each true mass times ``scale``, with a
-    std of ``rel_std`` of it, through the benchmark's own CSV path."""
+    """A ycb-mass submission of the first 40 objects (of 74: enough to be ranked): each true
+    mass times ``scale``, with a std of ``rel_std`` of it, through the benchmark's own CSV
+    path."""
     task = load_task(store, "ycb-mass")
-    text = scaled_truth_csv(task, scale, rel_std, objects=20) + "ycb,no-such-object,0,1.0,0.1,kg,\n"
+    text = scaled_truth_csv(task, scale, rel_std, objects=40) + "ycb,no-such-object,0,1.0,0.1,kg,\n"
     submit_file(
         store,
         task="ycb-mass",

@@ -99,10 +99,10 @@ def submit_baseline(store: GraphStore, task: BenchmarkTask) -> tuple[SubmissionR
         estimates,
         setup=BASELINE_SETUP,
         algorithm=BASELINE_ALGORITHM,
-        version="2",
+        version="3",
         modality="reference",
         owner=None,
         source="baseline",
-        key=f"baseline:{task.name}:v2",
+        key=f"baseline:{task.name}:v3",
         baseline=True,
     )

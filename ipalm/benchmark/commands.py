@@ -199,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
         task = load_task(store, args.task)
         modality = None if args.modality is None else resolve_modality(args.modality)
         info = lb.metric_info(task.kind, args.order_by, "--order-by")
-        entries = lb.rank(store.submissions(task.name, modality), info)
+        entries = lb.rank(store.submissions(task.name, modality), info, len(task.objects))
         out = [e.to_json() for e in entries]
         if args.json:
             print(json.dumps(out, indent=1))
@@ -207,11 +207,21 @@ def run(args: argparse.Namespace) -> int:
             arrow = "↓ lower is better" if info.lower_is_better else "↑ higher is better"
             print(f"{task.name}: ordered by {info.key} ({arrow})")
             keys = lb.METRIC_KEYS[task.kind]
-            print("rank  " + "  ".join(f"{k:>10}" for k in keys) + "      n  rej  modality  setup")
+            size = len(task.objects)
+            print(
+                f"every entry scored on all {size} objects (those it left out with the baseline's"
+                " estimate); under half covered: unranked"
+            )
+            print(
+                "rank    covers  "
+                + "  ".join(f"{k:>10}" for k in keys)
+                + "      n  rej  modality  setup"
+            )
             for e in out:
                 flag = " [baseline]" if e["baseline"] else ""
+                covers = f"{e['covered'] or 0}/{size}"
                 print(
-                    f"{e['rank'] or '-':>4}  "
+                    f"{e['rank'] or '-':>4}  {covers:>8}  "
                     + "  ".join(f"{_fmt(e[k]):>10}" for k in keys)
                     + f"  {e['n']:>5}  {e['rejected']:>3}  {e['modality']:8}  {e['setup']}"
                     + f" ({e['algorithm']}){flag}"

@@ -1,5 +1,7 @@
 """Leaderboards: a task's scored submissions, ordered by a metric, grouped by modality and
-setup, with ranks (ties share one) and baselines flagged."""
+setup, with ranks (ties share one) and baselines flagged. Every entry is scored on the whole
+task (objects it did not estimate are filled by the baseline, ``service.submit_estimates``); an
+entry that estimated less than half of the task's objects is listed, unranked, below."""
 
 from __future__ import annotations
 
@@ -45,6 +47,8 @@ class Entry:
                 "n": s.score.get("n"),
                 "rejected": s.score.get("rejected"),
                 "missing": s.score.get("missing"),
+                "covered": s.score.get("objects"),
+                "filled_by_baseline": s.score.get("filled_by_baseline"),
                 "point_only": s.score.get("point_only"),
                 "time_per_estimate": s.score.get("time_per_estimate"),
                 "ci": s.score.get("ci"),
@@ -79,20 +83,34 @@ def _sort_key(value: float | None, info: MetricInfo) -> tuple[int, float]:
     return (0, rounded if info.lower_is_better else -rounded)
 
 
-def rank(submissions: Sequence[SubmissionRecord], info: MetricInfo) -> list[Entry]:
+def covers_enough(submission: SubmissionRecord, task_objects: int | None) -> bool:
+    """Whether an entry estimated at least half of the task's objects (and so is ranked)."""
+    if task_objects is None or submission.baseline:
+        return True
+    return 2 * int(submission.score.get("objects") or 0) >= task_objects
+
+
+def rank(
+    submissions: Sequence[SubmissionRecord], info: MetricInfo, task_objects: int | None = None
+) -> list[Entry]:
     """Order by the metric (its direction); entries without it last. Equal values share a
-    rank (1, 2, 2, 4) and are listed oldest first; entries without the metric are unranked
-    (rank 0)."""
+    rank (1, 2, 2, 4) and are listed oldest first. Entries without the metric, and entries
+    covering less than half of the ``task_objects`` (baselines always count), are unranked
+    (rank 0) and listed after the ranked ones."""
+
+    def unranked(s: SubmissionRecord) -> bool:
+        return _sort_key(s.score.get(info.key), info)[0] == 1 or not covers_enough(s, task_objects)
+
     ordered = sorted(
         submissions,
-        key=lambda s: (_sort_key(s.score.get(info.key), info), s.created, s.id),
+        key=lambda s: (unranked(s), _sort_key(s.score.get(info.key), info), s.created, s.id),
     )
     out: list[Entry] = []
     previous: tuple[int, float] | None = None
     current = 0
     for position, s in enumerate(ordered, start=1):
         key = _sort_key(s.score.get(info.key), info)
-        if key[0] == 1:
+        if unranked(s):
             out.append(Entry(0, s))
             continue
         if key != previous:
@@ -111,14 +129,16 @@ class Group:
     entries: tuple[Entry, ...]
 
 
-def groups(entries: Sequence[Entry], info: MetricInfo) -> list[Group]:
+def groups(
+    entries: Sequence[Entry], info: MetricInfo, task_objects: int | None = None
+) -> list[Group]:
     """Entries grouped by (modality, setup), ranked again within each group; groups sorted by
     modality then setup."""
     by_key: dict[tuple[str, str], list[SubmissionRecord]] = {}
     for e in entries:
         by_key.setdefault((e.submission.modality, e.submission.setup), []).append(e.submission)
     return [
-        Group(modality, setup, tuple(rank(items, info)))
+        Group(modality, setup, tuple(rank(items, info, task_objects)))
         for (modality, setup), items in sorted(by_key.items())
     ]
 
@@ -150,5 +170,6 @@ def board(
     """
     the_task, modality = task_and_modality(store, task, modality, load=load)
     info = metric_info(the_task.kind, order_by)
-    entries = rank(store.submissions(the_task.name, modality), info)
-    return Board(the_task, modality, info, tuple(entries), tuple(groups(entries, info)))
+    size = len(the_task.objects)
+    entries = rank(store.submissions(the_task.name, modality), info, size)
+    return Board(the_task, modality, info, tuple(entries), tuple(groups(entries, info, size)))

@@ -56,7 +56,23 @@ def submit_estimates(
     setup_id: str | None = None,
     rejected: Sequence[JsonObject] = (),
 ) -> tuple[SubmissionRecord, bool]:
-    """Score already validated estimates and store them (idempotent by ``key``)."""
+    """Score already validated estimates and store them (idempotent by ``key``).
+
+    An entry other than a baseline is scored on the whole task: each task object it did not
+    estimate is scored with the task's baseline estimate of it (``filled_by_baseline`` counts
+    them, ``own`` holds the metrics of its own estimates alone); ``objects`` and ``missing``
+    keep what the entry itself covers.
+    """
+    own = score(task, estimates, rejected=len(rejected))
+    total = dict(own)
+    if not baseline:
+        filled, fill_count = filled_by_baseline(store, task, estimates)
+        if fill_count:
+            total = score(task, filled, rejected=len(rejected))
+            for count in ("n", "objects", "missing", "point_only", "time_per_estimate"):
+                total[count] = own.get(count)
+        total["filled_by_baseline"] = fill_count
+        total["own"] = {k: v for k, v in own.items() if k not in ("ci", "kind")}
     record = SubmissionRecord(
         id=new_id(),
         key=key,
@@ -71,10 +87,25 @@ def submit_estimates(
         owner=owner,
         created=utc_now(),
         rejected=tuple(rejected),
-        score=score(task, estimates, rejected=len(rejected)),
+        score=total,
         estimates=tuple(estimates),
     )
     return store.write_submission(record)
+
+
+def filled_by_baseline(
+    store: GraphStore, task: BenchmarkTask, estimates: Sequence[JsonObject]
+) -> tuple[list[JsonObject], int]:
+    """``estimates`` and, for each task object they leave out, the estimates of the task's
+    newest baseline entry of it; with how many objects were filled (0 without a baseline)."""
+    covered = {(e["dataset"], e["dataset_id"]) for e in estimates}
+    baselines = [s for s in store.submissions(task.name, with_estimates=True) if s.baseline]
+    if not baselines:
+        return list(estimates), 0
+    fill = [
+        e for e in baselines[-1].estimates or () if (e["dataset"], e["dataset_id"]) not in covered
+    ]
+    return [*estimates, *fill], len({(e["dataset"], e["dataset_id"]) for e in fill})
 
 
 def submit_file(

@@ -104,6 +104,9 @@ class LeaderboardRow:
     point_only: int
     values: dict[str, str]
     interval: str  # the ranking metric's 95 % interval, formatted
+    covered: int  # task objects the entry estimated itself
+    filled_by_baseline: int  # task objects scored with the baseline's estimate
+    too_few: bool  # listed unranked: it estimated less than half of the task
 
 
 @dataclass(frozen=True)
@@ -174,7 +177,9 @@ def _short(url: str, limit: int = 36) -> str:
     return f"{host}/\u2026{tail}" if tail else text[: limit - 1] + "\u2026"
 
 
-def _row(entry: lb.Entry, keys: tuple[str, ...], info: MetricInfo) -> LeaderboardRow:
+def _row(
+    entry: lb.Entry, keys: tuple[str, ...], info: MetricInfo, task_objects: int
+) -> LeaderboardRow:
     s = entry.submission
     score = s.score
     ci = (score.get("ci") or {}).get(info.key)
@@ -197,6 +202,9 @@ def _row(entry: lb.Entry, keys: tuple[str, ...], info: MetricInfo) -> Leaderboar
         point_only=int(score.get("point_only") or 0),
         values={k: fmt(entry.metric(k)) for k in keys},
         interval=interval,
+        covered=int(score.get("objects") or 0),
+        filled_by_baseline=int(score.get("filled_by_baseline") or 0),
+        too_few=not lb.covers_enough(s, task_objects),
     )
 
 
@@ -318,7 +326,7 @@ def leaderboard_view(
         metric=info.key,
         lower_is_better=info.lower_is_better,
         descending=chosen == "desc",
-        rows=tuple(_row(e, keys, info) for e in entries),
+        rows=tuple(_row(e, keys, info, summary.objects) for e in entries),
         columns=tuple(columns),
         tabs=tuple(tabs),
         plot=_plot(the_task, info, entries),

@@ -100,7 +100,10 @@ class RowProblem:
 class LeaderboardEntry:
     """An entry."""
 
-    rank: int = strawberry.field(description="1 is best; equal values share a rank; 0: unranked.")
+    rank: int = strawberry.field(
+        description="1 is best; equal values share a rank; 0: unranked (no value of the metric,"
+        " or fewer than half of the task's objects estimated)."
+    )
     setup: str
     algorithm: str = strawberry.field(description="The algorithm's URL.")
     version: str | None
@@ -110,6 +113,11 @@ class LeaderboardEntry:
     n: int = strawberry.field(description="Estimates scored.")
     rejected: int = strawberry.field(description="Rows of the submission refused.")
     missing: int = strawberry.field(description="Objects of the task without an estimate.")
+    covered: int = strawberry.field(description="Objects of the task the entry estimated itself.")
+    filled_by_baseline: int = strawberry.field(
+        description="Objects of the task scored with the baseline's estimate (the entry is"
+        " scored on the whole task); an entry covering less than half of it is unranked."
+    )
     point_only: int = strawberry.field(description="Estimates without a std (point metrics).")
     mae: float | None
     rmse: float | None
@@ -161,6 +169,8 @@ def entry_type(entry: lb.Entry) -> LeaderboardEntry:
         n=int(score.get("n", 0)),
         rejected=int(score.get("rejected", 0)),
         missing=int(score.get("missing", 0)),
+        covered=int(score.get("objects", 0)),
+        filled_by_baseline=int(score.get("filled_by_baseline") or 0),
         point_only=int(score.get("point_only", 0)),
         mae=f("mae"),
         rmse=f("rmse"),

@@ -42,3 +42,47 @@ def test_no_baseline_estimate_is_its_objects_own_prior(seeded: GraphStore) -> No
         assert estimates[o.dataset_id] == pytest.approx(dict(left_out.quantiles)[0.5]), o
     result = score(task, baseline_estimates(seeded, task))
     assert result["missing"] == 0 and result["crps"] is not None
+
+
+def test_an_entry_of_two_objects_is_scored_on_the_task_and_listed_unranked(
+    seeded: GraphStore,
+) -> None:
+    from ipalm.benchmark import seed_benchmark
+    from ipalm.benchmark.leaderboard import board
+    from ipalm.benchmark.service import submit_estimates
+
+    seed_benchmark(seeded)
+    task, _ = ycb_mass(seeded)
+    two = [
+        {
+            "dataset": o.dataset,
+            "dataset_id": o.dataset_id,
+            "trial": 0,
+            "mean": o.value,
+            "std": 0.001,
+            "time_s": None,
+        }
+        for o in task.objects[:2]
+    ]
+    record, _ = submit_estimates(
+        seeded,
+        task,
+        two,
+        setup="lab scale",
+        algorithm="https://example.org/scale",
+        version="1",
+        modality="reference",
+        owner=None,
+        source="test",
+        key="two-objects",
+    )
+    assert (record.score["objects"], record.score["missing"]) == (2, len(task.objects) - 2)
+    assert record.score["filled_by_baseline"] == len(task.objects) - 2
+    assert record.score["own"]["crps"] < 0.01  # perfect on its own two objects
+    result = board(seeded, "ycb-mass")
+    baseline = next(e for e in result.entries if e.submission.baseline)
+    mine = next(e for e in result.entries if e.submission.id == record.id)
+    assert baseline.rank == 1 and mine.rank == 0
+    assert result.entries.index(mine) > result.entries.index(baseline)
+    # on the whole task it is the baseline but for two objects: nearly its CRPS
+    assert mine.metric("crps") == pytest.approx(baseline.metric("crps"), rel=0.1)

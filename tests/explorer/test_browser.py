@@ -209,7 +209,7 @@ def test_the_benchmark_and_a_leaderboard(browser: Any, site: tuple[str, Browsed]
     expect(page.locator("h1")).to_have_text("ycb-mass")
     rows = page.locator("table.leaderboard tbody tr")
     expect(rows).to_have_count(4)
-    expect(rows.first.locator("td").nth(1)).to_have_text("close-sharp")
+    expect(rows.first.locator("td").nth(2)).to_have_text("close-sharp")
     expect(page.locator("table.leaderboard tr.baseline .tag")).to_have_text("baseline")
     # The ranking metric's plot: a point per entry and the error bars of the three with an
     # interval (Vega's SVG marks carry their mark type as a class).
@@ -218,6 +218,24 @@ def test_the_benchmark_and_a_leaderboard(browser: Any, site: tuple[str, Browsed]
     assert page.locator("#ranking-plot g.mark-rule.role-mark line").count() >= 3
     expect(page.locator("#ranking-plot details summary")).to_have_text("Data (4 rows)")
     v.shot("leaderboard-ycb-mass")
+
+    # At 1280 px the table fits: rank, covers, who, every metric and the interval; the counts
+    # are behind the "every column" toggle, in a scroll box when shown.
+    page.set_viewport_size({"width": 1280, "height": 900})
+    missing = page.locator("table.leaderboard thead th", has_text="missing")
+    expect(missing).to_be_hidden()
+    box = page.locator("div.scroll")
+    assert box.evaluate("e => e.scrollWidth <= e.clientWidth"), box.evaluate("e => e.scrollWidth")
+    table = page.locator("table.leaderboard").bounding_box()
+    assert table is not None and table["x"] + table["width"] <= 1280
+    expect(page.locator("table.leaderboard thead th").nth(1)).to_have_text("covers")
+    expect(rows.first.locator("td").nth(1)).to_have_text("40 of 74")
+    v.shot("leaderboard-ycb-mass-1280")
+    page.get_by_label("Show every column").check()
+    expect(missing).to_be_visible()
+    v.shot("leaderboard-ycb-mass-every-column")
+    page.get_by_label("Show every column").uncheck()
+    page.set_viewport_size({"width": 1366, "height": 900})
 
     # A modality tab, by keyboard: focus it and press Enter.
     tab = page.locator("nav.tabs").get_by_role("link", name="rgb (2)")
@@ -233,12 +251,12 @@ def test_the_benchmark_and_a_leaderboard(browser: Any, site: tuple[str, Browsed]
     page.locator("table.leaderboard thead").get_by_role("link", name="mae", exact=True).click()
     page.wait_for_load_state("networkidle")
     expect(page.locator('th[aria-sort="ascending"]')).to_contain_text("mae")
-    expect(rows.first.locator("td").nth(1)).to_have_text("exact-vague")
+    expect(rows.first.locator("td").nth(2)).to_have_text("exact-vague")
     expect(page.locator('nav.tabs a[aria-current="page"]')).to_have_text("rgb (2)")
     page.locator("table.leaderboard thead").get_by_role("link", name="mae").click()
     page.wait_for_load_state("networkidle")
     expect(page.locator('th[aria-sort="descending"]')).to_contain_text("mae")
-    expect(rows.last.locator("td").nth(1)).to_have_text("exact-vague")
+    expect(rows.last.locator("td").nth(2)).to_have_text("exact-vague")
     v.plots_drawn(1)
     v.shot("leaderboard-ycb-mass-rgb-mae-desc")
 

@@ -253,7 +253,10 @@ def board_setups(html: str) -> list[str]:
     body = re.search(r'<table class="leaderboard".*?<tbody>(.*?)</tbody>', html, re.S)
     assert body, "no leaderboard table"
     return [
-        m.strip() for m in re.findall(r"<tr[^>]*>\s*<td>[^<]*</td>\s*<td>([^<]*)", body.group(1))
+        m.strip()
+        for m in re.findall(
+            r"<tr[^>]*>\s*<td[^>]*>[^<]*</td>\s*<td[^>]*>[^<]*</td>\s*<td>([^<]*)", body.group(1)
+        )
     ]
 
 
@@ -297,11 +300,11 @@ def test_a_leaderboard_shows_every_metric_and_orders_by_any(
     crps = column(html, "crps")
     assert crps == sorted(crps)
     assert 'aria-sort="ascending"><a href="/benchmark/ycb-mass?order=crps&amp;dir=desc"' in html
-    # By MAE: the exact means win.
+    # By MAE: the exact means win (the objects they left out are scored as the baseline's).
     by_mae = client.get("/benchmark/ycb-mass?order=mae").text
     assert board_setups(by_mae)[0] == "exact-vague"
     mae = column(by_mae, "mae")
-    assert mae == sorted(mae) and mae[0] == 0.0
+    assert mae == sorted(mae) and mae[0] < mae[1]  # exact on 40, the baseline on 34
     # The header again reverses; higher-is-better metrics start high.
     reverse = client.get("/benchmark/ycb-mass?order=mae&dir=desc").text
     assert board_setups(reverse) == board_setups(by_mae)[::-1]
@@ -309,8 +312,14 @@ def test_a_leaderboard_shows_every_metric_and_orders_by_any(
     coverage = client.get("/benchmark/ycb-mass?order=coverage95").text
     values = column(coverage, "coverage95")
     assert values == sorted(values, reverse=True)
-    # Each entry's counts: 20 scored, the unknown object's row rejected, 54 objects missing.
-    assert '<td class="num">20</td><td class="num">1</td><td class="num">54</td>' in html
+    # Each entry's counts: 40 scored, the unknown object's row rejected, 34 objects missing
+    # (behind the "every column" toggle), and beside the rank what it covers of the task.
+    assert (
+        '<td class="num more">40</td><td class="num more">1</td><td class="num more">34</td>'
+        in html
+    )
+    assert re.search(r'<td class="num" title="34 objects scored with the baseline', html)
+    assert ">40 of 74</td>" in html and ">74 of 74</td>" in html
     # The plot of the ranking metric with its intervals, and its data as a table.
     assert 'id="ranking-plot"' in html and '"errorbar"' in html
     assert "95 % bootstrap interval" in html

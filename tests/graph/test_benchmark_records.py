@@ -11,7 +11,7 @@ import pytest
 from ipalm.benchmark import leaderboard as lb
 from ipalm.benchmark import seed_benchmark
 from ipalm.benchmark.service import submit_file
-from ipalm.benchmark.tasks import install_tasks, load_task
+from ipalm.benchmark.tasks import install_tasks, load_task, ycb_tasks
 from ipalm.cli import main
 from ipalm.graph.errors import DocumentError
 from ipalm.graph.store import GraphStore
@@ -73,7 +73,14 @@ def test_submissions_are_stored_scored_and_idempotent(store: GraphStore) -> None
     from ipalm.benchmark.scoring import score
 
     task = load_task(store, "ycb-mass")
-    assert score(task, list(stored.estimates), rejected=2) == stored.score
+    assert stored.score["filled_by_baseline"] == 0  # no baseline in this store to fill with
+    assert stored.score["own"] == {
+        k: v
+        for k, v in stored.score.items()
+        if k not in ("ci", "kind", "own", "filled_by_baseline")
+    }
+    rescored = score(task, list(stored.estimates), rejected=2)
+    assert {k: v for k, v in stored.score.items() if k in rescored} == rescored
 
 
 def test_bad_submissions_store_nothing(store: GraphStore) -> None:
@@ -89,17 +96,32 @@ def test_bad_submissions_store_nothing(store: GraphStore) -> None:
     assert store.submissions("ycb-mass") == []
 
 
+def truth_csv(factor: float, rel_std: float, objects: int) -> str:
+    """A ycb-mass file of the task's first ``objects`` objects: each true mass times ``factor``."""
+    (task,) = [t for t in ycb_tasks() if t.name == "ycb-mass"]
+    rows = [
+        f"{o.dataset},{o.dataset_id},0,{o.value * factor},{o.value * factor * rel_std},kg,"
+        for o in task.objects[:objects]
+        if o.value is not None
+    ]
+    return HEADER + "\n".join(rows) + "\n"
+
+
 def test_leaderboards_order_group_and_flag_baselines(store: GraphStore) -> None:
     seed_reference_data(store)
     seed_benchmark(store)
-    _submit(store, GOOD, "good")
-    _submit(store, HEADER + "ycb,011_banana,0,0.2,0.01,kg,\n", "bad", modality="rgb")
+    _submit(store, truth_csv(1.02, 0.03, 40), "good")
+    _submit(store, truth_csv(3.0, 0.01, 74), "bad", modality="rgb")
+    _submit(store, GOOD, "two objects")
     task = load_task(store, "ycb-mass")
     info = lb.metric_info("continuous", None)
-    entries = lb.rank(store.submissions("ycb-mass"), info)
-    assert entries[0].submission.setup == "good"
-    assert [e.rank for e in entries] == [1, 2, 3]
-    crps = [e.metric("crps") for e in entries]
+    entries = lb.rank(store.submissions("ycb-mass"), info, len(task.objects))
+    assert [e.submission.setup for e in entries][:2] == ["good", "category prior (no sensing)"]
+    assert [e.rank for e in entries] == [1, 2, 3, 0]
+    # two objects of 74: scored on the task (72 filled by the baseline), listed last, unranked
+    assert entries[-1].submission.setup == "two objects"
+    assert entries[-1].submission.score["filled_by_baseline"] == 72
+    crps = [e.metric("crps") for e in entries if e.rank]
     assert crps == sorted(crps)  # type: ignore[type-var]
     baseline = [e for e in entries if e.submission.baseline]
     assert len(baseline) == 1 and baseline[0].submission.modality == "reference"
@@ -107,12 +129,14 @@ def test_leaderboards_order_group_and_flag_baselines(store: GraphStore) -> None:
     cov = lb.rank(store.submissions("ycb-mass"), lb.metric_info("continuous", "coverage95"))
     values = [e.metric("coverage95") for e in cov]
     assert values == sorted(values, reverse=True)  # type: ignore[type-var]
-    groups = lb.groups(entries, info)
+    groups = lb.groups(entries, info, len(task.objects))
     assert [(g.modality, g.setup) for g in groups] == [
         ("force-torque", "good"),
+        ("force-torque", "two objects"),
         ("reference", "category prior (no sensing)"),
         ("rgb", "bad"),
     ]
+    assert [e.rank for e in groups[1].entries] == [0]
     assert [e.submission.setup for e in lb.rank(store.submissions("ycb-mass", "rgb"), info)] == [
         "bad"
     ]
@@ -149,7 +173,8 @@ SUBMIT = """mutation($file: Upload, $csv: String, $task: String!, $modality: Str
 BOARD = """query($task: String!, $m: String, $o: String) {
   leaderboard(task: $task, modality: $m, orderBy: $o) {
     orderBy lowerIsBetter task { name kind unit objectCount }
-    entries { rank setup algorithm modality n rejected mae crps coverage68 baseline }
+    entries { rank setup algorithm modality n rejected covered filledByBaseline mae crps
+              coverage68 baseline }
     groups { modality setup entries { rank } } } }"""
 
 
@@ -170,8 +195,19 @@ def test_submit_and_query_over_graphql(api: Api) -> None:
     assert text["submitBenchmark"]["errors"] == []
     board = api.gql(BOARD, {"task": "ycb-mass"})["leaderboard"]
     assert board["orderBy"] == "crps" and board["lowerIsBetter"]
-    assert [e["modality"] for e in board["entries"]] == ["depth", "rgb"]  # a tie: oldest first
-    assert [e["rank"] for e in board["entries"]] == [1, 1]
+    # two objects of 74 each: listed, unranked (a tie: oldest first)
+    assert [e["modality"] for e in board["entries"]] == ["depth", "rgb"]
+    assert [(e["rank"], e["covered"]) for e in board["entries"]] == [(0, 2), (0, 2)]
+    for modality in ("force-torque", "audio"):
+        full = truth_csv(1.0 if modality == "audio" else 1.1, 0.05, 74)
+        api.gql(SUBMIT, {"task": "ycb-mass", "modality": modality, "csv": full}, token)
+    board = api.gql(BOARD, {"task": "ycb-mass"})["leaderboard"]
+    assert [(e["modality"], e["rank"]) for e in board["entries"]] == [
+        ("audio", 1),
+        ("force-torque", 2),
+        ("depth", 0),
+        ("rgb", 0),
+    ]
     only = api.gql(BOARD, {"task": "ycb-mass", "m": "rgb"})["leaderboard"]
     assert [e["modality"] for e in only["entries"]] == ["rgb"]
 
