@@ -40,6 +40,7 @@ from ipalm.graph.model import (
 )
 from ipalm.graph.normalize import Vocabulary
 from ipalm.graph.store import GraphStore
+from ipalm.priors import reliability
 from ipalm.priors.categorical import DirichletPrior
 from ipalm.priors.continuous import (
     PARTIAL_POOLING_MAX_K,
@@ -50,6 +51,7 @@ from ipalm.priors.continuous import (
     robust_predictive,
     with_parent,
 )
+from ipalm.priors.reliability import output_vector
 
 QUANTILES = (0.05, 0.5, 0.95)
 #: Names of the reference tables the seed writes (``ipalm.priors.seed``).
@@ -61,9 +63,6 @@ MATERIAL_TABLES = {
 #: Properties a category without data of its own gets from its materials (elasticity is not
 #: one: it is on each gripper's own squeeze scale).
 MIXED_BY_MATERIAL = ("density",)
-#: A classifier output below this is raised to it in a belief, so that no label is ruled out by
-#: soft evidence alone.
-MIN_SOFT_PROBABILITY = 1e-6
 #: Draws of the category proportions used for a categorical belief's credible intervals (seeded).
 BELIEF_DRAWS = 4000
 
@@ -855,8 +854,9 @@ def _categorical_belief(
     store: _Reads, object_id: str, category: str | None, prop: PropertyDef
 ) -> PriorAnswer:
     """An instance's label distribution: its category's proportions (without it) updated with
-    its own evidence. A ground-truth label settles it; each classifier source counts as one
-    observation whose likelihood is its mean output (floored at ``MIN_SOFT_PROBABILITY``)."""
+    its own evidence. A ground-truth label settles it, and so does, for the category, the
+    object's stated category; each classifier source counts as one observation whose
+    likelihood is its mean output through the source's error rate (``ipalm.priors.reliability``)."""
     labels = sorted(set(_labels(store, prop)))
     group = store.group(object_id)
     own = [r for r in store.label_stats(prop.name, object_ids=group) if not r.empty]
@@ -898,6 +898,18 @@ def _categorical_belief(
         return replace(
             answer, no_data=False, probabilities=probs, notes=("a ground-truth label",), alpha=()
         )
+    if prop.label_kind != "material" and category in labels:
+        probs = tuple(
+            LabelProbability(label, *(3 * [1.0 if label == category else 0.0]))
+            for label in labels
+        )
+        return replace(
+            answer,
+            no_data=False,
+            probabilities=probs,
+            notes=(f"the object's stated category: {category}",),
+            alpha=(),
+        )
     if prior.no_data:
         if not own:
             return answer
@@ -906,15 +918,14 @@ def _categorical_belief(
         if not own:
             return replace(answer, no_data=False)
         alpha = np.array(prior.alpha)
+    trust = _reliabilities(store, prop, labels, group, {r.source for r in own if r.n})
     likelihood = np.ones(len(labels))
-    index = {label: i for i, label in enumerate(labels)}
     for r in own:
-        if r.n:
-            vec = np.full(len(labels), MIN_SOFT_PROBABILITY)
-            for label, t in r.total.items():
-                if label in index:
-                    vec[index[label]] = max(t / r.n, MIN_SOFT_PROBABILITY)
-            likelihood *= vec / vec.sum()
+        vec = output_vector(r, labels)
+        if vec is not None:
+            likelihood *= reliability.likelihood(vec, trust[r.source].error)
+            likelihood /= likelihood.max()
+    answer = replace(answer, notes=tuple(trust[s].note() for s in sorted(trust)))
     rng = np.random.default_rng(0)
     positive = alpha > 0
     draws = np.zeros((BELIEF_DRAWS, len(labels)))
@@ -929,6 +940,33 @@ def _categorical_belief(
         for i, label in enumerate(labels)
     )
     return replace(answer, no_data=False, probabilities=probs, alpha=())
+
+
+def _reliabilities(
+    store: _Reads,
+    prop: PropertyDef,
+    labels: Sequence[str],
+    group: Collection[str],
+    sources: Collection[str],
+) -> dict[str, reliability.SourceReliability]:
+    """The error rates of ``sources`` on the objects of known label outside ``group``: their
+    ground-truth labels, and for the category, their stated categories."""
+    if not sources:
+        return {}
+    rows = store.label_stats(prop.name)
+    known: dict[str, dict[str, float]] = {
+        oid: {label: n / sum(counts.values()) for label, n in counts.items()}
+        for oid, counts in hard_label_counts(rows).items()
+    }
+    if prop.label_kind != "material":
+        ids = sorted({r.object_id for r in rows if r.n and r.source in sources} - known.keys())
+        for oid, obj in zip(ids, store.get_object_instances(ids), strict=True):
+            if obj is not None and obj.category is not None and obj.category in labels:
+                known[oid] = {obj.category: 1.0}
+    for oid in group:
+        known.pop(oid, None)
+    default = reliability.DEFAULT_ERROR.get(prop.label_kind or "category", 0.5)
+    return reliability.reliabilities(rows, known, labels, sources, default)
 
 
 # -- the public lookups ---------------------------------------------------------------------

@@ -252,7 +252,10 @@ def test_a_categorical_belief_follows_the_instances_own_labels(lab: GraphStore) 
     new = {p.label: p for p in instance_belief(lab, fresh.id, "material").probabilities}
     assert math.isclose(new["ceramic"].p, prior["ceramic"].p, rel_tol=1e-9)
     soft = {p.label: p for p in instance_belief(lab, odd.id, "material").probabilities}
-    assert soft["metal"].p > 3 * prior["metal"].p and soft["metal"].p > new["metal"].p
+    # one classifier of unmeasured reliability: the default material error rate (the CTU
+    # mat-vision's, 0.757) leaves its 0.9 weak evidence, never a certainty
+    assert soft["metal"].p > 1.5 * prior["metal"].p and soft["metal"].p > new["metal"].p
+    assert soft["metal"].p < 0.5 and soft["ceramic"].p > 0.5 * prior["ceramic"].p
     assert soft["metal"].lower < soft["metal"].p < soft["metal"].upper
     assert abs(sum(p.p for p in soft.values()) - 1) < 1e-9
     hard = {p.label: p.p for p in instance_belief(lab, labelled.id, "material").probabilities}
