@@ -900,8 +900,7 @@ def _categorical_belief(
         )
     if prop.label_kind != "material" and category in labels:
         probs = tuple(
-            LabelProbability(label, *(3 * [1.0 if label == category else 0.0]))
-            for label in labels
+            LabelProbability(label, *(3 * [1.0 if label == category else 0.0])) for label in labels
         )
         return replace(
             answer,

@@ -74,8 +74,10 @@ def test_flagged_measurements_are_ground_truth_and_take_precedence(store: GraphS
         assert sources == ["baseline", "graph"]
         (derived,) = [s for s in store.submissions(t) if s.source == "graph"]
         assert derived.score["n"] == 1
+    # the entry's own error on the banana (its score on the whole task fills the rest with
+    # the baseline's estimates)
     banana_err = {
-        t: s.score["mae"]
+        t: s.score["own"]["mae"]
         for t in ("ycb-mass", name)
         for s in store.submissions(t)
         if s.source == "graph"
@@ -116,7 +118,8 @@ def test_the_2022_documents_give_one_entry(store: GraphStore) -> None:
     (entry,) = [s for s in store.submissions("ycb-category") if not s.baseline]
     assert entry.source == "graph" and entry.modality == "rgb" and entry.score["n"] == 1
     assert entry.setup_id is not None
-    assert entry.score["accuracy"] == 0.0  # the 2022 classifier: kettle 0.58, box 0.42; truth fruit
+    # the 2022 classifier on its one object: kettle 0.58, box 0.42; truth fruit
+    assert entry.score["own"]["accuracy"] == 0.0
     for task in ("ycb-mass", "ycb-material", "ycb-size"):
         assert [s.source for s in store.submissions(task)] == ["baseline"]
     assert seed_benchmark(store) == {"tasks": 0, "baselines": 0, "derived": 0}

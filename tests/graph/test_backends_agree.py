@@ -192,7 +192,9 @@ def test_sqlite_and_neo4j_give_the_same_leaderboards(
                     for e in board.entries
                 ] + [(g.modality, g.setup, [e.rank for e in g.entries]) for g in board.groups]
                 assert board.entries == tuple(
-                    lb.rank(store.submissions(record.name, only), board.info)
+                    lb.rank(
+                        store.submissions(record.name, only), board.info, len(board.task.objects)
+                    )
                 )
         boards.append(view)
     sqlite_view, neo4j_view = boards
@@ -201,4 +203,12 @@ def test_sqlite_and_neo4j_give_the_same_leaderboards(
     for key in sqlite_view:
         assert sqlite_view[key] == neo4j_view[key], key
     mass = sqlite_view[("ycb-mass", None)]
-    assert [e["rank"] for e in mass if isinstance(e, dict)][:2] == [1, 1]  # the tie
+    entries = [e for e in mass if isinstance(e, dict)]
+    # the entries of one or two objects of 74 are listed, unranked; the two that tie on their
+    # scored rows are listed oldest first
+    lab_entries = [e for e in entries if e["source"] == "file"]
+    assert lab_entries and all(e["rank"] == 0 for e in lab_entries)
+    order = [e["modality"] for e in lab_entries]
+    assert order.index("depth") == order.index("force-torque") + 1
+    tied = [e["crps"] for e in lab_entries if e["modality"] in ("force-torque", "depth")]
+    assert len(tied) == 2 and tied[0] == tied[1]
