@@ -234,11 +234,13 @@ def series_plot(
     x: Sequence[float] | None = None,
     x_title: str = "sample",
 ) -> Plot:
-    """Time series (one line per name) against time or the sample index."""
+    """Time series (one line per name) against time or the sample index. A series longer than
+    ``SERIES_PLOT_POINTS`` is drawn as the minimum and maximum of each of
+    ``SERIES_PLOT_POINTS / 2`` equal runs of samples, so the page stays small and peaks show."""
     values = [
-        {"x": x[i] if x is not None else i, "value": v, "series": name}
+        {"x": x[i] if x is not None else i, "value": ys[i], "series": name}
         for name, ys in series.items()
-        for i, v in enumerate(ys)
+        for i in _envelope(ys)
     ]
     y_title = f"{title} ({unit})" if unit else title
     spec = _base(title, "")
@@ -253,8 +255,34 @@ def series_plot(
     lo = min((min(v) for v in series.values() if v), default=float("nan"))
     hi = max((max(v) for v in series.values() if v), default=float("nan"))
     description = f"{title}: {n} samples from {fmt(lo)} to {fmt(hi)} {unit or ''}".rstrip() + "."
+    if len(values) < n:
+        description += (
+            f" Drawn as the minimum and maximum of {SERIES_PLOT_POINTS // 2} runs of samples"
+            f" ({len(values)} points); the full series is a download."
+        )
     spec["description"] = description
     return Plot(plot_id, title, description, spec)
+
+
+#: At most this many points of one series go into a plot (and its data table).
+SERIES_PLOT_POINTS = 2_000
+
+
+def _envelope(ys: Sequence[float]) -> list[int]:
+    """The indices of the samples a plot draws: every one of a short series; of a long one,
+    the minimum and the maximum of each of ``SERIES_PLOT_POINTS / 2`` equal runs, in order."""
+    n = len(ys)
+    if n <= SERIES_PLOT_POINTS:
+        return list(range(n))
+    runs = SERIES_PLOT_POINTS // 2
+    array = np.asarray(ys, dtype=np.float64)
+    out: list[int] = []
+    for k in range(runs):
+        start, stop = k * n // runs, (k + 1) * n // runs
+        run = array[start:stop]
+        low, high = start + int(np.argmin(run)), start + int(np.argmax(run))
+        out.extend(sorted({low, high}))
+    return out
 
 
 def interval_plot(

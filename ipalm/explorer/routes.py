@@ -8,14 +8,14 @@ that does not answer gives a 503 page.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from functools import partial
 from typing import Any
 
 from jinja2 import Environment, PackageLoader, select_autoescape
 from markupsafe import Markup
 from starlette.requests import Request
-from starlette.responses import HTMLResponse, JSONResponse, Response
+from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from starlette.routing import BaseRoute, Route
 
 from ipalm.explorer import leaderboard
@@ -145,6 +145,33 @@ async def measurement_page(request: Request) -> HTMLResponse:
     return await _page(request, "measurement.html", compute)
 
 
+async def series_csv(request: Request) -> Response:
+    """``/measurements/{id}/series/{index}.csv``: one sensor output's samples, whole, as CSV
+    (a download; the page plots at most ``SERIES_PLOT_POINTS`` of them)."""
+    ex = _explorer(request)
+    measurement = await store_call(ex.store, ex.store.get_measurement, request.path_params["id"])
+    index = request.path_params["index"]
+    if measurement is None or not 0 <= index < len(measurement.sensor_outputs):
+        return await page_not_found(request, LookupError("no such series"))
+    output = measurement.sensor_outputs[index]
+    if output.values is None:
+        return await page_not_found(request, LookupError("no such series"))
+    values = output.values
+
+    def rows() -> Iterator[str]:
+        yield f"sample,{output.quantity}\n"
+        for start in range(0, len(values), 10_000):
+            chunk = values[start : start + 10_000]
+            yield "".join(f"{start + i},{v!r}\n" for i, v in enumerate(chunk))
+
+    name = f"{measurement.upload_id}-{index}-{output.quantity}".replace('"', "")
+    return StreamingResponse(
+        rows(),
+        media_type="text/csv; charset=utf-8",
+        headers={"Content-Disposition": f'attachment; filename="{name}.csv"'},
+    )
+
+
 async def docs_index(request: Request) -> HTMLResponse:
     """``/docs``: the documentation pages."""
     return render("docs_index.html", pages=list(doc_pages().values()))
@@ -219,6 +246,7 @@ def explorer_routes() -> list[BaseRoute]:
         Route("/categories", categories, methods=["GET"]),
         Route("/categories/{name}", category_page, methods=["GET"]),
         Route("/measurements/{id}", measurement_page, methods=["GET"]),
+        Route("/measurements/{id}/series/{index:int}.csv", series_csv, methods=["GET"]),
         Route("/docs", docs_index, methods=["GET"]),
         Route("/docs/{name}", doc_page, methods=["GET"]),
         Route("/benchmark", benchmark, methods=["GET"]),

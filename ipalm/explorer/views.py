@@ -597,6 +597,7 @@ def measurement_view(ex: Explorer, measurement_id: str) -> dict[str, Any]:
                 "quantity": o.quantity,
                 "unit": o.unit,
                 "samples": len(o.values) if o.values is not None else None,
+                "download": f"/measurements/{m.id}/series/{i}.csv" if o.values else None,
                 "file": file_view(o.file) if o.file is not None else None,
             }
         )

@@ -25,6 +25,7 @@ from ipalm.graph.model import (
 from ipalm.graph.store import GraphStore
 from ipalm.graph.storecalls import store_call
 from ipalm.priors.cache import PriorCache
+from ipalm.schema.cost import ANONYMOUS, SampleMeter
 from ipalm.schema.errors import Forbidden, Unauthenticated
 from ipalm.schema.settings import Settings
 
@@ -76,6 +77,8 @@ class Context:
     loaders: Loaders
     priors: PriorCache
     cache: dict[str, Any] = field(default_factory=dict)
+    #: The series samples this request has returned, against its budget.
+    samples: SampleMeter = field(default_factory=lambda: SampleMeter(ANONYMOUS.samples))
     #: The leaderboards' cache (None: every leaderboard is read from the store).
     boards: BoardCache | None = None
 

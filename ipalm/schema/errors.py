@@ -54,7 +54,7 @@ def format_error(error: GraphQLError) -> dict[str, Any]:
             code = "GRAPHQL_PARSE_FAILED"
         elif error.message.startswith("Variable '$"):
             code = "BAD_USER_INPUT"
-        formatted["extensions"] = {"code": (error.extensions or {}).get("code", code)}
+        formatted["extensions"] = {"code": code, **(error.extensions or {})}
         return formatted
     if isinstance(original, GraphQLError):
         return format_error(original)

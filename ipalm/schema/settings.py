@@ -31,6 +31,13 @@ class Settings:
             o for o in os.environ.get("IPALM_CORS_ORIGINS", "").split(",") if o
         )
     )
+    #: A request running longer is stopped with QUERY_TIMEOUT (queries whose estimate is over
+    #: ``cost.INLINE_MAX``; cheaper ones finish in milliseconds).
+    max_query_seconds: float = 10.0
+    #: A response body larger than this is replaced by a RESPONSE_TOO_LARGE error.
+    max_response_bytes: int = field(
+        default_factory=lambda: _int_env("IPALM_MAX_RESPONSE_BYTES", 64 * 1024 * 1024)
+    )
     login_max_failures: int = 5
     login_window_seconds: float = 900.0
     seed_on_empty: bool = True

@@ -571,11 +571,17 @@ class SensorOutput:
         """The number of inline samples (null for a file)."""
         return len(self._record.values) if self._record.values is not None else None
 
-    @strawberry.field(description="The raw samples, as one array.")
-    def values(self) -> FloatArray | None:
+    @strawberry.field(
+        description="The raw samples, as one array (counted against the request's budget of"
+        " series samples)."
+    )
+    def values(self, info: Ctx) -> FloatArray | None:
         """The inline samples."""
         values = self._record.values
-        return FloatArray(values) if values is not None else None
+        if values is None:
+            return None
+        info.context.samples.charge(len(values))
+        return FloatArray(values)
 
     @strawberry.field
     def file(self, info: Ctx) -> File | None:

@@ -3,9 +3,12 @@ playground's assets, and the explorer's pages (``ipalm.explorer``) at /."""
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import functools
 import gc
 import logging
+import time
 from collections.abc import AsyncIterator
 from importlib import resources
 from typing import Any
@@ -13,6 +16,7 @@ from typing import Any
 import orjson
 from cross_web import FormData, StarletteRequestAdapter
 from cross_web import HTTPException as StrawberryHTTPException
+from graphql import DocumentNode, GraphQLError, parse
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
 from starlette.middleware import Middleware
@@ -23,19 +27,19 @@ from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from strawberry.asgi import GraphQL
-from strawberry.http import GraphQLHTTPResponse
+from strawberry.http import GraphQLHTTPResponse, GraphQLRequestData
 from strawberry.types import ExecutionResult
 
 from ipalm.benchmark.cache import BoardCache
 from ipalm.explorer import explorer_routes, page_not_found
-from ipalm.graph.errors import StoreUnavailable
+from ipalm.graph.errors import DocumentError, StoreUnavailable
 from ipalm.graph.files import is_sha256
 from ipalm.graph.model import UserRecord
 from ipalm.graph.registry import open_store
 from ipalm.graph.store import GraphStore
 from ipalm.graph.storecalls import store_call
 from ipalm.priors.cache import PriorCache
-from ipalm.schema import auth
+from ipalm.schema import auth, cost
 from ipalm.schema.context import Context, Loaders
 from ipalm.schema.errors import format_error
 from ipalm.schema.schema import build_schema
@@ -202,6 +206,83 @@ class IpalmGraphQL(GraphQL[Context, None]):
             boards=self.boards,
         )
 
+    async def execute_single(
+        self,
+        request: Request,
+        request_adapter: Any,
+        sub_response: Any,
+        context: Context,
+        root_value: Any,
+        request_data: GraphQLRequestData,
+    ) -> ExecutionResult:
+        """One operation, within its budget: refused when its estimated cost is over the
+        budget, run in a worker thread under the time limit when it is not cheap (so the
+        event loop keeps serving), else run here."""
+        budget = cost.budget_for(context.user is not None)
+        context.samples = cost.SampleMeter(budget.samples)
+        try:
+            found = self.estimate(request_data)
+        except DocumentError as exc:
+            return ExecutionResult(data=None, errors=[GraphQLError(str(exc), original_error=exc)])
+        estimate = found.nodes if found is not None else None
+        if estimate is not None and estimate > budget.nodes:
+            return _refused(
+                "QUERY_TOO_COSTLY",
+                f"the query's estimated cost is {estimate:,}, over the budget of"
+                f" {budget.nodes:,} for {'a signed-in' if context.user else 'an anonymous'}"
+                " request: ask for fewer items per page (first) or fewer nested lists",
+                estimate=estimate,
+                budget=budget.nodes,
+            )
+        run = super().execute_single
+        if found is None or (found.nodes <= cost.INLINE_MAX and not found.series):
+            return await run(
+                request, request_adapter, sub_response, context, root_value, request_data
+            )
+
+        limit = self.settings.max_query_seconds
+
+        async def limited() -> ExecutionResult:
+            started = time.monotonic()
+            task = asyncio.ensure_future(
+                run(request, request_adapter, sub_response, context, root_value, request_data)
+            )
+            done, _ = await asyncio.wait({task}, timeout=limit)
+            if not done:
+                # stopped at its next await; graphql-core may still finish a cancelled field
+                task.cancel()
+                with contextlib.suppress(BaseException):
+                    await task
+                raise TimeoutError
+            if time.monotonic() - started > limit:
+                raise TimeoutError  # finished between two checks of the clock, but too late
+            result = task.result()
+            result.data = _encoded_series(result.data)
+            return result
+
+        try:
+            return await run_in_threadpool(asyncio.run, limited())
+        except TimeoutError:
+            return _refused(
+                "QUERY_TIMEOUT",
+                f"the query ran longer than {self.settings.max_query_seconds:g} s and was"
+                " stopped: ask for fewer items per page (first) or fewer nested lists",
+                estimate=found.nodes,
+            )
+
+    def estimate(self, request_data: GraphQLRequestData) -> cost.CostEstimate | None:
+        """The operation's estimated cost (``ipalm.schema.cost``); None when the query does
+        not parse (execution then reports why)."""
+        if not isinstance(request_data.query, str):
+            return None
+        try:
+            document = _parse(request_data.query, self.settings.max_tokens)
+        except GraphQLError:
+            return None
+        variables = request_data.variables if isinstance(request_data.variables, dict) else {}
+        graphql_schema = self.schema._schema  # type: ignore[attr-defined]
+        return cost.estimate(graphql_schema, document, request_data.operation_name, variables)
+
     async def render_graphql_ide(self, request: Request) -> HTMLResponse:
         """The playground, with assets served from /static."""
         return HTMLResponse(self._playground)
@@ -225,8 +306,51 @@ class IpalmGraphQL(GraphQL[Context, None]):
         return value
 
     def encode_json(self, data: object) -> bytes:
-        """JSON with orjson (fast for long float arrays)."""
-        return orjson.dumps(data)
+        """JSON with orjson (fast for long float arrays); a body over the response limit is
+        replaced by a RESPONSE_TOO_LARGE error."""
+        body = orjson.dumps(data)
+        limit = self.settings.max_response_bytes
+        if len(body) > limit:
+            return orjson.dumps(
+                {
+                    "errors": [
+                        {
+                            "message": f"the response would be {len(body):,} bytes, over the"
+                            f" limit of {limit:,}: ask for fewer items per page or fewer series",
+                            "extensions": {"code": "RESPONSE_TOO_LARGE", "limit": limit},
+                        }
+                    ]
+                }
+            )
+        return body
+
+
+#: Series at least this long are encoded to JSON in the worker thread that resolved them.
+_ENCODE_IN_WORKER = 10_000
+
+
+def _encoded_series(value: Any) -> Any:
+    """``value`` with every long series (a tuple of numbers) already encoded as JSON
+    (``orjson.Fragment``), so that encoding the response on the event loop only copies it."""
+    if isinstance(value, dict):
+        return {k: _encoded_series(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_encoded_series(v) for v in value]
+    if isinstance(value, tuple) and len(value) >= _ENCODE_IN_WORKER:
+        return orjson.Fragment(orjson.dumps(value))
+    return value
+
+
+@functools.lru_cache(maxsize=256)
+def _parse(query: str, max_tokens: int) -> DocumentNode:
+    return parse(query, max_tokens=max_tokens)
+
+
+def _refused(code: str, message: str, **extensions: int) -> ExecutionResult:
+    """A result with one request error (no data) and its code."""
+    return ExecutionResult(
+        data=None, errors=[GraphQLError(message, extensions={"code": code, **extensions})]
+    )
 
 
 async def healthz(request: Request) -> JSONResponse:
