@@ -898,6 +898,28 @@ def systematic() -> None:
             bad_doc(g, f"{name}-{j}", f"{name} set to {w!r}", broken(path, w), field)
 
 
+def hardening_cost() -> None:
+    """Queries over the anonymous budget (the 2026 probe's): refused before they run."""
+    g = "hardening-cost"
+    probe = "categories{instances(first:500){edges{node{measurements(first:500){totalCount}}}}}"
+    nested = (
+        "measurements(first: 200) { edges { node { objectInstance { measurements(first: 200)"
+        " { edges { node { sensorOutputs { values } } } } } } } }"
+    )
+    for cid, query in [
+        ("categories-instances-measurements", "{" + probe + "}"),
+        ("thirty-aliases", "{ " + " ".join(f"a{i}: {probe}" for i in range(30)) + " }"),
+        ("nested-series", "{ " + nested + " }"),
+        (
+            "fragments",
+            "fragment M on ObjectInstance { measurements(first: 500) { totalCount } } "
+            "{ categories { instances(first: 500) { edges { node { ...M } } } } }",
+        ),
+    ]:
+        request = {"kind": "graphql", "query": query}
+        case(g, cid, f"an expensive query: {cid}", request, 200, "QUERY_TOO_COSTLY", "budget")
+
+
 def main() -> None:
     """Write every group to its JSONL file."""
     legacy_2022()
@@ -908,6 +930,7 @@ def main() -> None:
     graphql()
     batches()
     systematic()
+    hardening_cost()
     total = 0
     for group, cases in CASES.items():
         with (HERE / f"{group}.jsonl").open("w", encoding="utf-8") as f:
