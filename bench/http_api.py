@@ -118,6 +118,7 @@ def request(
         for i, (name, data) in enumerate(files.values())
     }
     form = {"operations": json.dumps(operations), "map": json.dumps(mapping)}
+    headers["GraphQL-Require-Preflight"] = "1"  # the server's CSRF check on multipart requests
     return client.build_request("POST", "/graphql", headers=headers, data=form, files=parts)
 
 

@@ -170,7 +170,7 @@ async def run_client(
 ) -> None:
     """One client's loop: 30% uploads, 40% page reads, 30% prior lookups."""
     rng = random.Random(f"{seed}:{number}")
-    headers = {"Authorization": f"Bearer {token}"}
+    headers = {"Authorization": f"Bearer {token}", "GraphQL-Require-Preflight": "1"}
     timeout = aiohttp.ClientTimeout(total=60)
     # One connection per client, kept alive: each client waits for its answer before asking again.
     connector = aiohttp.TCPConnector(limit=1)

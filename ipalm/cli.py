@@ -51,6 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
         " accepts the connections and deals them to the workers in turn",
     )
     serve.add_argument("--log-level", default="info")
+    serve.add_argument(
+        "--trusted-proxies",
+        help="comma-separated addresses of reverse proxies whose X-Forwarded-For and"
+        " X-Forwarded-Proto are believed (default: $IPALM_TRUSTED_PROXIES, else none)",
+    )
     _store_arg(serve)
 
     demo = commands.add_parser(
@@ -221,6 +226,8 @@ def _serve(args: argparse.Namespace) -> int:
         os.environ["IPALM_STORE"] = args.store
     if args.files:
         os.environ["IPALM_FILES"] = args.files
+    if args.trusted_proxies is not None:
+        os.environ["IPALM_TRUSTED_PROXIES"] = args.trusted_proxies
     if args.workers > 1:
         return serve_workers(args.host, args.port, args.workers, args.log_level)
     uvicorn.run(APP, **serve_options(args.host, args.port, args.log_level))

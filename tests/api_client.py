@@ -37,7 +37,7 @@ class Api:
             }
             response = self.client.post(
                 "/graphql",
-                headers=headers,
+                headers={**headers, "GraphQL-Require-Preflight": "1"},
                 data={"operations": json.dumps(operations), "map": json.dumps(mapping)},
                 files=parts,
             )

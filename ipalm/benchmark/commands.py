@@ -314,7 +314,8 @@ def _submit_http(args: argparse.Namespace) -> int:
             f"{server}/graphql",
             data={"operations": operations, "map": json.dumps({"0": ["variables.file"]})},
             files=files,
-            headers={"Authorization": f"Bearer {token}"},
+            # A multipart request needs a non-simple header (the server's CSRF check).
+            headers={"Authorization": f"Bearer {token}", "GraphQL-Require-Preflight": "1"},
             timeout=120.0,
         )
     except httpx.HTTPError as exc:

@@ -217,7 +217,7 @@ def explorer_routes() -> list[BaseRoute]:
         Route("/objects", objects, methods=["GET"]),
         Route("/objects/{id}", object_page, methods=["GET"]),
         Route("/categories", categories, methods=["GET"]),
-        Route("/categories/{name}", category_page, methods=["GET"]),
+        Route("/categories/{name:path}", category_page, methods=["GET"]),
         Route("/measurements/{id}", measurement_page, methods=["GET"]),
         Route("/docs", docs_index, methods=["GET"]),
         Route("/docs/{name}", doc_page, methods=["GET"]),

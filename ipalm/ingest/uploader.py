@@ -23,6 +23,9 @@ from ipalm.client import RETRYABLE_STATUSES, is_retryable
 from ipalm.graph.errors import FieldError
 
 DEFAULT_SERVER = "http://127.0.0.1:8000"
+#: Sent with every multipart request: the server refuses one without a non-simple header, which
+#: a cross-site form cannot send (its protection against request forgery).
+MULTIPART_HEADERS = {"GraphQL-Require-Preflight": "1"}
 BATCH_MUTATION = """
 mutation Upload($uploads: [UploadInput!]!) {
   uploadMeasurements(uploads: $uploads) {
@@ -263,7 +266,10 @@ class Uploader:
                 "/graphql", content=operations, headers={"Content-Type": "application/json"}
             )
         return self.client.post(
-            "/graphql", data={"operations": operations, "map": json.dumps(mapping)}, files=parts
+            "/graphql",
+            data={"operations": operations, "map": json.dumps(mapping)},
+            files=parts,
+            headers=MULTIPART_HEADERS,
         )
 
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 from typing import cast
 
 import strawberry
-from starlette.datastructures import UploadFile
 from strawberry.file_uploads import Upload
 
 from ipalm.benchmark import leaderboard as lb
@@ -21,6 +20,7 @@ from ipalm.graph.storecalls import store_call
 from ipalm.schema.ids import to_global_id
 from ipalm.schema.scalars import JSONObject
 from ipalm.schema.types import Ctx, Setup, setup_type
+from ipalm.schema.uploads import expect_upload
 
 #: The largest submission file accepted (bytes).
 MAX_SUBMISSION_BYTES = 32 * 1024 * 1024
@@ -290,7 +290,7 @@ async def resolve_submit_benchmark(
     if (file is None) == (csv is None):
         raise DocumentError([FieldError("file", "give exactly one of file and csv")])
     if file is not None:
-        data = await cast(UploadFile, file).read(MAX_SUBMISSION_BYTES + 1)
+        data = await expect_upload(file, "file").read(MAX_SUBMISSION_BYTES + 1)
         if len(data) > MAX_SUBMISSION_BYTES:
             raise PayloadTooLarge(f"file: larger than the limit of {MAX_SUBMISSION_BYTES} bytes")
         try:

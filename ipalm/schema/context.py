@@ -41,6 +41,22 @@ def batch_loader(store: GraphStore, read: Callable[[Sequence[K]], list[V]]) -> D
     return DataLoader(load_fn=load)
 
 
+def public_base(request: Request, settings: Settings) -> str:
+    """The base of the service's absolute URLs: the configured public URL, else the scheme and
+    address of the socket the request came in on ("" when there is none: relative URLs)."""
+    if settings.public_url:
+        return settings.public_url.rstrip("/")
+    server = request.scope.get("server")
+    if not server:
+        return ""
+    host, port = str(server[0]), server[1]
+    if ":" in host:
+        host = f"[{host}]"
+    scheme = request.url.scheme
+    default = {"http": 80, "https": 443}.get(scheme)
+    return f"{scheme}://{host}" if port in (None, default) else f"{scheme}://{host}:{port}"
+
+
 @dataclass
 class Loaders:
     """One request's DataLoaders: each key is read at most once, each batch in one round trip."""
@@ -98,8 +114,8 @@ class Context:
         return user is not None and (user.is_admin or owner == user.username)
 
     def file_url(self, sha256: str) -> str:
-        """The absolute URL of a stored file."""
-        return f"{str(self.request.base_url).rstrip('/')}/files/{sha256}"
+        """The absolute URL of a stored file (never built from the request's ``Host``)."""
+        return f"{public_base(self.request, self.settings)}/files/{sha256}"
 
     async def _once(self, key: str, read: Callable[[], Any]) -> Any:
         """The result of ``read`` (run once per request, however many resolvers ask)."""

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import re
 from collections import defaultdict
-from typing import Any, cast
+from typing import Any
 
 import strawberry
 from email_validator import EmailNotValidError, validate_email
 from starlette.concurrency import run_in_threadpool
-from starlette.datastructures import UploadFile
 from strawberry.file_uploads import Upload
 
 from ipalm.graph.errors import DocumentError, FieldError, NotFound, PayloadTooLarge
@@ -32,6 +31,7 @@ from ipalm.schema.types import (
     object_type,
     user_type,
 )
+from ipalm.schema.uploads import expect_upload
 
 USERNAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{1,39}$")
 
@@ -145,7 +145,7 @@ async def read_files(
             raise DocumentError(
                 [FieldError(f"{path}[{i}].name", f"a second file named {item.name!r}")]
             )
-        upload = cast(UploadFile, item.file)
+        upload = expect_upload(item.file, f"{path}[{i}].file")
         data = await upload.read(limit + 1)
         if len(data) > limit:
             raise PayloadTooLarge(

@@ -11,6 +11,11 @@ def _int_env(name: str, default: int) -> int:
     return int(value) if value else default
 
 
+def _list_env(name: str) -> tuple[str, ...]:
+    """A comma-separated environment variable as a tuple of its non-empty items."""
+    return tuple(v.strip() for v in os.environ.get(name, "").split(",") if v.strip())
+
+
 @dataclass(frozen=True)
 class Settings:
     """How the service runs: store, limits and CORS."""
@@ -34,3 +39,17 @@ class Settings:
     login_max_failures: int = 5
     login_window_seconds: float = 900.0
     seed_on_empty: bool = True
+    # -- the HTTP layer's trust: public URL, hosts, proxies ----------------------------------
+    #: The service's public base URL (``https://ipalm.example.org``): absolute URLs are built
+    #: from it. Unset: from the address of the socket a request came in on.
+    public_url: str | None = field(
+        default_factory=lambda: os.environ.get("IPALM_PUBLIC_URL") or None
+    )
+    #: Host names (besides the public URL's, the loopback names and the socket's address) that
+    #: requests may name in ``Host``; ``*`` allows any.
+    allowed_hosts: tuple[str, ...] = field(default_factory=lambda: _list_env("IPALM_ALLOWED_HOSTS"))
+    #: Addresses of reverse proxies whose ``X-Forwarded-For``/``-Proto`` are believed (none by
+    #: default; ``*`` any).
+    trusted_proxies: tuple[str, ...] = field(
+        default_factory=lambda: _list_env("IPALM_TRUSTED_PROXIES")
+    )

@@ -11,14 +11,14 @@ from importlib import resources
 from typing import Any
 
 import orjson
-from cross_web import FormData, StarletteRequestAdapter
+from cross_web import AsyncHTTPRequestAdapter, FormData, StarletteRequestAdapter
 from cross_web import HTTPException as StrawberryHTTPException
 from starlette.applications import Starlette
 from starlette.concurrency import run_in_threadpool
 from starlette.middleware import Middleware
 from starlette.middleware.cors import CORSMiddleware
 from starlette.requests import Request
-from starlette.responses import FileResponse, HTMLResponse, JSONResponse, Response
+from starlette.responses import HTMLResponse, JSONResponse, Response
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -29,7 +29,6 @@ from strawberry.types import ExecutionResult
 from ipalm.benchmark.cache import BoardCache
 from ipalm.explorer import explorer_routes, page_not_found
 from ipalm.graph.errors import StoreUnavailable
-from ipalm.graph.files import is_sha256
 from ipalm.graph.model import UserRecord
 from ipalm.graph.registry import open_store
 from ipalm.graph.store import GraphStore
@@ -40,22 +39,12 @@ from ipalm.schema.context import Context, Loaders
 from ipalm.schema.errors import format_error
 from ipalm.schema.schema import build_schema
 from ipalm.schema.settings import Settings
-from ipalm.server import jsonbody
+from ipalm.server import accesslog, csrf, graphql_http, headers, hosts, jsonbody, multipart
 from ipalm.server.export_routes import export_actsel
+from ipalm.server.files_route import serve_file
+from ipalm.server.responses import error_response
 
 log = logging.getLogger("ipalm.app")
-
-
-def error_response(
-    status: int, code: str, message: str, fields: list[dict[str, str]] | None = None
-) -> JSONResponse:
-    """A GraphQL-shaped error body for failures outside GraphQL execution."""
-    extensions: dict[str, Any] = {"code": code}
-    if fields:
-        extensions["fields"] = fields
-    return JSONResponse(
-        {"errors": [{"message": message, "extensions": extensions}]}, status_code=status
-    )
 
 
 class BodyTooLarge(Exception):
@@ -105,6 +94,28 @@ class BodyLimit:
                 await too_large(scope, receive, send)
 
 
+def refusal(request: Request) -> Response | None:
+    """The answer to a request refused before anything else (None to go on): two
+    ``Authorization`` headers, or a multipart POST that a cross-site form could forge."""
+    if len(request.headers.getlist("authorization")) > 1:
+        return error_response(400, "BAD_REQUEST", "send one Authorization header, not several")
+    problem = csrf.preflight_problem(request.method, request.headers)
+    if problem is not None:
+        return error_response(400, "BAD_REQUEST", problem)
+    return None
+
+
+def negotiate_media_type(request: Request, response: Response) -> None:
+    """Answer in ``application/graphql-response+json`` to a client that asks for it, with 400
+    for a request error (GraphQL-over-HTTP)."""
+    if not graphql_http.wants_graphql_response(request.headers):
+        return
+    if response.headers.get("content-type", "").startswith("application/json"):
+        response.headers["Content-Type"] = graphql_http.GRAPHQL_RESPONSE
+    if getattr(request.state, "request_error", False) and response.status_code == 200:
+        response.status_code = 400
+
+
 def playground_html() -> str:
     """The GraphiQL page, whose scripts and styles ipalm serves itself."""
     return resources.files("ipalm.schema").joinpath("static/graphiql/index.html").read_text("utf-8")
@@ -136,6 +147,7 @@ class IpalmGraphQL(GraphQL[Context, None]):
         self.priors = PriorCache(store)
         self.boards = BoardCache(store)
         self._playground = playground_html()
+        self.playground_csp = headers.playground_csp(self._playground)
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         """Authenticate, then run the GraphQL request; failures outside GraphQL are JSON."""
@@ -145,6 +157,10 @@ class IpalmGraphQL(GraphQL[Context, None]):
             )
             return
         request = Request(scope, receive=receive)
+        refused = refusal(request)
+        if refused is not None:
+            await refused(scope, receive, send)
+            return
         try:
             user, hashed = await self.authenticate(request)
         except StoreUnavailable as exc:
@@ -155,6 +171,7 @@ class IpalmGraphQL(GraphQL[Context, None]):
                 401,
                 "UNAUTHENTICATED",
                 "the token is unknown, revoked, or its account is deactivated",
+                headers={"WWW-Authenticate": 'Bearer realm="ipalm", error="invalid_token"'},
             )
         else:
             request.state.user = user
@@ -172,6 +189,7 @@ class IpalmGraphQL(GraphQL[Context, None]):
                 response.status_code = 503  # a resolver could not reach the store: retryable
         if response.status_code == 503:
             response.headers["Retry-After"] = "1"
+        negotiate_media_type(request, response)
         await response(scope, receive, send)
 
     async def authenticate(self, request: Request) -> tuple[UserRecord | None, str | None]:
@@ -211,11 +229,30 @@ class IpalmGraphQL(GraphQL[Context, None]):
     ) -> GraphQLHTTPResponse:
         """The response body, with ipalm's error format (codes, field paths, masking)."""
         data: GraphQLHTTPResponse = {"data": result.data}
+        if graphql_http.is_request_error(result.data, result.errors):
+            del data["data"]  # GraphQL-over-HTTP: a request error has no data
+            request.state.request_error = True
         if result.errors:
             data["errors"] = [format_error(e) for e in result.errors]
             if any(isinstance(e.original_error, StoreUnavailable) for e in result.errors):
                 request.state.store_unavailable = True
         return data
+
+    async def parse_multipart(self, request: AsyncHTTPRequestAdapter) -> dict[str, str]:
+        """A multipart request's operations with its files in place (bad ``map`` paths are
+        400 BAD_REQUEST naming the path)."""
+        try:
+            form_data = await request.get_form_data()
+        except ValueError as exc:
+            raise StrawberryHTTPException(400, "Unable to parse the multipart body") from exc
+        operations = form_data.form.get("operations", "{}")
+        files_map = form_data.form.get("map", "{}")
+        if isinstance(operations, bytes | str):
+            operations = self.parse_json(operations)
+        if isinstance(files_map, bytes | str):
+            files_map = self.parse_json(files_map)
+        placed: dict[str, str] = multipart.place_files(operations, files_map, form_data.files)
+        return placed
 
     def parse_json(self, data: str | bytes) -> Any:
         """A request body (or its multipart ``operations``/``map``): strict JSON, an object."""
@@ -243,26 +280,6 @@ async def healthz(request: Request) -> JSONResponse:
     return JSONResponse({"status": "ok", "store": store.backend})
 
 
-async def serve_file(request: Request) -> Response:
-    """A stored file by its SHA-256 (only files the graph refers to)."""
-    store: GraphStore = request.app.state.store
-    sha = request.path_params["sha256"]
-    if not is_sha256(sha):
-        return error_response(404, "NOT_FOUND", "not a SHA-256 digest")
-    record = await store_call(store, store.get_file, sha)
-    path = store.files.path_for(sha)
-    if record is None or not path.is_file():
-        return error_response(404, "NOT_FOUND", "no such file")
-    return FileResponse(
-        path,
-        media_type=record.media_type or "application/octet-stream",
-        headers={
-            "Cache-Control": "public, max-age=31536000, immutable",
-            "X-Content-Type-Options": "nosniff",
-        },
-    )
-
-
 def prepare_store(store: GraphStore, settings: Settings) -> None:
     """Set up the schema; on an empty store, seed the reference data and the benchmark's
     tasks with their baselines."""
@@ -275,6 +292,14 @@ def prepare_store(store: GraphStore, settings: Settings) -> None:
         log.info("seeded the reference data: %s", report)
         log.info("seeded the benchmark: %s", seed_benchmark(store))
     store.vocabulary()  # cached from now on: resolvers read it without a store round trip
+
+
+def security_middleware(settings: Settings, playground_csp: str) -> list[Middleware]:
+    """The outermost middleware: security headers on every response, untrusted hosts refused."""
+    return [
+        Middleware(headers.SecurityHeaders, graphql_page_csp=playground_csp),
+        Middleware(hosts.TrustedHosts, settings=settings),
+    ]
 
 
 def create_app(
@@ -303,7 +328,11 @@ def create_app(
             store.close()
 
     graphql = IpalmGraphQL(store, settings)
-    middleware = [Middleware(BodyLimit, max_bytes=settings.max_body_bytes)]
+    accesslog.install()
+    middleware = [
+        *security_middleware(settings, graphql.playground_csp),
+        Middleware(BodyLimit, max_bytes=settings.max_body_bytes),
+    ]
     if settings.cors_origins:
         middleware.append(
             Middleware(

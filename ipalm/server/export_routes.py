@@ -33,7 +33,7 @@ def _setup_id(value: str | None) -> str | None:
 
 async def export_actsel(request: Request) -> Response:
     """One actsel file, computed from the current priors and checked before it is sent."""
-    from ipalm.server.app import error_response
+    from ipalm.server.responses import error_response
 
     name = request.path_params["name"]
     if name not in SERVED:

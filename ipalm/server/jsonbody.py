@@ -96,6 +96,10 @@ def loads(data: str | bytes) -> Any:
             "BAD_REQUEST",
             f"the request body is not JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})",
         ) from None
+    except ValueError as exc:  # an integer over Python's limit of digits (sys.int_info)
+        raise JSONBodyError(
+            "BAD_REQUEST", f"the request body has a number that cannot be read: {exc}"
+        ) from None
     _check(value)
     return value
 

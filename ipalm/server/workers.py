@@ -45,6 +45,8 @@ from typing import Any
 import uvicorn
 from uvicorn.config import STARTUP_FAILURE
 
+from ipalm.schema.settings import Settings
+
 #: The app factory every ``ipalm serve`` process runs (``uvicorn --factory``).
 APP = "ipalm.server.app:app_from_environment"
 #: Seconds the parent waits for its workers' graceful shutdown before it kills them.
@@ -67,8 +69,17 @@ def handover_available() -> bool:
     return sys.platform.startswith("linux") and hasattr(socket, "send_fds")
 
 
+def proxy_options(settings: Settings) -> dict[str, Any]:
+    """uvicorn's options for forwarded headers: believed only from ``settings.trusted_proxies``
+    (uvicorn's default would believe them from 127.0.0.1, so that any local process, or a
+    proxy that does not set them, could pick the client address of the login limit)."""
+    proxies = ",".join(settings.trusted_proxies)
+    return {"proxy_headers": bool(proxies), "forwarded_allow_ips": proxies or ""}
+
+
 def serve_options(host: str, port: int, log_level: str, workers: int = 1) -> dict[str, Any]:
-    """uvicorn's options for ``ipalm serve`` with ``APP``: the app factory, no Server header."""
+    """uvicorn's options for ``ipalm serve`` with ``APP``: the app factory, no Server header,
+    forwarded headers only from the trusted proxies ($IPALM_TRUSTED_PROXIES)."""
     return {
         "factory": True,
         "host": host,
@@ -76,6 +87,7 @@ def serve_options(host: str, port: int, log_level: str, workers: int = 1) -> dic
         "workers": workers,
         "log_level": log_level,
         "server_header": False,
+        **proxy_options(Settings()),
     }
 
 

@@ -13,6 +13,8 @@ variables), ``raw`` (a body sent as it is, ``body`` text or ``body_hex`` bytes) 
 ``{"$repeat": v, "$times": n}`` object stands for a list of ``n`` copies of ``v`` (huge
 arrays stay small on disk); ``pad_to_limit`` pads a raw body past the server's size limit.
 ``token`` is ``valid`` (the default), ``none`` or a literal ``Authorization`` header.
+Multipart requests carry ``GraphQL-Require-Preflight: 1`` unless ``preflight`` is false;
+``headers`` adds headers to a ``multipart`` or ``graphql`` request.
 ``expect.field`` is the field path that ``extensions.fields`` must name (BAD_USER_INPUT) or,
 for other codes, a phrase the message must contain.
 """

@@ -79,6 +79,8 @@ class Target:
         """Send one corpus request; the status and the JSON body."""
         request = expand(request)
         headers = self.headers(request.get("token"))
+        # Multipart requests carry the header of the CSRF check unless a case leaves it out.
+        preflight = {"GraphQL-Require-Preflight": "1"} if request.get("preflight", True) else {}
         kind = request["kind"]
         if kind == "upload":
             files = request.get("files") or {}
@@ -110,7 +112,7 @@ class Target:
             else:
                 response = self.client.post(
                     "/graphql",
-                    headers=headers,
+                    headers={**headers, **preflight},
                     data={
                         "operations": operations,
                         "map": json.dumps({str(i): [p] for i, p in enumerate(paths)}),
@@ -122,7 +124,9 @@ class Target:
                 )
         elif kind == "graphql":
             body = {"query": request["query"], "variables": request.get("variables") or {}}
-            response = self.client.post("/graphql", json=body, headers=headers)
+            response = self.client.post(
+                "/graphql", json=body, headers={**headers, **request.get("headers", {})}
+            )
         elif kind == "raw":
             if "body_hex" in request:
                 content = bytes.fromhex(request["body_hex"])
@@ -139,7 +143,7 @@ class Target:
             assert kind == "multipart"
             response = self.client.post(
                 "/graphql",
-                headers=headers,
+                headers={**headers, **preflight, **request.get("headers", {})},
                 data={"operations": request["operations"], "map": request["map"]},
                 files={
                     key: (name, content.encode(), "application/octet-stream")

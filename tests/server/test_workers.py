@@ -221,6 +221,7 @@ def upload(client: httpx.Client, doc: dict[str, Any]) -> dict[str, Any]:
                 "/graphql",
                 data={"operations": operations, "map": json.dumps(mapping)},
                 files=parts,
+                headers={"GraphQL-Require-Preflight": "1"},
             )
         else:
             response = client.post(
