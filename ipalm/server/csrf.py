@@ -29,6 +29,7 @@ def preflight_problem(method: str, headers: Headers) -> str | None:
     if any(headers.get(name, "").strip() for name in PREFLIGHT_HEADERS):
         return None
     return (
-        f"a {content_type} request must carry the header 'GraphQL-Require-Preflight: 1'"
+        f"a request of the content type {content_type} must carry the header"
+        " 'GraphQL-Require-Preflight: 1'"
         " (a protection against cross-site request forgery)"
     )

@@ -27,11 +27,11 @@ def _step(
             raise _bad(where, f"{walked!r} is a list: {key!r} is not an index")
         index = int(key)
         if index >= len(node):
-            raise _bad(where, f"{walked!r} has {len(node)} items: no index {index}")
+            raise _bad(where, f"{walked!r} has {len(node)} items: index {index} is missing")
         return node, index
     if isinstance(node, dict):
         if key not in node and not last:
-            raise _bad(where, f"{walked!r} has no key {key!r}")
+            raise _bad(where, f"the key {key!r} is missing from {walked!r}")
         return node, key
     kind = "null" if node is None else type(node).__name__
     raise _bad(where, f"{walked!r} is {kind}, not an object or a list")

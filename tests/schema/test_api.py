@@ -185,14 +185,15 @@ def test_upload_with_files_and_read_it_back(api: Api) -> None:
     doc["image"] = "photo.png"
     variables, parts = file_variables(doc)
     variables.append({"name": "photo.png", "file": None})
-    parts[f"variables.files.{len(variables) - 1}.file"] = ("photo.png", b"\x89PNG\r\n fake")
+    png = b"\x89PNG\r\n\x1a\n fake"  # the PNG signature: served inline as image/png
+    parts[f"variables.files.{len(variables) - 1}.file"] = ("photo.png", png)
     result = api.gql(UPLOAD, {"document": doc, "files": variables}, token, parts)
     out = result["uploadMeasurement"]
     assert out["accepted"] and out["created"] and out["uploadId"] == doc["upload_id"]
     image = out["measurement"]["image"]
     assert image["mediaType"] == "image/png"
     served = api.client.get(image["url"])
-    assert served.status_code == 200 and served.content == b"\x89PNG\r\n fake"
+    assert served.status_code == 200 and served.content == png
     assert served.headers["content-type"] == "image/png"
     query = """query($id: ID!) { measurement(id: $id) {
       estimates { __typename property { name } method
