@@ -12,23 +12,37 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import uvicorn
 
 from ipalm.schema.settings import Settings
 from ipalm.server.app import create_app
 from ipalm.server.launch import free_port
+from ipalm.server.workers import proxy_options
 
 
 @contextmanager
-def serve_in_thread(url: str, files: Path, timeout: float = 60.0) -> Iterator[str]:
+def serve_in_thread(
+    url: str, files: Path, timeout: float = 60.0, settings: Settings | None = None, **options: Any
+) -> Iterator[str]:
     """Serve the store at ``url`` (files under ``files``) on a free port; yield the base URL
-    once uvicorn has started, stop it afterwards."""
+    once uvicorn has started, stop it afterwards.
+
+    ``settings`` are the app's (their store and files are replaced by ``url`` and ``files``);
+    uvicorn trusts forwarded headers as ``ipalm serve`` does; ``options`` add uvicorn options.
+    """
     port = free_port()
-    app = create_app(Settings(store_url=url, files_dir=str(files)))
+    settings = replace(settings or Settings(), store_url=url, files_dir=str(files))
+    app = create_app(settings)
     config = uvicorn.Config(
-        app, host="127.0.0.1", port=port, log_level="warning", server_header=False
+        app,
+        host="127.0.0.1",
+        port=port,
+        server_header=False,
+        **{"log_level": "warning", **proxy_options(settings), **options},
     )
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, name=f"uvicorn-{port}", daemon=True)

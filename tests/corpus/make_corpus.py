@@ -900,6 +900,140 @@ def systematic() -> None:
             bad_doc(g, f"{name}-{j}", f"{name} set to {w!r}", broken(path, w), field)
 
 
+# -- hardening-http: the HTTP layer's findings of issue 21 (one request each) ---------------
+
+
+def hardening_http() -> None:
+    """Bad multipart maps, huge integers, a forgeable multipart request, Upload arguments
+    given values."""
+    g = "hardening-http"
+    ops = json.dumps(
+        {
+            "query": UPLOAD,
+            "variables": {
+                "document": base(),
+                "files": [{"name": "img.png", "file": None}],
+                "text": "a string",
+                "nothing": None,
+            },
+        }
+    )
+    for cid, paths, field in [
+        ("map-past-the-list", ["variables.files.5.file"], "index 5 is missing"),
+        ("map-not-an-index", ["variables.files.x.file"], "'x' is not an index"),
+        ("map-through-a-string", ["variables.text.x"], "is str"),
+        ("map-through-null", ["variables.nothing.x"], "is null"),
+        ("map-onto-a-value", ["variables.files.0.name"], "must hold null"),
+        ("map-paths-not-strings", [5], "list of paths"),
+    ]:
+        case(
+            g,
+            cid,
+            f"a multipart map path {paths[0]!r}",
+            {
+                "kind": "multipart",
+                "operations": ops,
+                "map": json.dumps({"0": paths}),
+                "files": {"0": ["img.png", "x"]},
+            },
+            400,
+            "BAD_REQUEST",
+            field,
+        )
+    case(
+        g,
+        "map-a-list",
+        "a multipart map that is a list",
+        {
+            "kind": "multipart",
+            "operations": ops,
+            "map": "[5]",
+            "files": {"0": ["img.png", "x"]},
+        },
+        400,
+        "BAD_REQUEST",
+        "JSON object",
+    )
+    case(
+        g,
+        "integer-5000-digits",
+        "a JSON integer of 5000 digits (over Python's limit of 4300)",
+        {
+            "kind": "raw",
+            "content_type": "application/json",
+            "body": '{"query": "{ __typename }", "variables": {"n": ' + "9" * 5000 + "}}",
+        },
+        400,
+        "BAD_REQUEST",
+        "4300 digits",
+    )
+    case(
+        g,
+        "multipart-without-preflight",
+        "a multipart request a cross-site form could send (no non-simple header)",
+        {
+            "kind": "multipart",
+            "operations": ops,
+            "map": json.dumps({"0": ["variables.files.0.file"]}),
+            "files": {"0": ["img.png", "x"]},
+            "preflight": False,
+            "headers": {"Origin": "http://evil.example"},
+        },
+        400,
+        "BAD_REQUEST",
+        "GraphQL-Require-Preflight",
+    )
+    submit = (
+        'mutation { submitBenchmark(task: "ycb-mass", setup: "s", algorithm: "https://x.org/a",'
+        ' modality: "depth", file: %s) { accepted } }'
+    )
+    one = (
+        'mutation { uploadMeasurement(document: {}, files: [{name: "a", file: %s}]) { accepted } }'
+    )
+    for cid, query, field in [
+        ("submit-file-string", submit % '"abc"', "file"),
+        ("submit-file-object", submit % "{a: 1}", "file"),
+        ("upload-file-string", one % '"x"', "files[0].file"),
+        ("upload-file-object", one % "{}", "files[0].file"),
+    ]:
+        case(
+            g,
+            cid,
+            "an Upload argument given a value",
+            {"kind": "graphql", "query": query},
+            200,
+            "BAD_USER_INPUT",
+            field,
+        )
+    for cid, value in [("upload-variable-string", "x"), ("upload-variable-object", {"read": 1})]:
+        case(
+            g,
+            cid,
+            "an Upload given in the JSON variables",
+            {
+                "kind": "graphql",
+                "query": "mutation($f: [FileInput!]) { uploadMeasurement(document: {},"
+                " files: $f) { accepted } }",
+                "variables": {"f": [{"name": "a", "file": value}]},
+            },
+            200,
+            "BAD_USER_INPUT",
+            "files[0].file",
+        )
+    case(
+        g,
+        "unknown-token",
+        "an unknown bearer token",
+        {"kind": "graphql", "query": "{ __typename }", "token": "Bearer ipalm_unknown"},
+        401,
+        "UNAUTHENTICATED",
+        "token",
+    )
+
+
+# -- end of hardening-http -------------------------------------------------------------------
+
+
 def main() -> None:
     """Write every group to its JSONL file."""
     legacy_2022()
@@ -910,6 +1044,7 @@ def main() -> None:
     graphql()
     batches()
     systematic()
+    hardening_http()
     total = 0
     for group, cases in CASES.items():
         with (HERE / f"{group}.jsonl").open("w", encoding="utf-8") as f:
