@@ -24,6 +24,7 @@ from starlette.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from strawberry.asgi import GraphQL
 from strawberry.http import GraphQLHTTPResponse
+from strawberry.schema.exceptions import InvalidOperationTypeError
 from strawberry.types import ExecutionResult
 
 from ipalm.benchmark.cache import BoardCache
@@ -105,6 +106,14 @@ def refusal(request: Request) -> Response | None:
     return None
 
 
+def http_error(request: Request, exc: StrawberryHTTPException) -> Response:
+    """The answer to a request strawberry refused over HTTP: 405 (``Allow: POST``) for a
+    mutation sent by GET, as GraphQL-over-HTTP asks, else its status with BAD_REQUEST."""
+    if request.method == "GET" and isinstance(exc.__cause__, InvalidOperationTypeError):
+        return error_response(405, "BAD_REQUEST", exc.reason, headers={"Allow": "POST"})
+    return error_response(exc.status_code, "BAD_REQUEST", exc.reason)
+
+
 def negotiate_media_type(request: Request, response: Response) -> None:
     """Answer in ``application/graphql-response+json`` to a client that asks for it, with 400
     for a request error (GraphQL-over-HTTP)."""
@@ -179,7 +188,7 @@ class IpalmGraphQL(GraphQL[Context, None]):
             try:
                 response = await self.run(request)
             except StrawberryHTTPException as exc:
-                response = error_response(exc.status_code, "BAD_REQUEST", exc.reason)
+                response = http_error(request, exc)
             except jsonbody.JSONBodyError as exc:
                 fields = [{"path": exc.path, "message": exc.message}] if exc.path else None
                 response = error_response(400, exc.code, str(exc), fields)

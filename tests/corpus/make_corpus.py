@@ -918,14 +918,15 @@ def hardening_http() -> None:
             },
         }
     )
-    for cid, paths, field in [
+    map_cases: list[tuple[str, list[Any], str]] = [
         ("map-past-the-list", ["variables.files.5.file"], "index 5 is missing"),
         ("map-not-an-index", ["variables.files.x.file"], "'x' is not an index"),
         ("map-through-a-string", ["variables.text.x"], "is str"),
         ("map-through-null", ["variables.nothing.x"], "is null"),
         ("map-onto-a-value", ["variables.files.0.name"], "must hold null"),
         ("map-paths-not-strings", [5], "list of paths"),
-    ]:
+    ]
+    for cid, paths, field in map_cases:
         case(
             g,
             cid,

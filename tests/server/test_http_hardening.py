@@ -191,6 +191,13 @@ def test_execution_errors_keep_data_and_200_in_the_spec_media_type(api: Api) -> 
     assert ok.status_code == 200 and ok.json() == {"data": {"__typename": "Query"}}
 
 
+def test_a_mutation_by_get_is_405(api: Api) -> None:
+    query = {"query": "mutation { revokeToken }"}
+    response = api.client.get("/graphql", params=query, headers={"Accept": GRAPHQL_RESPONSE})
+    assert response.status_code == 405 and response.headers["allow"] == "POST"
+    assert "GET" in response.json()["errors"][0]["message"]
+
+
 def test_json_preferred_over_the_spec_media_type_stays_json(api: Api) -> None:
     response = api.client.post(
         "/graphql",

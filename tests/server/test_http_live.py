@@ -84,7 +84,7 @@ def test_headers_hosts_and_access_log_through_uvicorn(
             },
             headers={"Accept": "application/json"},
         )
-        assert 400 <= refused.status_code < 500  # mutations are refused over GET
+        assert refused.status_code == 405 and refused.headers["allow"] == "POST"
         two = client.post(
             "/graphql",
             json={"query": "{ __typename }"},
