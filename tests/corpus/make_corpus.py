@@ -13,6 +13,8 @@ variables), ``raw`` (a body sent as it is, ``body`` text or ``body_hex`` bytes) 
 ``{"$repeat": v, "$times": n}`` object stands for a list of ``n`` copies of ``v`` (huge
 arrays stay small on disk); ``pad_to_limit`` pads a raw body past the server's size limit.
 ``token`` is ``valid`` (the default), ``none`` or a literal ``Authorization`` header.
+Multipart requests carry ``GraphQL-Require-Preflight: 1`` unless ``preflight`` is false;
+``headers`` adds headers to a ``multipart`` or ``graphql`` request.
 ``expect.field`` is the field path that ``extensions.fields`` must name (BAD_USER_INPUT) or,
 for other codes, a phrase the message must contain.
 """
@@ -920,6 +922,141 @@ def hardening_cost() -> None:
         case(g, cid, f"an expensive query: {cid}", request, 200, "QUERY_TOO_COSTLY", "budget")
 
 
+# -- hardening-http: the HTTP layer's findings of issue 21 (one request each) ---------------
+
+
+def hardening_http() -> None:
+    """Bad multipart maps, huge integers, a forgeable multipart request, Upload arguments
+    given values."""
+    g = "hardening-http"
+    ops = json.dumps(
+        {
+            "query": UPLOAD,
+            "variables": {
+                "document": base(),
+                "files": [{"name": "img.png", "file": None}],
+                "text": "a string",
+                "nothing": None,
+            },
+        }
+    )
+    map_cases: list[tuple[str, list[Any], str]] = [
+        ("map-past-the-list", ["variables.files.5.file"], "index 5 is missing"),
+        ("map-not-an-index", ["variables.files.x.file"], "'x' is not an index"),
+        ("map-through-a-string", ["variables.text.x"], "is str"),
+        ("map-through-null", ["variables.nothing.x"], "is null"),
+        ("map-onto-a-value", ["variables.files.0.name"], "must hold null"),
+        ("map-paths-not-strings", [5], "list of paths"),
+    ]
+    for cid, paths, field in map_cases:
+        case(
+            g,
+            cid,
+            f"a multipart map path {paths[0]!r}",
+            {
+                "kind": "multipart",
+                "operations": ops,
+                "map": json.dumps({"0": paths}),
+                "files": {"0": ["img.png", "x"]},
+            },
+            400,
+            "BAD_REQUEST",
+            field,
+        )
+    case(
+        g,
+        "map-a-list",
+        "a multipart map that is a list",
+        {
+            "kind": "multipart",
+            "operations": ops,
+            "map": "[5]",
+            "files": {"0": ["img.png", "x"]},
+        },
+        400,
+        "BAD_REQUEST",
+        "JSON object",
+    )
+    case(
+        g,
+        "integer-5000-digits",
+        "a JSON integer of 5000 digits (over Python's limit of 4300)",
+        {
+            "kind": "raw",
+            "content_type": "application/json",
+            "body": '{"query": "{ __typename }", "variables": {"n": ' + "9" * 5000 + "}}",
+        },
+        400,
+        "BAD_REQUEST",
+        "4300 digits",
+    )
+    case(
+        g,
+        "multipart-without-preflight",
+        "a multipart request a cross-site form could send (no non-simple header)",
+        {
+            "kind": "multipart",
+            "operations": ops,
+            "map": json.dumps({"0": ["variables.files.0.file"]}),
+            "files": {"0": ["img.png", "x"]},
+            "preflight": False,
+            "headers": {"Origin": "http://evil.example"},
+        },
+        400,
+        "BAD_REQUEST",
+        "GraphQL-Require-Preflight",
+    )
+    submit = (
+        'mutation { submitBenchmark(task: "ycb-mass", setup: "s", algorithm: "https://x.org/a",'
+        ' modality: "depth", file: %s) { accepted } }'
+    )
+    one = (
+        'mutation { uploadMeasurement(document: {}, files: [{name: "a", file: %s}]) { accepted } }'
+    )
+    for cid, query, field in [
+        ("submit-file-string", submit % '"abc"', "file"),
+        ("submit-file-object", submit % "{a: 1}", "file"),
+        ("upload-file-string", one % '"x"', "files[0].file"),
+        ("upload-file-object", one % "{}", "files[0].file"),
+    ]:
+        case(
+            g,
+            cid,
+            "an Upload argument given a value",
+            {"kind": "graphql", "query": query},
+            200,
+            "BAD_USER_INPUT",
+            field,
+        )
+    for cid, value in [("upload-variable-string", "x"), ("upload-variable-object", {"read": 1})]:
+        case(
+            g,
+            cid,
+            "an Upload given in the JSON variables",
+            {
+                "kind": "graphql",
+                "query": "mutation($f: [FileInput!]) { uploadMeasurement(document: {},"
+                " files: $f) { accepted } }",
+                "variables": {"f": [{"name": "a", "file": value}]},
+            },
+            200,
+            "BAD_USER_INPUT",
+            "files[0].file",
+        )
+    case(
+        g,
+        "unknown-token",
+        "an unknown bearer token",
+        {"kind": "graphql", "query": "{ __typename }", "token": "Bearer ipalm_unknown"},
+        401,
+        "UNAUTHENTICATED",
+        "token",
+    )
+
+
+# -- end of hardening-http -------------------------------------------------------------------
+
+
 def main() -> None:
     """Write every group to its JSONL file."""
     legacy_2022()
@@ -931,6 +1068,8 @@ def main() -> None:
     batches()
     systematic()
     hardening_cost()
+
+    hardening_http()
     total = 0
     for group, cases in CASES.items():
         with (HERE / f"{group}.jsonl").open("w", encoding="utf-8") as f:
