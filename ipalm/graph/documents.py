@@ -34,6 +34,7 @@ from pydantic import (
 
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.graph.rotations import check_order
+from ipalm.graph.timestamps import time_range_problem
 
 MAX_SERIES_LENGTH = 1_000_000
 """Most samples one inline sensor series may hold; longer series belong in a file."""
@@ -96,8 +97,9 @@ Vector3 = Annotated[list[Number], AfterValidator(_vector3)]
 
 
 def _aware(value: datetime) -> datetime:
-    if value.utcoffset() is None:
-        raise ValueError("needs a time zone (ISO 8601 with Z or an offset)")
+    problem = time_range_problem(value)
+    if problem is not None:
+        raise ValueError(problem)
     return value
 
 

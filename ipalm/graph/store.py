@@ -66,7 +66,7 @@ from ipalm.graph.normalize import (
     plan_object_instance,
 )
 from ipalm.graph.paging import MAX_PAGE_SIZE, check_page_size
-from ipalm.graph.timestamps import new_id, utc_now
+from ipalm.graph.timestamps import check_time, new_id, utc_now
 from ipalm.graph.validation import (
     category_from_ground_truth,
     check_grasp_outcome,
@@ -532,7 +532,10 @@ class GraphStore(ABC):
         ``first`` is capped at MAX_PAGE_SIZE; ``after`` is the ``end_cursor`` of the previous page.
         """
         check_page_size(first)
-        return self._list_measurements(where or MeasurementFilter(), first, after, order)
+        where = where or MeasurementFilter()
+        check_time(where.created_after, "where.created_after")
+        check_time(where.created_before, "where.created_before")
+        return self._list_measurements(where, first, after, order)
 
     @abstractmethod
     def _list_measurements(

@@ -33,7 +33,7 @@ from ipalm.graph.normalize import (
     ObjectSpec,
     canonical_json,
 )
-from ipalm.graph.timestamps import format_time, new_id, parse_time
+from ipalm.graph.timestamps import format_time, new_id, parse_time, time_range_problem
 
 
 def check_may_change(owner: str | None, user: UserRecord, what: str) -> None:
@@ -262,6 +262,8 @@ def check_grasp_outcome(outcome: GraspOutcome, now: datetime) -> GraspOutcome:
     evaluated = outcome.evaluated if outcome.evaluated is not None else now
     if not isinstance(evaluated, datetime) or evaluated.tzinfo is None:
         errors.append(FieldError("outcome.evaluated", "must be a time with a time zone"))
+    elif (problem := time_range_problem(evaluated)) is not None:
+        errors.append(FieldError("outcome.evaluated", problem))
     if errors:
         raise DocumentError(errors)
     return GraspOutcome(outcome.success, height, outcome.reason, parse_time(format_time(evaluated)))

@@ -9,6 +9,7 @@ import strawberry
 from ipalm.graph.errors import NotFound
 from ipalm.graph.model import MeasurementFilter, ObjectFilter
 from ipalm.graph.storecalls import store_call
+from ipalm.graph.timestamps import check_time
 from ipalm.schema.benchmark import (
     BenchmarkTask_,
     Leaderboard,
@@ -83,8 +84,8 @@ class MeasurementFilterInput:
             setup_element=self.setup_element,
             owner=self.owner,
             ground_truth=self.ground_truth,
-            created_after=self.created_after,
-            created_before=self.created_before,
+            created_after=check_time(self.created_after, "filter.createdAfter"),
+            created_before=check_time(self.created_before, "filter.createdBefore"),
         )
 
 

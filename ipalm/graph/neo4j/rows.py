@@ -27,7 +27,7 @@ from ipalm.graph.model import (
 )
 from ipalm.graph.normalize import loads_or_none
 from ipalm.graph.paging import encode_cursor
-from ipalm.graph.timestamps import parse_time
+from ipalm.graph.timestamps import parse_time, read_stored_time
 
 
 def file_record(data: Mapping[str, Any] | None, name: str | None = None) -> FileRecord | None:
@@ -397,7 +397,7 @@ def measurement_record(r: Mapping[str, Any]) -> MeasurementRecord:
         id=mid,
         upload_id=m["upload_id"],
         created=parse_time(m["created"]),
-        measured_at=parse_time(m["measured_at"]) if m.get("measured_at") else None,
+        measured_at=read_stored_time(m.get("measured_at"), f"measurement {m['id']}"),
         owner=r["owner"],
         object_instance=object_record(r["o"], r["category"], r["ofile"], r["oowner"]),
         setup=setup_record(r["setup_id"], r["elements"], r["setup_created"]),

@@ -43,7 +43,7 @@ from ipalm.graph.sqlite.rows import (
     samples_to_blob,
 )
 from ipalm.graph.store import PlannedUpload
-from ipalm.graph.timestamps import format_time, new_id, parse_time, utc_now
+from ipalm.graph.timestamps import format_time, new_id, parse_time, read_stored_time, utc_now
 
 
 class SQLiteMeasurements(SQLiteConnection):
@@ -385,7 +385,7 @@ class SQLiteMeasurements(SQLiteConnection):
                 id=mid,
                 upload_id=r[1],
                 created=parse_time(r[2]),
-                measured_at=parse_time(r[3]) if r[3] else None,
+                measured_at=read_stored_time(r[3], f"measurement {r[0]}"),
                 owner=r[4],
                 object_instance=obj,
                 setup=setups[r[6]],
