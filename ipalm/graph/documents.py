@@ -33,6 +33,7 @@ from pydantic import (
 )
 
 from ipalm.graph.errors import DocumentError, FieldError
+from ipalm.graph.names import check_name, normalize_name
 from ipalm.graph.rotations import check_order
 from ipalm.graph.timestamps import time_range_problem
 
@@ -69,11 +70,22 @@ def _probability(value: float) -> float:
 
 NonNegative = Annotated[Number, AfterValidator(_non_negative)]
 Probability = Annotated[Number, AfterValidator(_probability)]
-Name = Annotated[str, StringConstraints(min_length=1, max_length=200, strict=True)]
+Name = Annotated[
+    str,
+    StringConstraints(min_length=1, max_length=200, strict=True),
+    AfterValidator(normalize_name),
+]
+"""A name (object, category, label, setup element, ...): NFC, no control or invisible
+characters (``ipalm.graph.names``)."""
 Text = Annotated[str, StringConstraints(max_length=2000, strict=True)]
-UnitText = Annotated[str, StringConstraints(max_length=100, strict=True)]
-FileKey = Annotated[str, StringConstraints(min_length=1, max_length=255, strict=True)]
-"""The name a document gives one of its files: only ever a label, never a path to open."""
+UnitText = Annotated[
+    str, StringConstraints(max_length=100, strict=True), AfterValidator(normalize_name)
+]
+FileKey = Annotated[
+    str, StringConstraints(min_length=1, max_length=255, strict=True), AfterValidator(check_name)
+]
+"""The name a document gives one of its files: only ever a label, never a path to open; kept
+as written (not NFC), since it must match the name the file was sent under."""
 
 UPLOAD_ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._:\-]{0,127}$")
 
@@ -245,7 +257,11 @@ class SensorOutput(Document):
 class Algorithm(Document):
     """The code that produced an estimate."""
 
-    repository: Annotated[str, StringConstraints(min_length=1, max_length=500, strict=True)]
+    repository: Annotated[
+        str,
+        StringConstraints(min_length=1, max_length=500, strict=True),
+        AfterValidator(normalize_name),
+    ]
     version: Name | None = None
 
 

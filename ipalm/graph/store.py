@@ -57,6 +57,7 @@ from ipalm.graph.model import (
     WriteResult,
     builtin_properties,
 )
+from ipalm.graph.names import checked_account
 from ipalm.graph.normalize import (
     MeasurementPlan,
     ObjectSpec,
@@ -186,7 +187,9 @@ class GraphStore(ABC):
         password_hash: str | None = None,
         is_admin: bool = False,
     ) -> UserRecord:
-        """Create a user; Conflict if the username or the email is taken."""
+        """Create a user; Conflict if the username or the email is taken, DocumentError for a
+        username or an organization that is not acceptable (``names.checked_account``)."""
+        organization = checked_account(username, organization)
         user = UserRecord(
             new_id(), username, email, organization, is_admin, utc_now(), password_hash
         )

@@ -28,6 +28,7 @@ from ipalm.graph.model import (
     PoseRecord,
     UserRecord,
 )
+from ipalm.graph.names import name_problem
 from ipalm.graph.normalize import (
     MeasurementPlan,
     ObjectSpec,
@@ -171,6 +172,8 @@ def plan_grasp_proposals(
     errors: list[FieldError] = []
     if not isinstance(gripper, str) or not 1 <= len(gripper) <= 200:
         errors.append(FieldError("gripper", "must be a text of 1-200 characters"))
+    elif (problem := name_problem(gripper)) is not None:
+        errors.append(FieldError("gripper", problem))
     if len(proposals) > MAX_GRASP_PROPOSALS:
         errors.append(
             FieldError("proposals", f"at most {MAX_GRASP_PROPOSALS} a call, got {len(proposals)}")
@@ -203,7 +206,7 @@ def plan_grasp_proposals(
             errors.append(FieldError(f"{path}.scores", "must be an object of named numbers"))
         else:
             for name, value in p.scores.items():
-                if not isinstance(name, str) or not 1 <= len(name) <= 200:
+                if not isinstance(name, str) or not 1 <= len(name) <= 200 or name_problem(name):
                     errors.append(FieldError(f"{path}.scores", f"bad score name {name!r}"))
                     continue
                 number = _number(value, f"{path}.scores.{name}", errors)

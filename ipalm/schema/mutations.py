@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import unicodedata
 from collections import defaultdict
 from typing import Any, cast
 
@@ -14,6 +15,7 @@ from strawberry.file_uploads import Upload
 
 from ipalm.graph.errors import DocumentError, FieldError, NotFound, PayloadTooLarge
 from ipalm.graph.model import UserRecord, WriteResult
+from ipalm.graph.names import USERNAME_PATTERN, USERNAME_RULE, name_problem
 from ipalm.graph.store import UploadItem
 from ipalm.graph.storecalls import store_call
 from ipalm.schema import auth
@@ -32,8 +34,6 @@ from ipalm.schema.types import (
     object_type,
     user_type,
 )
-
-USERNAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{1,39}$")
 
 
 @strawberry.input(description="A new account.")
@@ -118,19 +118,16 @@ class DeletePayload:
 def registration_problems(data: RegisterInput) -> list[FieldError]:
     """Every problem of a registration, each with its path under ``input``."""
     problems: list[FieldError] = []
-    if not USERNAME.match(data.username):
-        problems.append(
-            FieldError(
-                "input.username",
-                "2-40 letters, digits, '.', '_' or '-', starting with a letter or digit",
-            )
-        )
+    if not USERNAME_PATTERN.match(data.username):
+        problems.append(FieldError("input.username", USERNAME_RULE))
     try:
         validate_email(data.email, check_deliverability=False)
     except EmailNotValidError as exc:
         problems.append(FieldError("input.email", str(exc)))
     if not 1 <= len(data.organization.strip()) <= 150:
         problems.append(FieldError("input.organization", "must have 1-150 characters"))
+    elif (problem := name_problem(unicodedata.normalize("NFC", data.organization))) is not None:
+        problems.append(FieldError("input.organization", problem))
     problems += auth.password_problems(data.password, data.username, data.email, "input.password")
     return problems
 
