@@ -51,6 +51,20 @@ MAX_MAGNITUDE = 1e100
 """Largest absolute value of any number in a document: its square (in variances and the
 priors' sums of squares) stays finite. 2022 accepted 1e308, whose square is infinite."""
 
+
+def magnitude_problem(value: float) -> str | None:
+    """Why a number (an int or a float) is not one ipalm takes: not finite, or beyond
+    ±MAX_MAGNITUDE; None if it is. The one cap of every number the API takes."""
+    try:
+        if math.isfinite(value) and abs(value) <= MAX_MAGNITUDE:
+            return None
+    except OverflowError:  # an int too large for a float
+        pass
+    if isinstance(value, float) and not math.isfinite(value):
+        return "must be a finite number (NaN and infinity are not stored)"
+    return f"must lie within ±{MAX_MAGNITUDE:g}"
+
+
 Number = Annotated[StrictFloat, AllowInfNan(False), Field(ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE)]
 """A finite JSON number within ±MAX_MAGNITUDE (an int or a float, never a string, a bool, NaN
 or infinity)."""

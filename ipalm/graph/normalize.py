@@ -175,15 +175,18 @@ def identity_key(
     return None
 
 
-def _non_finite_paths(value: Any, path: str) -> Iterable[str]:
-    if isinstance(value, float) and not math.isfinite(value):
-        yield path
+def _number_problems(value: Any, path: str) -> Iterable[tuple[str, str]]:
+    """(path, problem) of every number in a JSON value that ipalm does not take."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        problem = d.magnitude_problem(value)
+        if problem is not None:
+            yield path, problem
     elif isinstance(value, Mapping):
         for key, item in value.items():
-            yield from _non_finite_paths(item, f"{path}.{key}")
+            yield from _number_problems(item, f"{path}.{key}")
     elif isinstance(value, list):
         for i, item in enumerate(value):
-            yield from _non_finite_paths(item, f"{path}[{i}]")
+            yield from _number_problems(item, f"{path}[{i}]")
 
 
 def _rotation(
@@ -233,8 +236,8 @@ class _Planner:
         return key
 
     def json_field(self, value: JsonObject | None, path: str) -> JsonObject | None:
-        for bad in _non_finite_paths(value, path):
-            self.error(bad, "must be a finite number (NaN and infinity are not stored)")
+        for bad, problem in _number_problems(value, path):
+            self.error(bad, problem)
         return value
 
     def object_spec(self, ref: d.ObjectInstanceRef) -> ObjectSpec:

@@ -11,7 +11,7 @@ from dataclasses import replace
 from datetime import datetime
 from typing import Any
 
-from ipalm.graph.documents import QUATERNION_TOLERANCE
+from ipalm.graph.documents import QUATERNION_TOLERANCE, magnitude_problem
 from ipalm.graph.errors import Conflict, DocumentError, FieldError, Forbidden, NotFound
 from ipalm.graph.evidence import (
     DEFAULT_REL_STD,
@@ -74,16 +74,16 @@ MAX_GRASP_PROPOSALS = 10_000
 
 
 def _number(value: Any, path: str, errors: list[FieldError]) -> float | None:
-    """``value`` (any real number, numpy's too, but not a boolean) as a finite float, or None
-    with an error."""
+    """``value`` (any real number, numpy's too, but not a boolean) as a finite float within
+    ±MAX_MAGNITUDE, or None with an error."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         errors.append(FieldError(path, f"must be a number, got {type(value).__name__}"))
         return None
-    number = float(value)
-    if not math.isfinite(number):
-        errors.append(FieldError(path, "must be a finite number"))
+    problem = magnitude_problem(value)
+    if problem is not None:
+        errors.append(FieldError(path, problem))
         return None
-    return number + 0.0
+    return float(value) + 0.0
 
 
 def _vector(value: Any, n: int, path: str, errors: list[FieldError]) -> list[float] | None:
@@ -128,7 +128,8 @@ def _json_problems(value: Any, path: str) -> list[FieldError]:
     if value is None or isinstance(value, bool | str):
         return []
     if isinstance(value, int | float):
-        return [] if math.isfinite(value) else [FieldError(path, "must be a finite number")]
+        problem = magnitude_problem(value)
+        return [] if problem is None else [FieldError(path, problem)]
     if isinstance(value, Mapping):
         problems = []
         for key, item in value.items():
