@@ -29,10 +29,12 @@ from pydantic import (
     StringConstraints,
     Tag,
     ValidationError,
+    field_validator,
     model_validator,
 )
 
 from ipalm.graph.errors import DocumentError, FieldError
+from ipalm.graph.globalids import store_id
 from ipalm.graph.names import check_name, normalize_name
 from ipalm.graph.rotations import check_order
 from ipalm.graph.timestamps import time_range_problem
@@ -229,6 +231,17 @@ class ObjectInstanceRef(Document):
     category: Name | None = None
     other: dict[str, JsonValue] | None = None
     file: FileKey | None = None
+
+    @field_validator("id")
+    @classmethod
+    def _store_id(cls, value: str | None) -> str | None:
+        """The store id, also when the API's global ID of the object was given."""
+        if value is None:
+            return None
+        try:
+            return store_id(value, "ObjectInstance")
+        except DocumentError as exc:
+            raise ValueError(exc.errors[0].message) from None
 
     @model_validator(mode="after")
     def _identifiable(self) -> ObjectInstanceRef:

@@ -15,7 +15,7 @@ from ipalm.graph import model as m
 from ipalm.graph.errors import DocumentError, FieldError, NotFound
 from ipalm.graph.paging import encode_score_cursor
 from ipalm.graph.storecalls import store_call
-from ipalm.schema.ids import expect_global_id, to_global_id
+from ipalm.schema.ids import expect_global_id, store_id, to_global_id
 from ipalm.schema.scalars import JSONObject
 from ipalm.schema.types import (
     Algorithm,
@@ -171,9 +171,7 @@ async def resolve_record_grasp_outcome(
     user = info.context.require_user()
     proposal_id = expect_global_id(proposal, "GraspProposal", "proposal")
     measurement_id = (
-        expect_global_id(measurement, "Measurement", "measurement")
-        if measurement is not None
-        else None
+        store_id(measurement, "Measurement", "measurement") if measurement is not None else None
     )
     outcome = m.GraspOutcome(success=success, lifted_height=lifted_height, reason=reason)
     try:

@@ -22,7 +22,7 @@ from ipalm.schema import auth
 from ipalm.schema.benchmark import SubmitBenchmarkPayload, resolve_submit_benchmark
 from ipalm.schema.errors import Forbidden, RateLimited, Unauthenticated
 from ipalm.schema.grasps import GraspProposal, resolve_record_grasp_outcome
-from ipalm.schema.ids import expect_global_id, to_global_id
+from ipalm.schema.ids import store_id, to_global_id
 from ipalm.schema.scalars import JSONObject
 from ipalm.schema.types import (
     Ctx,
@@ -332,8 +332,8 @@ class Mutation:
         """Link two objects; the user must own one of them (or be an admin)."""
         user = info.context.require_user()
         ids = [
-            expect_global_id(a, "ObjectInstance", "a"),
-            expect_global_id(b, "ObjectInstance", "b"),
+            store_id(a, "ObjectInstance", "a"),
+            store_id(b, "ObjectInstance", "b"),
         ]
         found = await info.context.loaders.objects.load_many(ids)
         for name, record in zip(("a", "b"), found, strict=True):
@@ -351,7 +351,7 @@ class Mutation:
     async def delete_measurement(self, info: Ctx, id: strawberry.ID) -> DeletePayload:
         """Delete a measurement; only its owner or an admin may."""
         info.context.require_user()
-        raw = expect_global_id(id, "Measurement")
+        raw = store_id(id, "Measurement")
         record = await info.context.loaders.measurements.load(raw)
         if record is None:
             raise NotFound("no such measurement")
@@ -359,7 +359,7 @@ class Mutation:
             raise Forbidden("only the measurement's owner or an admin may delete it")
         deleted = await store_call(info.context.store, info.context.store.delete_measurement, raw)
         info.context.loaders.measurements.clear(raw)
-        return DeletePayload(id=id, deleted=deleted)
+        return DeletePayload(id=strawberry.ID(to_global_id("Measurement", raw)), deleted=deleted)
 
     @strawberry.mutation(
         description="Record what became of an executed grasp proposal (replacing an earlier"
