@@ -79,11 +79,12 @@ def _number(value: Any, path: str, errors: list[FieldError]) -> float | None:
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         errors.append(FieldError(path, f"must be a number, got {type(value).__name__}"))
         return None
-    problem = magnitude_problem(value)
+    number = int(value) if isinstance(value, numbers.Integral) else float(value)
+    problem = magnitude_problem(number)
     if problem is not None:
         errors.append(FieldError(path, problem))
         return None
-    return float(value) + 0.0
+    return float(number) + 0.0
 
 
 def _vector(value: Any, n: int, path: str, errors: list[FieldError]) -> list[float] | None:
@@ -306,6 +307,31 @@ def object_fill_and_warnings(
                 " the stored value is kept"
             )
     return fill, warnings
+
+
+def ground_truth_of_owner(
+    plan: MeasurementPlan, object_owner: str | None, writer: UserRecord, path: str
+) -> tuple[MeasurementPlan, list[str]]:
+    """A plan whose ground-truth flags stand only if ``writer`` may state the object's ground
+    truth: its owner (``object_owner``) or an admin. Anyone else's flags (on the measurement
+    or on an estimate) are dropped, so that their estimates count as ordinary ones, and each
+    dropped flag is named in a warning."""
+    if writer.is_admin or (object_owner is not None and object_owner == writer.username):
+        return plan, []
+    reason = (
+        f"stored as an ordinary estimate; only the object's owner ({object_owner})"
+        " or an admin may state its ground truth"
+    )
+    warnings = [f"{path}.ground_truth: {reason}"] if plan.ground_truth else []
+    estimates = []
+    for j, est in enumerate(plan.estimates):
+        if est.ground_truth:
+            warnings.append(f"{path}.estimates[{j}].ground_truth: {reason}")
+            est = replace(est, ground_truth=False)
+        estimates.append(est)
+    if not warnings:
+        return plan, []
+    return replace(plan, ground_truth=False, estimates=tuple(estimates)), warnings
 
 
 def category_from_ground_truth(

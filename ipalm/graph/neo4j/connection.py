@@ -417,9 +417,9 @@ class Neo4jConnection(GraphStore):
         owner: UserRecord,
         now: str,
         rows: list[Mapping[str, Any]] | None = None,
-    ) -> tuple[dict[int, str], dict[int, list[str]]]:
+    ) -> tuple[dict[int, str], dict[int, list[str]], dict[int, str | None]]:
         """Find or create the objects of ``todo``; ``rows`` are the stored ones, if looked up
-        (``objects``)."""
+        (``objects``): each upload's object id, its warnings and its object's owner."""
 
     @abstractmethod
     def _apply_evidence(self, tx: ManagedTransaction, delta: EvidenceDelta, now: datetime) -> None:

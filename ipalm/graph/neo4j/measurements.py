@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from neo4j import ManagedTransaction
@@ -48,6 +48,7 @@ from ipalm.graph.normalize import (
 )
 from ipalm.graph.store import PlannedUpload
 from ipalm.graph.timestamps import format_time, new_id, parse_time, utc_now
+from ipalm.graph.validation import ground_truth_of_owner
 
 
 @dataclass
@@ -123,7 +124,13 @@ class Neo4jMeasurements(Neo4jConnection):
                 results.append(None)
         if not todo:
             return [r for r in results if r is not None]
-        object_ids, warnings = self._objects_for(tx, todo, owner, now, lookup["objects"])
+        object_ids, warnings, owners = self._objects_for(tx, todo, owner, now, lookup["objects"])
+        checked = []
+        for i, upload, mid in todo:
+            plan, notes = ground_truth_of_owner(upload.plan, owners[i], owner, f"[{i}]")
+            warnings[i].extend(notes)
+            checked.append((i, replace(upload, plan=plan), mid))
+        todo = checked
         setup_keys = self._setups_for(tx, todo, now, pending.setups, pending.elements)
         algorithm_ids = self._algorithms_for(tx, todo, pending.algorithms)
         evidence = EvidenceDelta()

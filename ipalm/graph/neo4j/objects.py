@@ -80,7 +80,7 @@ class Neo4jObjects(Neo4jConnection):
                     tx, "MATCH (o:ObjectInstance {identity_key: $k}) RETURN 1", k=spec.identity_key
                 )
             )
-            ids, warnings = self._objects_for(tx, todo, owner, format_time(utc_now()))
+            ids, warnings, _ = self._objects_for(tx, todo, owner, format_time(utc_now()))
             return ids[0], existed, [w.removeprefix("[0].") for w in warnings[0]]
 
         return self._write(work)
@@ -184,8 +184,11 @@ class Neo4jObjects(Neo4jConnection):
         owner: UserRecord,
         now: str,
         rows: list[Mapping[str, Any]] | None = None,
-    ) -> tuple[dict[int, str], dict[int, list[str]]]:
-        """Find or create the objects of ``todo``; ``rows`` are the stored ones, if looked up."""
+    ) -> tuple[dict[int, str], dict[int, list[str]], dict[int, str | None]]:
+        """Find or create the objects of ``todo``; ``rows`` are the stored ones, if looked up.
+
+        Returns each upload's object id, its warnings and its object's owner's username.
+        """
         if rows is None:
             specs = [u.plan.object for _, u, _ in todo]
             rows = self._run(
@@ -206,6 +209,7 @@ class Neo4jObjects(Neo4jConnection):
         fills: dict[str, dict[str, Any]] = {}
         object_ids: dict[int, str] = {}
         warnings: dict[int, list[str]] = defaultdict(list)
+        owners: dict[int, str | None] = {}
         for i, upload, mid in todo:
             spec = upload.plan.object
             path = f"[{i}].object_instance"
@@ -235,6 +239,7 @@ class Neo4jObjects(Neo4jConnection):
                         owner.username,
                     )
                     object_ids[i] = new["props"]["id"]
+                    owners[i] = owner.username
                     continue
                 record = found[existing_id]
             fill, new_warnings = object_fill_and_warnings(record, spec, owner, path)
@@ -243,6 +248,7 @@ class Neo4jObjects(Neo4jConnection):
                 fills.setdefault(record.id, {}).update(fill)
                 found[record.id] = filled(record, fill)
             object_ids[i] = record.id
+            owners[i] = record.owner
         if errors:
             raise DocumentError(errors)
         if creates:
@@ -280,7 +286,7 @@ class Neo4jObjects(Neo4jConnection):
                     now=now,
                 )
                 self._bump_priors_version(tx)
-        return object_ids, warnings
+        return object_ids, warnings, owners
 
     @staticmethod
     def _object_create_param(

@@ -44,6 +44,7 @@ from ipalm.graph.sqlite.rows import (
 )
 from ipalm.graph.store import PlannedUpload
 from ipalm.graph.timestamps import format_time, new_id, parse_time, read_stored_time, utc_now
+from ipalm.graph.validation import ground_truth_of_owner
 
 
 class SQLiteMeasurements(SQLiteConnection):
@@ -93,6 +94,11 @@ class SQLiteMeasurements(SQLiteConnection):
                     f"[{i}].object_instance",
                     errors,
                 )
+                if object_id:
+                    plan, notes = ground_truth_of_owner(
+                        plan, objects[object_id].owner, owner, f"[{i}]"
+                    )
+                    warnings.extend(notes)
                 setup_id, element_ids = self._setup_for(
                     plan.setup, now, pending_setups, pending_elements
                 )
