@@ -898,6 +898,83 @@ def systematic() -> None:
             bad_doc(g, f"{name}-{j}", f"{name} set to {w!r}", broken(path, w), field)
 
 
+# -- hardening-docs-store: times, names, numbers, ids (issue 21) ---------------------------
+
+
+def hardening_docs_store() -> None:
+    """Times out of range, control and invisible characters in names, numbers beyond the cap
+    anywhere, global IDs of the wrong type."""
+    g = "hardening-docs-store"
+    for cid, value in [
+        ("year-1", "0001-01-01T00:00:00+00:00"),
+        ("year-999", "0999-06-01T00:00:00+00:00"),
+        ("year-999-by-offset", "1000-01-01T00:30+01:00"),
+        ("year-0-by-offset", "0001-01-01T00:00:00+05:00"),
+        ("year-10000-by-offset", "9999-12-31T23:59:59-23:59"),
+        ("year-1899", "1899-12-31T23:59:59Z"),
+        ("year-2200", "2200-01-01T00:00:00Z"),
+    ]:
+        bad_doc(g, f"measured-at-{cid}", f"measured_at {value}", broken(["measured_at"], value),
+                "measured_at")  # fmt: skip
+    listing = "query($f: MeasurementFilterInput) { measurements(filter: $f) { totalCount } }"
+    for cid, argument, value in [
+        ("after-year-1", "createdAfter", "0001-01-01T00:00:00+00:00"),
+        ("before-year-10000", "createdBefore", "9999-12-31T23:59:59-23:59"),
+        ("after-year-0", "createdAfter", "0001-01-01T00:00:00+05:00"),
+    ]:
+        case(g, f"filter-{cid}", f"{argument} {value}",
+             {"kind": "graphql", "query": listing, "variables": {"f": {argument: value}}},
+             200, "BAD_USER_INPUT", f"filter.{argument}")  # fmt: skip
+    characters = {"nul": "\x00", "esc": "\x1b", "zwsp": "\u200b", "bom": "\ufeff",
+                  "rlo": "\u202e", "newline": "\n"}  # fmt: skip
+    fields: list[list[str | int]] = [
+        ["object_instance", "category"],
+        ["object_instance", "common_name"],
+        ["setup", 0, "name"],
+        ["estimates", 1, "probabilities", 0, "label"],
+    ]
+    for name, char in characters.items():
+        for path in fields:
+            value = f"m{char}ug"
+            doc = broken(path, value)
+            if path[0] == "setup":  # the output naming the element must name it the same way
+                doc["sensor_outputs"][0]["sensor"] = value
+            bad_doc(g, f"{name}-in-{show(path)}", f"{show(path)} with {name}", doc, show(path))
+    for cid, path, value in [
+        ("other-1e308", ["object_instance", "other"], {"volume": 1e308}),
+        ("other-big-int", ["object_instance", "other"], {"volume": 10**400}),
+        ("parameters-1e308", ["setup", 0, "parameters"], {"gain": -1e308}),
+        ("estimate-other-1e101", ["estimates", 0, "other"], {"n": [1, 1e101]}),
+    ]:
+        field = show(path) + (".volume" if "volume" in value else ".gain" if "gain" in value
+                              else ".n[1]")  # fmt: skip
+        bad_doc(g, cid, f"{show(path)} holding {value}", broken(path, value), field)
+    measurement_gid = "TWVhc3VyZW1lbnQ6MQ=="  # Measurement:1
+    bad_doc(g, "object-id-of-a-measurement", "object_instance.id naming a Measurement",
+            broken(["object_instance"], {"id": measurement_gid}), "object_instance.id")  # fmt: skip
+    upsert = "mutation($i: JSONObject!) { upsertObjectInstance(input: $i) { created } }"
+    for cid, given, field in [
+        ("upsert-id-of-a-setup", {"id": "U2V0dXA6MQ=="}, "object_instance.id"),  # Setup:1
+        ("upsert-zero-width", {"maker": "CTU", "common_name": "sp\u200bonge"},
+         "object_instance.common_name"),
+    ]:  # fmt: skip
+        case(g, cid, f"upsertObjectInstance with {given}",
+             {"kind": "graphql", "query": upsert, "variables": {"i": given}},
+             200, "BAD_USER_INPUT", field)  # fmt: skip
+    case(g, "delete-with-an-object-id", "deleteMeasurement given an ObjectInstance's ID",
+         {"kind": "graphql", "variables": {},
+          "query": 'mutation { deleteMeasurement(id: "T2JqZWN0SW5zdGFuY2U6MQ==") { deleted } }'},
+         200, "BAD_USER_INPUT", "id")  # fmt: skip
+    outcome = (
+        'mutation($h: Float) { recordGraspOutcome(proposal: "R3Jhc3BQcm9wb3NhbDox",'
+        " success: true, liftedHeight: $h) { id } }"
+    )
+    for cid, height in [("lifted-1e308", 1e308), ("lifted-minus-1e101", -1e101)]:
+        case(g, cid, f"recordGraspOutcome(liftedHeight: {height})",
+             {"kind": "graphql", "query": outcome, "variables": {"h": height}},
+             200, "BAD_USER_INPUT", "liftedHeight")  # fmt: skip
+
+
 def main() -> None:
     """Write every group to its JSONL file."""
     legacy_2022()
@@ -908,6 +985,7 @@ def main() -> None:
     graphql()
     batches()
     systematic()
+    hardening_docs_store()
     total = 0
     for group, cases in CASES.items():
         with (HERE / f"{group}.jsonl").open("w", encoding="utf-8") as f:
