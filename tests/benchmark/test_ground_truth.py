@@ -41,13 +41,15 @@ def _mass(
 @pytest.mark.slow
 def test_flagged_measurements_are_ground_truth_and_take_precedence(store: GraphStore) -> None:
     seed_reference_data(store)
+    # The reference objects are the system's: an admin states their ground truth.
+    store.create_user("curator", "curator@example.org", "CTU", is_admin=True)
     assert measured(store, "mass") == []  # the seeded YCB table is not a measurement
     store.write_measurement(
-        _mass("gt-1", "011_banana", 0.070, 0.0004, measurement_gt=True), "alice"
+        _mass("gt-1", "011_banana", 0.070, 0.0004, measurement_gt=True), "curator"
     )
-    store.write_measurement(_mass("gt-2", "011_banana", 0.072, 0.0002, estimate_gt=True), "alice")
+    store.write_measurement(_mass("gt-2", "011_banana", 0.072, 0.0002, estimate_gt=True), "curator")
     store.write_measurement(
-        _mass("gt-3", "077_rubiks_cube", 0.0905, None, measurement_gt=True), "alice"
+        _mass("gt-3", "077_rubiks_cube", 0.0905, None, measurement_gt=True), "curator"
     )
     store.write_measurement(_mass("lab-1", "011_banana", 0.08, 0.01, device="lab"), "alice")
     truths = {g.dataset_id: g for g in measured(store, "mass")}
@@ -89,7 +91,7 @@ def test_flagged_measurements_are_ground_truth_and_take_precedence(store: GraphS
     # Idempotent; a new ground-truth measurement makes a new task, the old one is unchanged.
     assert seed_benchmark(store)["tasks"] == 0
     store.write_measurement(
-        _mass("gt-4", "011_banana", 0.074, 0.0004, measurement_gt=True), "alice"
+        _mass("gt-4", "011_banana", 0.074, 0.0004, measurement_gt=True), "curator"
     )
     again = measured_task(store, next(t for t in ycb_tasks() if t.name == "ycb-mass"))
     assert again is not None and again.name != name
