@@ -940,15 +940,15 @@ def hardening_docs_store() -> None:
             if path[0] == "setup":  # the output naming the element must name it the same way
                 doc["sensor_outputs"][0]["sensor"] = value
             bad_doc(g, f"{name}-in-{show(path)}", f"{show(path)} with {name}", doc, show(path))
-    for cid, path, value in [
-        ("other-1e308", ["object_instance", "other"], {"volume": 1e308}),
-        ("other-big-int", ["object_instance", "other"], {"volume": 10**400}),
-        ("parameters-1e308", ["setup", 0, "parameters"], {"gain": -1e308}),
-        ("estimate-other-1e101", ["estimates", 0, "other"], {"n": [1, 1e101]}),
-    ]:
-        field = show(path) + (".volume" if "volume" in value else ".gain" if "gain" in value
-                              else ".n[1]")  # fmt: skip
-        bad_doc(g, cid, f"{show(path)} holding {value}", broken(path, value), field)
+    numbers: list[tuple[str, list[str | int], dict[str, Any], str]] = [
+        ("other-1e308", ["object_instance", "other"], {"volume": 1e308}, "volume"),
+        ("other-big-int", ["object_instance", "other"], {"volume": 10**400}, "volume"),
+        ("parameters-1e308", ["setup", 0, "parameters"], {"gain": -1e308}, "gain"),
+        ("estimate-other-1e101", ["estimates", 0, "other"], {"n": [1, 1e101]}, "n[1]"),
+    ]
+    for cid, where, holding, inside in numbers:
+        bad_doc(g, cid, f"{show(where)} holding {holding}", broken(where, holding),
+                f"{show(where)}.{inside}")  # fmt: skip
     measurement_gid = "TWVhc3VyZW1lbnQ6MQ=="  # Measurement:1
     bad_doc(g, "object-id-of-a-measurement", "object_instance.id naming a Measurement",
             broken(["object_instance"], {"id": measurement_gid}), "object_instance.id")  # fmt: skip
