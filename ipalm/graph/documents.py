@@ -29,11 +29,15 @@ from pydantic import (
     StringConstraints,
     Tag,
     ValidationError,
+    field_validator,
     model_validator,
 )
 
 from ipalm.graph.errors import DocumentError, FieldError
+from ipalm.graph.globalids import store_id
+from ipalm.graph.names import check_name, normalize_name
 from ipalm.graph.rotations import check_order
+from ipalm.graph.timestamps import time_range_problem
 
 MAX_SERIES_LENGTH = 1_000_000
 """Most samples one inline sensor series may hold; longer series belong in a file."""
@@ -48,6 +52,20 @@ QUATERNION_TOLERANCE = 1e-3
 MAX_MAGNITUDE = 1e100
 """Largest absolute value of any number in a document: its square (in variances and the
 priors' sums of squares) stays finite. 2022 accepted 1e308, whose square is infinite."""
+
+
+def magnitude_problem(value: float) -> str | None:
+    """Why a number (an int or a float) is not one ipalm takes: not finite, or beyond
+    ±MAX_MAGNITUDE; None if it is. The one cap of every number the API takes."""
+    try:
+        if math.isfinite(value) and abs(value) <= MAX_MAGNITUDE:
+            return None
+    except OverflowError:  # an int too large for a float
+        pass
+    if isinstance(value, float) and not math.isfinite(value):
+        return "must be a finite number (NaN and infinity are not stored)"
+    return f"must lie within ±{MAX_MAGNITUDE:g}"
+
 
 Number = Annotated[StrictFloat, AllowInfNan(False), Field(ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE)]
 """A finite JSON number within ±MAX_MAGNITUDE (an int or a float, never a string, a bool, NaN
@@ -68,11 +86,22 @@ def _probability(value: float) -> float:
 
 NonNegative = Annotated[Number, AfterValidator(_non_negative)]
 Probability = Annotated[Number, AfterValidator(_probability)]
-Name = Annotated[str, StringConstraints(min_length=1, max_length=200, strict=True)]
+Name = Annotated[
+    str,
+    StringConstraints(min_length=1, max_length=200, strict=True),
+    AfterValidator(normalize_name),
+]
+"""A name (object, category, label, setup element, ...): NFC, no control or invisible
+characters (``ipalm.graph.names``)."""
 Text = Annotated[str, StringConstraints(max_length=2000, strict=True)]
-UnitText = Annotated[str, StringConstraints(max_length=100, strict=True)]
-FileKey = Annotated[str, StringConstraints(min_length=1, max_length=255, strict=True)]
-"""The name a document gives one of its files: only ever a label, never a path to open."""
+UnitText = Annotated[
+    str, StringConstraints(max_length=100, strict=True), AfterValidator(normalize_name)
+]
+FileKey = Annotated[
+    str, StringConstraints(min_length=1, max_length=255, strict=True), AfterValidator(check_name)
+]
+"""The name a document gives one of its files: only ever a label, never a path to open; kept
+as written (not NFC), since it must match the name the file was sent under."""
 
 UPLOAD_ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._:\-]{0,127}$")
 
@@ -96,8 +125,9 @@ Vector3 = Annotated[list[Number], AfterValidator(_vector3)]
 
 
 def _aware(value: datetime) -> datetime:
-    if value.utcoffset() is None:
-        raise ValueError("needs a time zone (ISO 8601 with Z or an offset)")
+    problem = time_range_problem(value)
+    if problem is not None:
+        raise ValueError(problem)
     return value
 
 
@@ -202,6 +232,17 @@ class ObjectInstanceRef(Document):
     other: dict[str, JsonValue] | None = None
     file: FileKey | None = None
 
+    @field_validator("id")
+    @classmethod
+    def _store_id(cls, value: str | None) -> str | None:
+        """The store id, also when the API's global ID of the object was given."""
+        if value is None:
+            return None
+        try:
+            return store_id(value, "ObjectInstance")
+        except DocumentError as exc:
+            raise ValueError(exc.errors[0].message) from None
+
     @model_validator(mode="after")
     def _identifiable(self) -> ObjectInstanceRef:
         if self.dataset_id is not None and self.dataset is None:
@@ -243,7 +284,11 @@ class SensorOutput(Document):
 class Algorithm(Document):
     """The code that produced an estimate."""
 
-    repository: Annotated[str, StringConstraints(min_length=1, max_length=500, strict=True)]
+    repository: Annotated[
+        str,
+        StringConstraints(min_length=1, max_length=500, strict=True),
+        AfterValidator(normalize_name),
+    ]
     version: Name | None = None
 
 

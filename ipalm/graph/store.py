@@ -57,6 +57,7 @@ from ipalm.graph.model import (
     WriteResult,
     builtin_properties,
 )
+from ipalm.graph.names import checked_account
 from ipalm.graph.normalize import (
     MeasurementPlan,
     ObjectSpec,
@@ -66,7 +67,7 @@ from ipalm.graph.normalize import (
     plan_object_instance,
 )
 from ipalm.graph.paging import MAX_PAGE_SIZE, check_page_size
-from ipalm.graph.timestamps import new_id, utc_now
+from ipalm.graph.timestamps import check_time, new_id, utc_now
 from ipalm.graph.validation import (
     category_from_ground_truth,
     check_grasp_outcome,
@@ -186,7 +187,9 @@ class GraphStore(ABC):
         password_hash: str | None = None,
         is_admin: bool = False,
     ) -> UserRecord:
-        """Create a user; Conflict if the username or the email is taken."""
+        """Create a user; Conflict if the username or the email is taken, DocumentError for a
+        username or an organization that is not acceptable (``names.checked_account``)."""
+        organization = checked_account(username, organization)
         user = UserRecord(
             new_id(), username, email, organization, is_admin, utc_now(), password_hash
         )
@@ -532,7 +535,10 @@ class GraphStore(ABC):
         ``first`` is capped at MAX_PAGE_SIZE; ``after`` is the ``end_cursor`` of the previous page.
         """
         check_page_size(first)
-        return self._list_measurements(where or MeasurementFilter(), first, after, order)
+        where = where or MeasurementFilter()
+        check_time(where.created_after, "where.created_after")
+        check_time(where.created_before, "where.created_before")
+        return self._list_measurements(where, first, after, order)
 
     @abstractmethod
     def _list_measurements(

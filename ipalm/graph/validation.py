@@ -11,7 +11,7 @@ from dataclasses import replace
 from datetime import datetime
 from typing import Any
 
-from ipalm.graph.documents import QUATERNION_TOLERANCE
+from ipalm.graph.documents import QUATERNION_TOLERANCE, magnitude_problem
 from ipalm.graph.errors import Conflict, DocumentError, FieldError, Forbidden, NotFound
 from ipalm.graph.evidence import (
     DEFAULT_REL_STD,
@@ -28,12 +28,13 @@ from ipalm.graph.model import (
     PoseRecord,
     UserRecord,
 )
+from ipalm.graph.names import name_problem
 from ipalm.graph.normalize import (
     MeasurementPlan,
     ObjectSpec,
     canonical_json,
 )
-from ipalm.graph.timestamps import format_time, new_id, parse_time
+from ipalm.graph.timestamps import format_time, new_id, parse_time, time_range_problem
 
 
 def check_may_change(owner: str | None, user: UserRecord, what: str) -> None:
@@ -73,16 +74,17 @@ MAX_GRASP_PROPOSALS = 10_000
 
 
 def _number(value: Any, path: str, errors: list[FieldError]) -> float | None:
-    """``value`` (any real number, numpy's too, but not a boolean) as a finite float, or None
-    with an error."""
+    """``value`` (any real number, numpy's too, but not a boolean) as a finite float within
+    ±MAX_MAGNITUDE, or None with an error."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         errors.append(FieldError(path, f"must be a number, got {type(value).__name__}"))
         return None
-    number = float(value)
-    if not math.isfinite(number):
-        errors.append(FieldError(path, "must be a finite number"))
+    number = int(value) if isinstance(value, numbers.Integral) else float(value)
+    problem = magnitude_problem(number)
+    if problem is not None:
+        errors.append(FieldError(path, problem))
         return None
-    return number + 0.0
+    return float(number) + 0.0
 
 
 def _vector(value: Any, n: int, path: str, errors: list[FieldError]) -> list[float] | None:
@@ -127,7 +129,8 @@ def _json_problems(value: Any, path: str) -> list[FieldError]:
     if value is None or isinstance(value, bool | str):
         return []
     if isinstance(value, int | float):
-        return [] if math.isfinite(value) else [FieldError(path, "must be a finite number")]
+        problem = magnitude_problem(value)
+        return [] if problem is None else [FieldError(path, problem)]
     if isinstance(value, Mapping):
         problems = []
         for key, item in value.items():
@@ -171,6 +174,8 @@ def plan_grasp_proposals(
     errors: list[FieldError] = []
     if not isinstance(gripper, str) or not 1 <= len(gripper) <= 200:
         errors.append(FieldError("gripper", "must be a text of 1-200 characters"))
+    elif (problem := name_problem(gripper)) is not None:
+        errors.append(FieldError("gripper", problem))
     if len(proposals) > MAX_GRASP_PROPOSALS:
         errors.append(
             FieldError("proposals", f"at most {MAX_GRASP_PROPOSALS} a call, got {len(proposals)}")
@@ -203,7 +208,7 @@ def plan_grasp_proposals(
             errors.append(FieldError(f"{path}.scores", "must be an object of named numbers"))
         else:
             for name, value in p.scores.items():
-                if not isinstance(name, str) or not 1 <= len(name) <= 200:
+                if not isinstance(name, str) or not 1 <= len(name) <= 200 or name_problem(name):
                     errors.append(FieldError(f"{path}.scores", f"bad score name {name!r}"))
                     continue
                 number = _number(value, f"{path}.scores.{name}", errors)
@@ -262,6 +267,8 @@ def check_grasp_outcome(outcome: GraspOutcome, now: datetime) -> GraspOutcome:
     evaluated = outcome.evaluated if outcome.evaluated is not None else now
     if not isinstance(evaluated, datetime) or evaluated.tzinfo is None:
         errors.append(FieldError("outcome.evaluated", "must be a time with a time zone"))
+    elif (problem := time_range_problem(evaluated)) is not None:
+        errors.append(FieldError("outcome.evaluated", problem))
     if errors:
         raise DocumentError(errors)
     return GraspOutcome(outcome.success, height, outcome.reason, parse_time(format_time(evaluated)))
@@ -300,6 +307,31 @@ def object_fill_and_warnings(
                 " the stored value is kept"
             )
     return fill, warnings
+
+
+def ground_truth_of_owner(
+    plan: MeasurementPlan, object_owner: str | None, writer: UserRecord, path: str
+) -> tuple[MeasurementPlan, list[str]]:
+    """A plan whose ground-truth flags stand only if ``writer`` may state the object's ground
+    truth: its owner (``object_owner``) or an admin. Anyone else's flags (on the measurement
+    or on an estimate) are dropped, so that their estimates count as ordinary ones, and each
+    dropped flag is named in a warning."""
+    if writer.is_admin or (object_owner is not None and object_owner == writer.username):
+        return plan, []
+    reason = (
+        f"stored as an ordinary estimate; only the object's owner ({object_owner})"
+        " or an admin may state its ground truth"
+    )
+    warnings = [f"{path}.ground_truth: {reason}"] if plan.ground_truth else []
+    estimates = []
+    for j, est in enumerate(plan.estimates):
+        if est.ground_truth:
+            warnings.append(f"{path}.estimates[{j}].ground_truth: {reason}")
+            est = replace(est, ground_truth=False)
+        estimates.append(est)
+    if not warnings:
+        return plan, []
+    return replace(plan, ground_truth=False, estimates=tuple(estimates)), warnings
 
 
 def category_from_ground_truth(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import unicodedata
 from collections import defaultdict
 from typing import Any
 
@@ -13,13 +14,14 @@ from strawberry.file_uploads import Upload
 
 from ipalm.graph.errors import DocumentError, FieldError, NotFound, PayloadTooLarge
 from ipalm.graph.model import UserRecord, WriteResult
+from ipalm.graph.names import USERNAME_PATTERN, USERNAME_RULE, name_problem
 from ipalm.graph.store import UploadItem
 from ipalm.graph.storecalls import store_call
 from ipalm.schema import auth
 from ipalm.schema.benchmark import SubmitBenchmarkPayload, resolve_submit_benchmark
 from ipalm.schema.errors import Forbidden, RateLimited, Unauthenticated
 from ipalm.schema.grasps import GraspProposal, resolve_record_grasp_outcome
-from ipalm.schema.ids import expect_global_id, to_global_id
+from ipalm.schema.ids import store_id, to_global_id
 from ipalm.schema.scalars import JSONObject
 from ipalm.schema.types import (
     Ctx,
@@ -32,8 +34,6 @@ from ipalm.schema.types import (
     user_type,
 )
 from ipalm.schema.uploads import expect_upload
-
-USERNAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]{1,39}$")
 
 
 @strawberry.input(description="A new account.")
@@ -118,19 +118,16 @@ class DeletePayload:
 def registration_problems(data: RegisterInput) -> list[FieldError]:
     """Every problem of a registration, each with its path under ``input``."""
     problems: list[FieldError] = []
-    if not USERNAME.match(data.username):
-        problems.append(
-            FieldError(
-                "input.username",
-                "2-40 letters, digits, '.', '_' or '-', starting with a letter or digit",
-            )
-        )
+    if not USERNAME_PATTERN.match(data.username):
+        problems.append(FieldError("input.username", USERNAME_RULE))
     try:
         validate_email(data.email, check_deliverability=False)
     except EmailNotValidError as exc:
         problems.append(FieldError("input.email", str(exc)))
     if not 1 <= len(data.organization.strip()) <= 150:
         problems.append(FieldError("input.organization", "must have 1-150 characters"))
+    elif (problem := name_problem(unicodedata.normalize("NFC", data.organization))) is not None:
+        problems.append(FieldError("input.organization", problem))
     problems += auth.password_problems(data.password, data.username, data.email, "input.password")
     return problems
 
@@ -335,8 +332,8 @@ class Mutation:
         """Link two objects; the user must own one of them (or be an admin)."""
         user = info.context.require_user()
         ids = [
-            expect_global_id(a, "ObjectInstance", "a"),
-            expect_global_id(b, "ObjectInstance", "b"),
+            store_id(a, "ObjectInstance", "a"),
+            store_id(b, "ObjectInstance", "b"),
         ]
         found = await info.context.loaders.objects.load_many(ids)
         for name, record in zip(("a", "b"), found, strict=True):
@@ -354,7 +351,7 @@ class Mutation:
     async def delete_measurement(self, info: Ctx, id: strawberry.ID) -> DeletePayload:
         """Delete a measurement; only its owner or an admin may."""
         info.context.require_user()
-        raw = expect_global_id(id, "Measurement")
+        raw = store_id(id, "Measurement")
         record = await info.context.loaders.measurements.load(raw)
         if record is None:
             raise NotFound("no such measurement")
@@ -362,7 +359,7 @@ class Mutation:
             raise Forbidden("only the measurement's owner or an admin may delete it")
         deleted = await store_call(info.context.store, info.context.store.delete_measurement, raw)
         info.context.loaders.measurements.clear(raw)
-        return DeletePayload(id=id, deleted=deleted)
+        return DeletePayload(id=strawberry.ID(to_global_id("Measurement", raw)), deleted=deleted)
 
     @strawberry.mutation(
         description="Record what became of an executed grasp proposal (replacing an earlier"
