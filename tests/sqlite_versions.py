@@ -21,6 +21,33 @@ UNDO: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     4: (("grasp_proposals",), ("grasp_proposals",)),
     5: (("scores", "submissions", "benchmark_tasks"), ("scores", "submissions", "benchmark_tasks")),
     6: (("benchmark_version",), ()),
+    7: ((), ()),
+}
+
+#: Per migration that changed a table in place: the SQL that puts the old table back.
+UNDO_SQL: dict[int, str] = {
+    7: """
+CREATE TABLE measurements_v6 (
+    id TEXT PRIMARY KEY,
+    upload_id TEXT NOT NULL UNIQUE,
+    object_id TEXT NOT NULL REFERENCES object_instances(id),
+    setup_id TEXT NOT NULL REFERENCES setups(id),
+    owner_id TEXT NOT NULL REFERENCES users(id),
+    created TEXT NOT NULL,
+    measured_at TEXT,
+    ground_truth INTEGER NOT NULL CHECK (ground_truth IN (0, 1)),
+    method TEXT,
+    image_sha TEXT REFERENCES files(sha256),
+    image_name TEXT
+);
+INSERT INTO measurements_v6 SELECT * FROM measurements;
+DROP TABLE measurements;
+ALTER TABLE measurements_v6 RENAME TO measurements;
+CREATE INDEX measurements_created ON measurements(created, id);
+CREATE INDEX measurements_object ON measurements(object_id);
+CREATE INDEX measurements_setup ON measurements(setup_id);
+CREATE INDEX measurements_owner ON measurements(owner_id);
+""",
 }
 
 
@@ -34,6 +61,8 @@ def downgrade(path: Path, version: int) -> None:
         conn.execute("PRAGMA foreign_keys = OFF")
         for v in range(latest, version, -1):
             created, dropped = UNDO[v]
+            if v in UNDO_SQL:
+                conn.executescript(UNDO_SQL[v])
             for table in created:
                 conn.execute(f"DROP TABLE {table}")
             for table in dropped:

@@ -9,6 +9,7 @@ document as uploaded; a rejection is reported with the server's reasons.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
@@ -88,39 +89,54 @@ class UploadSummary:
 
 
 class Ledger:
-    """A JSON-lines record of the upload ids each server accepted."""
+    """A JSON-lines record of the upload ids each server accepted from each account.
+
+    An upload id is unique per owner on the server, so an entry counts only for the account
+    (``account_key`` of the token) that uploaded it; entries without an account (written by
+    older versions) count for none, and their documents are sent again, which the server
+    answers with the stored measurement when it is the same owner's.
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._accepted: dict[tuple[str, str], str] = {}
+        self._accepted: dict[tuple[str, str, str], str] = {}
         if path.exists():
             for line in path.read_text("utf-8").splitlines():
                 if not line.strip():
                     continue
                 try:
                     entry = json.loads(line)
-                    self._accepted[(entry["server"], entry["upload_id"])] = entry["measurement"]
-                except (ValueError, KeyError, TypeError):
+                    key = (entry["server"], entry.get("account", ""), entry["upload_id"])
+                    self._accepted[key] = entry["measurement"]
+                except (ValueError, KeyError, TypeError, AttributeError):
                     # A line cut short by a crash: the document is simply sent again.
                     continue
 
-    def measurement(self, server: str, upload_id: str) -> str | None:
-        """The measurement a server stored for an upload id, if recorded."""
-        return self._accepted.get((server, upload_id))
+    def measurement(self, server: str, upload_id: str, account: str = "") -> str | None:
+        """The measurement a server stored for an account's upload id, if recorded."""
+        if not account:
+            return None
+        return self._accepted.get((server, account, upload_id))
 
-    def record(self, server: str, upload_id: str, measurement_id: str) -> None:
+    def record(self, server: str, upload_id: str, measurement_id: str, account: str = "") -> None:
         """Append an accepted upload (flushed to disk at once)."""
-        self._accepted[(server, upload_id)] = measurement_id
+        self._accepted[(server, account, upload_id)] = measurement_id
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        entry = {"server": server, "upload_id": upload_id, "measurement": measurement_id}
+        if account:
+            entry["account"] = account
         with self.path.open("a", encoding="utf-8") as f:
-            f.write(
-                json.dumps(
-                    {"server": server, "upload_id": upload_id, "measurement": measurement_id}
-                )
-                + "\n"
-            )
+            f.write(json.dumps(entry) + "\n")
             f.flush()
             os.fsync(f.fileno())
+
+
+def account_key(token: str | None) -> str:
+    """The ledger's name for the account of a token: a short digest (never the token), or ""
+    without a token."""
+    if not token:
+        return ""
+    return "sha256:" + hashlib.sha256(token.encode("utf-8")).hexdigest()[:16]
 
 
 class UploadFailed(Exception):
@@ -144,6 +160,7 @@ class Uploader:
         self.server = (server or os.environ.get("IPALM_SERVER") or DEFAULT_SERVER).rstrip("/")
         self.token = token if token is not None else os.environ.get("IPALM_TOKEN")
         self.ledger = Ledger(ledger or Path(".ipalm") / "uploaded.jsonl")
+        self.account = account_key(self.token)
         self.batch_size = batch_size
         self.retries = retries
         self.backoff = backoff
@@ -172,7 +189,7 @@ class Uploader:
         summary = UploadSummary()
         pending: list[PreparedDocument] = []
         for doc in documents:
-            known = self.ledger.measurement(self.server, doc.upload_id)
+            known = self.ledger.measurement(self.server, doc.upload_id, self.account)
             if known is not None:
                 summary.outcomes.append(
                     Outcome(doc.source, doc.upload_id, "present", known, notes=doc.notes)
@@ -200,7 +217,7 @@ class Uploader:
         for doc, result in zip(batch, results, strict=True):
             if result["accepted"]:
                 mid = result["measurementId"]
-                self.ledger.record(self.server, doc.upload_id, mid)
+                self.ledger.record(self.server, doc.upload_id, mid, self.account)
                 status = "accepted" if result["created"] else "present"
                 outcomes.append(
                     Outcome(

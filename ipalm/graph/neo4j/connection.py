@@ -44,8 +44,9 @@ FIRST_RETRY_DELAY = 1.0
 
 #: Version 2 added the priors' statistics (PriorEvidence, LabelEvidence, ReferenceTable);
 #: version 3 the benchmark (BenchmarkTask, Submission, Score; constraints only); version 4 its
-#: counter (BenchmarkVersion, the token of the leaderboards' cache; a constraint only).
-SCHEMA_VERSION = 4
+#: counter (BenchmarkVersion, the token of the leaderboards' cache; a constraint only); version
+#: 5 makes an upload id unique per owner (Measurement.owner_id, filled in from UPLOADED).
+SCHEMA_VERSION = 5
 
 
 #: Stores older than this have measurements without statistics: setup rebuilds them.
@@ -70,7 +71,6 @@ UNIQUE = [
     ("Algorithm", "id"),
     ("Algorithm", "key"),
     ("Measurement", "id"),
-    ("Measurement", "upload_id"),
     ("SensorOutput", "id"),
     ("Estimate", "id"),
     ("File", "sha256"),
@@ -270,8 +270,21 @@ class Neo4jConnection(GraphStore):
             f"CREATE INDEX {label.lower()}_{prop} IF NOT EXISTS FOR (n:{label}) ON (n.{prop})"
             for label, prop in INDEXES
         ]
+        # Before version 5 an upload id was unique across users.
+        statements.insert(0, "DROP CONSTRAINT measurement_upload_id_unique IF EXISTS")
+        statements += [
+            "CREATE CONSTRAINT measurement_owner_upload_unique IF NOT EXISTS"
+            " FOR (n:Measurement) REQUIRE (n.owner_id, n.upload_id) IS UNIQUE"
+        ]
         for statement in statements:
             self._write(partial(self._run, query=statement))
+        self._write(
+            partial(
+                self._run,
+                query="MATCH (u:User)-[:UPLOADED]->(m:Measurement) WHERE m.owner_id IS NULL"
+                " SET m.owner_id = u.id",
+            )
+        )
         self._query("CALL db.awaitIndexes(60)")
         upgrade = bool(
             self._query(

@@ -105,6 +105,7 @@ class Neo4jMeasurements(Neo4jConnection):
         lookup = self._run(
             tx,
             LOOKUP,
+            owner=owner.id,
             uploads=[u.plan.upload_id for u in uploads],
             keys=sorted({s.identity_key for s in specs if s.identity_key is not None}),
             ids=sorted({s.id for s in specs if s.id is not None}),

@@ -191,6 +191,7 @@ class Neo4jObjects(Neo4jConnection):
             rows = self._run(
                 tx,
                 LOOKUP,
+                owner=owner.id,
                 uploads=[],
                 keys=sorted({s.identity_key for s in specs if s.identity_key is not None}),
                 ids=sorted({s.id for s in specs if s.id is not None}),

@@ -204,7 +204,7 @@ FILE_MERGE = (
 
 
 LOOKUP = (
-    "CALL () { UNWIND $uploads AS u MATCH (m:Measurement {upload_id: u})"
+    "CALL () { UNWIND $uploads AS u MATCH (m:Measurement {owner_id: $owner, upload_id: u})"
     " RETURN collect({u: u, id: m.id}) AS existing }"
     " CALL () {"
     "  CALL () { UNWIND $keys AS k MATCH (o:ObjectInstance {identity_key: k}) RETURN o"
@@ -256,7 +256,7 @@ LABEL_MERGE = (
 CREATE_MEASUREMENTS = (
     "MATCH (u:User {id: $owner}) UNWIND $measurements AS m"
     " MATCH (o:ObjectInstance {id: m.object_id}) MATCH (s:Setup {key: m.setup_key})"
-    " CREATE (x:Measurement) SET x = m.props, x.created = $now"
+    " CREATE (x:Measurement) SET x = m.props, x.created = $now, x.owner_id = $owner"
     " CREATE (u)-[:UPLOADED]->(x) CREATE (x)-[:OF]->(o) CREATE (x)-[:ON]->(s)"
     " FOREACH (g IN m.grasps | CREATE (x)-[:USED]->(gn:Grasp) SET gn = g)"
     " FOREACH (img IN m.images | " + FILE_MERGE.format(v="img") + " CREATE (x)-[:IMAGE]->(f))"

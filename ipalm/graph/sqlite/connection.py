@@ -102,6 +102,11 @@ def sqlite_path(url: str) -> str:
     return path
 
 
+#: A migration script holding this line runs with foreign keys off (a table rebuild), checked
+#: before it commits.
+FOREIGN_KEYS_OFF = "-- ipalm: foreign_keys=off"
+
+
 #: The migration that added the priors' statistics (0003_priors.sql).
 PRIORS_VERSION = 3
 
@@ -273,18 +278,31 @@ class SQLiteConnection(GraphStore):
         self.schema_version()
         migrated_to_priors = False
         for version, script in migrations():
-            with self._write() as conn:
-                current = conn.execute(
-                    "SELECT coalesce(max(version), 0) FROM schema_version"
-                ).fetchone()[0]
-                if version <= current:
-                    continue
-                migrated_to_priors |= version == PRIORS_VERSION and current > 0
-                for statement in sql_statements(script):
-                    conn.execute(statement)
-                conn.execute(
-                    "INSERT INTO schema_version VALUES (?, ?)", (version, format_time(utc_now()))
-                )
+            # SQLite ignores this pragma inside a transaction: it is set before the migration's.
+            keys_off = FOREIGN_KEYS_OFF in script
+            if keys_off:
+                self._conn().execute("PRAGMA foreign_keys=OFF")
+            try:
+                with self._write() as conn:
+                    current = conn.execute(
+                        "SELECT coalesce(max(version), 0) FROM schema_version"
+                    ).fetchone()[0]
+                    if version <= current:
+                        continue
+                    migrated_to_priors |= version == PRIORS_VERSION and current > 0
+                    for statement in sql_statements(script):
+                        conn.execute(statement)
+                    if keys_off and conn.execute("PRAGMA foreign_key_check").fetchone():
+                        raise StoreUnavailable(
+                            f"migration {version} would break foreign keys; not applied"
+                        )
+                    conn.execute(
+                        "INSERT INTO schema_version VALUES (?, ?)",
+                        (version, format_time(utc_now())),
+                    )
+            finally:
+                if keys_off:
+                    self._conn().execute("PRAGMA foreign_keys=ON")
         with self._write():
             self._many(
                 "INSERT OR IGNORE INTO properties VALUES (?, ?)",

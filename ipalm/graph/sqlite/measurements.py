@@ -62,9 +62,9 @@ class SQLiteMeasurements(SQLiteConnection):
             upload_ids = [u.plan.upload_id for u in uploads]
             for chunk in chunks(upload_ids):
                 for row in self._q(
-                    "SELECT upload_id, id FROM measurements WHERE upload_id IN"
+                    "SELECT upload_id, id FROM measurements WHERE owner_id = ? AND upload_id IN"
                     f" ({placeholders(len(chunk))})",
-                    chunk,
+                    [owner.id, *chunk],
                 ):
                     existing[row[0]] = row[1]
             rows: dict[str, list[tuple[Any, ...]]] = defaultdict(list)
