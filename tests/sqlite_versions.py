@@ -22,6 +22,7 @@ UNDO: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     5: (("scores", "submissions", "benchmark_tasks"), ("scores", "submissions", "benchmark_tasks")),
     6: (("benchmark_version",), ()),
     7: ((), ()),
+    8: (("attempts",), ()),
 }
 
 #: Per migration that changed a table in place: the SQL that puts the old table back.
@@ -47,6 +48,14 @@ CREATE INDEX measurements_created ON measurements(created, id);
 CREATE INDEX measurements_object ON measurements(object_id);
 CREATE INDEX measurements_setup ON measurements(setup_id);
 CREATE INDEX measurements_owner ON measurements(owner_id);
+""",
+    8: """
+DROP INDEX users_username_key;
+DROP INDEX users_email_key;
+DROP INDEX users_username_lower;
+DROP INDEX users_email_lower;
+ALTER TABLE users DROP COLUMN username_key;
+ALTER TABLE users DROP COLUMN email_key;
 """,
 }
 

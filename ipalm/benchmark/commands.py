@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import base64
+import binascii
 import json
 import os
 import sys
@@ -100,6 +102,13 @@ def add_parser(commands: Any, store_arg: Any) -> None:
     )
     sim.add_argument("--json", action="store_true")
     store_arg(sim)
+    withdraw = actions.add_parser(
+        "withdraw",
+        help="withdraw a submission from every leaderboard (an operator's command on the store;"
+        " users call the withdrawSubmission mutation)",
+    )
+    withdraw.add_argument("submission", metavar="ID", help="the submission's id or global ID")
+    store_arg(withdraw)
     board = actions.add_parser("leaderboard", help="print a task's leaderboard")
     board.add_argument("--task", required=True)
     board.add_argument("--modality", default=None)
@@ -195,6 +204,8 @@ def run(args: argparse.Namespace) -> int:
             return 0 if not done.submission.rejected else 1
         if args.bench_command == "sim":
             return _sim(store, args)
+        if args.bench_command == "withdraw":
+            return _withdraw(store, args.submission)
         # leaderboard
         task = load_task(store, args.task)
         modality = None if args.modality is None else resolve_modality(args.modality)
@@ -289,6 +300,26 @@ def _print_score(result: JsonObject) -> None:
 def _summary(entry: JsonObject, created: bool) -> str:
     what = "stored" if created else "already stored"
     return f"{what}: {entry['n']} estimates scored, {entry['rejected']} rows refused"
+
+
+def submission_id(text: str) -> str:
+    """The store id of a submission given by its store id or its global ID."""
+    try:
+        decoded = base64.urlsafe_b64decode(text.encode("ascii")).decode("utf-8")
+    except (ValueError, UnicodeError, binascii.Error):
+        return text
+    return decoded.removeprefix("Submission:") if decoded.startswith("Submission:") else text
+
+
+def _withdraw(store: Any, text: str) -> int:
+    raw = submission_id(text)
+    record = store.submission(raw)
+    if record is None:
+        print(f"ipalm bench withdraw: no submission {text!r}", file=sys.stderr)
+        return 1
+    store.delete_submission(raw)
+    print(f"withdrawn: {record.task} {record.setup} {record.algorithm} (owner {record.owner})")
+    return 0
 
 
 def _submit_http(args: argparse.Namespace) -> int:

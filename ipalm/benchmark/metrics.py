@@ -149,9 +149,18 @@ def expected_calibration_error(confidence: FloatArray, correct: FloatArray) -> f
     return float(np.abs(acc_sum - conf_sum).sum() / n)
 
 
+def safe_mean(values: FloatArray, axis: int | None = None) -> FloatArray:
+    """The mean of finite ``values`` without overflow: summed after scaling by the largest
+    magnitude (a plain sum of values near the float limit is infinite)."""
+    scale = np.max(np.abs(values), axis=axis, keepdims=axis is not None, initial=0.0)
+    scale = np.where(scale > 0, scale, 1.0)
+    mean: FloatArray = np.mean(values / scale, axis=axis, keepdims=axis is not None) * scale
+    return mean if axis is None else np.squeeze(mean, axis=axis)
+
+
 def _nanmean(values: FloatArray) -> float | None:
     kept = values[~np.isnan(values)]
-    return float(kept.mean()) if kept.size else None
+    return float(safe_mean(kept)) if kept.size else None
 
 
 def summarise(losses: Mapping[str, FloatArray]) -> dict[str, float | None]:
@@ -186,7 +195,7 @@ def bootstrap_ci(
     if n < 2:
         return None
     index = rng.integers(0, n, size=(resamples, n), dtype=np.int32)
-    means = values[index].mean(axis=1)
+    means = safe_mean(values[index], axis=1)
     if sqrt:
         means = np.sqrt(means)
     tail = (1.0 - level) / 2.0

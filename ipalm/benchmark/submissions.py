@@ -14,7 +14,11 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from ipalm.benchmark.metrics import continuous_losses
 from ipalm.benchmark.tasks import BenchmarkTask
+from ipalm.graph.documents import MAX_MAGNITUDE
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.graph.model import JsonObject
 from ipalm.graph.units import UnitError, conversion_factor
@@ -68,7 +72,36 @@ def _finite(text: str, column: str, line: int, errors: list[RowError]) -> float 
     if not math.isfinite(value):
         errors.append(RowError(line, column, f"must be a finite number, got {text!r}"))
         return None
+    if abs(value) > MAX_MAGNITUDE:
+        errors.append(RowError(line, column, f"must lie within ±{MAX_MAGNITUDE:g}, got {text}"))
+        return None
     return value
+
+
+def _metric_problem(
+    task: BenchmarkTask, obj: tuple[str, str], mean: float, std: float | None
+) -> str | None:
+    """Why an estimate's metrics against its object's truth would not be finite (None: they
+    are): a std so small beside the error that the NLL or the CRPS overflows."""
+    truth = task.truth(*obj)
+    if truth is None or truth.value is None:
+        return None
+    losses = continuous_losses(
+        np.array([truth.value]),
+        np.array([truth.std or 0.0]),
+        np.array([mean]),
+        np.array([np.nan if std is None else std]),
+    )
+    applies = {"mae", "se"} | ({"mre"} if truth.value != 0 else set())
+    if std is not None:
+        applies |= {"nll", "crps", "coverage68", "coverage95"}
+    bad = sorted(k for k in applies if not np.isfinite(losses[k][0]))
+    if not bad:
+        return None
+    return (
+        f"std {std:g} is too small for this estimate's error:"
+        f" its {', '.join(bad)} would not be finite"
+    )
 
 
 def _optional_time(text: str, line: int, errors: list[RowError]) -> float | None:
@@ -222,6 +255,17 @@ def _continuous(rows: list[tuple[int, dict[str, str]]], task: BenchmarkTask) -> 
                 )
             else:
                 seen[key] = line
+        if mean is not None and not errors:
+            if abs(mean * factor) > MAX_MAGNITUDE or abs((std or 0.0) * factor) > MAX_MAGNITUDE:
+                errors.append(
+                    RowError(line, "unit", f"in {canonical} the values exceed ±{MAX_MAGNITUDE:g}")
+                )
+            elif obj is not None and (
+                problem := _metric_problem(
+                    task, obj, mean * factor, None if std is None else std * factor
+                )
+            ):
+                errors.append(RowError(line, "std", problem))
         if errors or obj is None or trial is None or mean is None:
             out.rejected.extend(errors)
             continue

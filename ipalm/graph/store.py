@@ -202,6 +202,20 @@ class GraphStore(ABC):
     def get_user(self, username: str) -> UserRecord | None:
         """The user with this username, if any."""
 
+    @abstractmethod
+    def attempts(self, key: str) -> tuple[int, datetime] | None:
+        """How many attempts (failed logins, registrations) ``key`` made and when the last
+        was, as every process serving this store counts them (None: none counted)."""
+
+    @abstractmethod
+    def record_attempt(self, key: str, forget_after: float) -> int:
+        """Count an attempt of ``key`` atomically, starting again from 1 when the last one is
+        more than ``forget_after`` seconds old; the new count."""
+
+    @abstractmethod
+    def clear_attempts(self, key: str) -> None:
+        """Forget the attempts of ``key``."""
+
     def require_user(self, username: str) -> UserRecord:
         """The user with this username; NotFound if there is none."""
         user = self.get_user(username)
@@ -668,6 +682,15 @@ class GraphStore(ABC):
     ) -> list[SubmissionRecord]:
         """The submissions of a task (of one modality, if given), oldest first, ties by id;
         their estimates only ``with_estimates`` (one query either way)."""
+
+    @abstractmethod
+    def submission(self, submission_id: str) -> SubmissionRecord | None:
+        """The submission of that id (without its estimates), if any."""
+
+    @abstractmethod
+    def delete_submission(self, submission_id: str) -> bool:
+        """Delete a submission with its score (it leaves every leaderboard) and bump the
+        benchmark's counter, in one transaction; False if there is no such submission."""
 
     # -- the priors' sufficient statistics ---------------------------------------------------
 

@@ -357,8 +357,17 @@ def check_is_a(name: str, parent: str, path: str, is_ancestor: Callable[[str, st
         raise DocumentError([FieldError(path, f"{name!r} is-a {parent!r} would make a cycle")])
 
 
+_ASCII_LOWER = str.maketrans("ABCDEFGHIJKLMNOPQRSTUVWXYZ", "abcdefghijklmnopqrstuvwxyz")
+
+
+def name_key(text: str) -> str:
+    """The key a username or an email is unique by: ASCII letters lowercased (as SQLite's
+    ``lower``), so ``VICTIM1`` and ``victim1`` are one name."""
+    return text.translate(_ASCII_LOWER)
+
+
 def username_taken(user: UserRecord, taken_username: str) -> Conflict:
-    """The Conflict of a new ``user`` whose username (if it is ``taken_username``) or email is
-    already another user's."""
-    field = "username" if taken_username == user.username else "email"
-    return Conflict(f"{field} {getattr(user, field)!r} is already taken")
+    """The Conflict of a new ``user`` whose username or email is already another user's: the
+    same message either way, so that it never confirms that an email is registered."""
+    del taken_username
+    return Conflict("this username or email is already registered")

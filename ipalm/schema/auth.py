@@ -1,17 +1,18 @@
-"""Accounts: password hashing (argon2), API tokens (random, stored as SHA-256) and login limits."""
+"""Accounts: password hashing (argon2), API tokens (random, stored as SHA-256), and the limits
+of logins and registrations (counted in the store)."""
 
 from __future__ import annotations
 
 import hashlib
 import secrets
-import threading
-import time
-from collections import defaultdict, deque
 
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError, VerifyMismatchError
 
 from ipalm.graph.errors import FieldError
+from ipalm.graph.store import GraphStore
+from ipalm.graph.timestamps import utc_now
+from ipalm.graph.validation import name_key
 
 TOKEN_PREFIX = "ipalm_"
 MIN_PASSWORD_LENGTH = 10
@@ -62,44 +63,78 @@ def token_hash(token: str) -> str:
     return hashlib.sha256(token.encode("utf-8")).hexdigest()
 
 
-class LoginLimiter:
-    """Failed logins per username and per client address in a sliding window.
+class AttemptLimiter:
+    """Attempts per key counted in the store, so that every worker serving it shares them.
 
-    After ``max_failures`` failures within ``window`` seconds, further attempts for that
-    username or from that address are refused until the oldest failure leaves the window.
+    The first ``free`` attempts within a run pass at once; each further one must wait a delay
+    that doubles from ``first_delay`` seconds up to ``max_delay`` after the previous one. A key
+    is forgotten ``forget_after`` seconds after its last attempt.
+    """
+
+    def __init__(
+        self,
+        prefix: str,
+        free: int,
+        forget_after: float,
+        first_delay: float = 1.0,
+        max_delay: float | None = None,
+    ) -> None:
+        self.prefix = prefix
+        self.free = free
+        self.forget_after = forget_after
+        self.first_delay = first_delay
+        self.max_delay = forget_after if max_delay is None else max_delay
+
+    def key(self, *parts: str) -> str:
+        """The store's key of these parts (a username, an address)."""
+        return "|".join((self.prefix, *parts))
+
+    def delay(self, count: int) -> float:
+        """Seconds an attempt must wait after the previous one when ``count`` were made."""
+        if count < self.free:
+            return 0.0
+        return float(min(self.first_delay * 2.0 ** min(count - self.free, 60), self.max_delay))
+
+    def retry_after(self, store: GraphStore, *parts: str) -> float:
+        """Seconds until the next attempt may be made (0: now)."""
+        found = store.attempts(self.key(*parts))
+        if found is None:
+            return 0.0
+        count, last = found
+        since = (utc_now() - last).total_seconds()
+        if since > self.forget_after:
+            return 0.0
+        return max(0.0, self.delay(count) - since)
+
+    def record(self, store: GraphStore, *parts: str) -> int:
+        """Count an attempt; the count."""
+        return store.record_attempt(self.key(*parts), self.forget_after)
+
+    def clear(self, store: GraphStore, *parts: str) -> None:
+        """Forget the attempts of these parts."""
+        store.clear_attempts(self.key(*parts))
+
+
+class LoginLimiter(AttemptLimiter):
+    """Failed logins per (username, client address), shared by every worker through the store.
+
+    After ``max_failures`` failures each next attempt of that username from that address waits
+    a doubling delay (1 s, 2 s, 4 s, ... up to ``window`` seconds); failures from one address
+    never delay anyone signing in from another, and a success forgets them. Usernames are
+    compared case-insensitively.
     """
 
     def __init__(self, max_failures: int = 5, window: float = 900.0) -> None:
-        self.max_failures = max_failures
-        self.window = window
-        self._failures: dict[str, deque[float]] = defaultdict(deque)
-        self._lock = threading.Lock()
+        super().__init__("login", max_failures, window)
 
-    def _recent(self, key: str, now: float) -> deque[float]:
-        times = self._failures[key]
-        while times and times[0] <= now - self.window:
-            times.popleft()
-        return times
+    def login_key(self, username: str, address: str) -> tuple[str, str]:
+        """The parts a login is counted by."""
+        return name_key(username), address
 
-    def retry_after(self, username: str, address: str) -> float:
-        """Seconds until a login may be tried again (0 when it may be tried now)."""
-        now = time.monotonic()
-        with self._lock:
-            waits = [
-                times[0] + self.window - now
-                for key in (f"user:{username.lower()}", f"addr:{address}")
-                if len(times := self._recent(key, now)) >= self.max_failures
-            ]
-        return max(waits, default=0.0)
 
-    def failed(self, username: str, address: str) -> None:
-        """Record a failed login."""
-        now = time.monotonic()
-        with self._lock:
-            for key in (f"user:{username.lower()}", f"addr:{address}"):
-                self._recent(key, now).append(now)
+class RegistrationLimiter(AttemptLimiter):
+    """Registrations per client address, shared by every worker through the store: the first
+    ``free`` within an hour pass, then each waits a doubling delay (1 min up to an hour)."""
 
-    def succeeded(self, username: str) -> None:
-        """Forget the failures of a username after a successful login."""
-        with self._lock:
-            self._failures.pop(f"user:{username.lower()}", None)
+    def __init__(self, free: int = 5, window: float = 3600.0) -> None:
+        super().__init__("register", free, window, first_delay=60.0)

@@ -15,10 +15,11 @@ from ipalm.benchmark.service import submit_file
 from ipalm.benchmark.submissions import columns
 from ipalm.benchmark.tasks import MODALITIES, BenchmarkTask
 from ipalm.graph import model as m
-from ipalm.graph.errors import DocumentError, FieldError, PayloadTooLarge
+from ipalm.graph.errors import DocumentError, FieldError, NotFound, PayloadTooLarge
 from ipalm.graph.store import GraphStore
 from ipalm.graph.storecalls import store_call
-from ipalm.schema.ids import to_global_id
+from ipalm.schema.errors import Forbidden
+from ipalm.schema.ids import expect_global_id, to_global_id
 from ipalm.schema.scalars import JSONObject
 from ipalm.schema.types import Ctx, Setup, setup_type
 
@@ -324,3 +325,26 @@ async def resolve_submit_benchmark(
         entry=entry_type(lb.Entry(0, result.submission)),
         errors=rejected,
     )
+
+
+@strawberry.type(description="The outcome of withdrawSubmission.")
+class WithdrawSubmissionPayload:
+    """A withdrawn submission: it left every leaderboard."""
+
+    id: strawberry.ID
+    withdrawn: bool = strawberry.field(description="False when it was already gone.")
+
+
+async def resolve_withdraw_submission(info: Ctx, id: strawberry.ID) -> WithdrawSubmissionPayload:
+    """The ``withdrawSubmission`` mutation: the submitter or an admin deletes a submission
+    with its score (FORBIDDEN for anyone else, NOT_FOUND for an unknown one)."""
+    info.context.require_user()
+    raw = expect_global_id(id, "Submission")
+    store = info.context.store
+    record = await store_call(store, store.submission, raw)
+    if record is None:
+        raise NotFound("no such submission")
+    if not info.context.may_change(record.owner):
+        raise Forbidden("only the submitter or an admin may withdraw a submission")
+    withdrawn = await store_call(store, store.delete_submission, raw)
+    return WithdrawSubmissionPayload(id=id, withdrawn=withdrawn)

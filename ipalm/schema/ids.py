@@ -8,6 +8,8 @@ import binascii
 from ipalm.graph.errors import DocumentError, FieldError
 
 NODE_TYPES = frozenset({"ObjectInstance", "Measurement", "Setup", "User", "GraspProposal"})
+#: Every type a global ID may name: the nodes and the leaderboards' submissions.
+ID_TYPES = NODE_TYPES | {"Submission"}
 
 
 def to_global_id(type_name: str, raw_id: str) -> str:
@@ -22,7 +24,7 @@ def parse_global_id(global_id: str, path: str = "id") -> tuple[str, str]:
         type_name, raw_id = text.split(":", 1)
     except (ValueError, UnicodeError, binascii.Error):
         raise DocumentError([FieldError(path, "not a valid ID")]) from None
-    if type_name not in NODE_TYPES or not raw_id:
+    if type_name not in ID_TYPES or not raw_id:
         raise DocumentError([FieldError(path, "not a valid ID")])
     return type_name, raw_id
 

@@ -17,7 +17,12 @@ from ipalm.graph.model import UserRecord, WriteResult
 from ipalm.graph.store import UploadItem
 from ipalm.graph.storecalls import store_call
 from ipalm.schema import auth
-from ipalm.schema.benchmark import SubmitBenchmarkPayload, resolve_submit_benchmark
+from ipalm.schema.benchmark import (
+    SubmitBenchmarkPayload,
+    WithdrawSubmissionPayload,
+    resolve_submit_benchmark,
+    resolve_withdraw_submission,
+)
 from ipalm.schema.errors import Forbidden, RateLimited, Unauthenticated
 from ipalm.schema.grasps import GraspProposal, resolve_record_grasp_outcome
 from ipalm.schema.ids import expect_global_id, to_global_id
@@ -113,6 +118,16 @@ class DeletePayload:
 
     id: strawberry.ID
     deleted: bool
+
+
+#: Registrations per client address (the store counts them for every worker).
+REGISTRATIONS = auth.RegistrationLimiter()
+
+
+def client_address(info: Ctx) -> str:
+    """The address of the client of a request ("-" when unknown)."""
+    client = info.context.request.client
+    return client.host if client else "-"
 
 
 def registration_problems(data: RegisterInput) -> list[FieldError]:
@@ -217,12 +232,27 @@ class Mutation:
             info, task, setup, algorithm, modality, version, file, csv
         )
 
+    @strawberry.mutation(
+        description="Withdraw a benchmark submission (the submitter or an admin): it and its"
+        " score are deleted and it leaves every leaderboard."
+    )
+    async def withdraw_submission(self, info: Ctx, id: strawberry.ID) -> WithdrawSubmissionPayload:
+        """FORBIDDEN for someone else's submission; NOT_FOUND for an unknown one."""
+        return await resolve_withdraw_submission(info, id)
+
     @strawberry.mutation(description="Create an account (then log in to get a token).")
     async def register(self, info: Ctx, input: RegisterInput) -> User:
-        """Register a new user; CONFLICT if the username or email is taken."""
+        """Register a new user; CONFLICT if the username or email is taken (one message for
+        both, case-insensitively), RATE_LIMITED after too many from one address."""
+        store = info.context.store
+        address = client_address(info)
+        wait = await store_call(store, REGISTRATIONS.retry_after, store, address)
+        if wait > 0:
+            raise RateLimited(f"too many registrations; try again in {wait:.0f} s", wait)
         problems = registration_problems(input)
         if problems:
             raise DocumentError(problems)
+        await store_call(store, REGISTRATIONS.record, store, address)
         password_hash = await run_in_threadpool(auth.hash_password, input.password)
         user = await store_call(
             info.context.store,
@@ -237,22 +267,22 @@ class Mutation:
     @strawberry.mutation(description="Exchange a username and password for a new API token.")
     async def login(self, info: Ctx, username: str, password: str) -> LoginPayload:
         """Log in; failed attempts are limited per username and per client address."""
-        limiter = info.context.request.app.state.login_limiter
-        address = info.context.request.client.host if info.context.request.client else "-"
-        wait = limiter.retry_after(username, address)
+        limiter: auth.LoginLimiter = info.context.request.app.state.login_limiter
+        store = info.context.store
+        key = limiter.login_key(username, client_address(info))
+        wait = await store_call(store, limiter.retry_after, store, *key)
         if wait > 0:
             raise RateLimited(f"too many failed logins; try again in {wait:.0f} s", wait)
-        store = info.context.store
         user = await store_call(store, store.get_user, username)
         ok = await run_in_threadpool(
             auth.verify_password, user.password_hash if user else None, password
         )
         if user is None or not ok:
-            limiter.failed(username, address)
+            await store_call(store, limiter.record, store, *key)
             raise Unauthenticated("wrong username or password")
         if not user.active:
             raise Unauthenticated("this account is deactivated")
-        limiter.succeeded(username)
+        await store_call(store, limiter.clear, store, *key)
         info.context.user = user  # the payload's user may see their own email
         token = auth.new_token()
         await store_call(store, store.create_token, user.username, auth.token_hash(token), "login")

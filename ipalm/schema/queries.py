@@ -16,7 +16,7 @@ from ipalm.schema.benchmark import (
     resolve_leaderboard,
 )
 from ipalm.schema.grasps import GraspProposal, load_grasp_proposal, resolve_grasp_proposals
-from ipalm.schema.ids import expect_global_id, parse_global_id
+from ipalm.schema.ids import NODE_TYPES, expect_global_id, parse_global_id
 from ipalm.schema.priors import (
     Prior,
     resolve_belief,
@@ -110,6 +110,8 @@ class Query:
     async def node(self, info: Ctx, id: strawberry.ID) -> Node | None:
         """Relay's node lookup."""
         type_name, raw_id = parse_global_id(id)
+        if type_name not in NODE_TYPES:  # a submission is a leaderboard entry, not a node
+            return None
         loaders = info.context.loaders
         if type_name == "Measurement":
             found = await loaders.measurements.load(raw_id)

@@ -11,6 +11,7 @@ import pytest
 from starlette.testclient import TestClient
 
 from ipalm.graph.store import GraphStore
+from ipalm.schema import auth
 from ipalm.schema.ids import to_global_id
 from ipalm.schema.schema import schema_sdl
 from ipalm.schema.settings import Settings
@@ -123,9 +124,50 @@ def test_duplicate_accounts_conflict(api: Api) -> None:
     }
     api.gql(REGISTER, {"input": account})
     again = api.error(REGISTER, {"input": {**account, "email": "other@example.org"}})
-    assert again["extensions"]["code"] == "CONFLICT" and "username" in again["message"]
+    assert again["extensions"]["code"] == "CONFLICT"
     same_email = api.error(REGISTER, {"input": {**account, "username": "alice2"}})
-    assert same_email["extensions"]["code"] == "CONFLICT" and "email" in same_email["message"]
+    assert same_email["extensions"]["code"] == "CONFLICT"
+    # One message whichever is taken: it never confirms that an email is registered.
+    assert same_email["message"] == again["message"]
+    assert "alice@example.org" not in same_email["message"]
+
+
+def test_usernames_and_emails_are_unique_case_insensitively(api: Api) -> None:
+    account = {
+        "username": "victim1",
+        "email": "victim1@x.org",
+        "organization": "CTU",
+        "password": "correct horse",
+    }
+    api.gql(REGISTER, {"input": account})
+    for variant in (
+        {"username": "VICTIM1", "email": "other@x.org"},
+        {"username": "other1", "email": "VICTIM1@X.ORG"},
+    ):
+        error = api.error(REGISTER, {"input": {**account, **variant}})
+        assert error["extensions"]["code"] == "CONFLICT", variant
+    assert api.store.counts()["users"] == 1
+
+
+def test_registrations_are_limited_per_address(api: Api) -> None:
+    def account(i: int) -> dict[str, str]:
+        return {
+            "username": f"user{i}",
+            "email": f"user{i}@example.org",
+            "organization": "CTU",
+            "password": "correct horse",
+        }
+
+    for i in range(5):
+        api.gql(REGISTER, {"input": account(i)})
+    limited = api.error(REGISTER, {"input": account(5)})
+    assert limited["extensions"]["code"] == "RATE_LIMITED"
+    assert limited["extensions"]["retryAfter"] > 0
+    assert api.store.get_user("user5") is None
+    # Another worker of the same store counts the same registrations.
+    for other in make_api(api.store):
+        again = other.error(REGISTER, {"input": account(6)})
+        assert again["extensions"]["code"] == "RATE_LIMITED"
 
 
 def test_failed_logins_are_limited(api: Api) -> None:
@@ -136,8 +178,29 @@ def test_failed_logins_are_limited(api: Api) -> None:
     limited = api.error(LOGIN, {"u": "alice", "p": "correct horse"})
     assert limited["extensions"]["code"] == "RATE_LIMITED"
     assert limited["extensions"]["retryAfter"] > 0
+    assert api.error(LOGIN, {"u": "ALICE", "p": "x"})["extensions"]["code"] == "RATE_LIMITED"
+    # Another worker of the same store (another process with --workers 2) shares the count.
+    for other in make_api(api.store):
+        shared = other.error(LOGIN, {"u": "alice", "p": "correct horse"})
+        assert shared["extensions"]["code"] == "RATE_LIMITED"
+    # Another username from this address is not delayed by alice's failures.
     unknown = api.error(LOGIN, {"u": "nobody", "p": "whatever pass"})
-    assert unknown["extensions"]["code"] == "RATE_LIMITED"  # same client address
+    assert unknown["extensions"]["code"] == "UNAUTHENTICATED"
+
+
+def test_login_delays_are_per_address_and_grow(store: GraphStore) -> None:
+    limiter = auth.LoginLimiter(max_failures=5, window=900.0)
+    for _ in range(5):
+        limiter.record(store, "alice", "10.0.0.1")
+    first = limiter.retry_after(store, "alice", "10.0.0.1")
+    assert 0 < first <= 1.0
+    assert limiter.retry_after(store, "alice", "10.0.0.2") == 0.0  # the victim's own address
+    limiter.record(store, "alice", "10.0.0.1")
+    limiter.record(store, "alice", "10.0.0.1")
+    assert 2.0 < limiter.retry_after(store, "alice", "10.0.0.1") <= 4.0
+    assert [limiter.delay(n) for n in (4, 5, 6, 7, 20)] == [0.0, 1.0, 2.0, 4.0, 900.0]
+    limiter.clear(store, "alice", "10.0.0.1")
+    assert limiter.retry_after(store, "alice", "10.0.0.1") == 0.0
 
 
 def test_bad_revoked_and_deactivated_tokens_are_refused(api: Api) -> None:

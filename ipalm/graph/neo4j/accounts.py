@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from datetime import datetime
 
 from neo4j import ManagedTransaction
 from neo4j.exceptions import ConstraintError
 
-from ipalm.graph.errors import Conflict, NotFound
+from ipalm.graph.errors import NotFound
 from ipalm.graph.model import (
     TokenRecord,
     UserRecord,
@@ -15,7 +16,7 @@ from ipalm.graph.model import (
 from ipalm.graph.neo4j.connection import Neo4jConnection
 from ipalm.graph.neo4j.rows import user_record
 from ipalm.graph.timestamps import format_time, new_id, parse_time, utc_now
-from ipalm.graph.validation import username_taken
+from ipalm.graph.validation import name_key, username_taken
 
 
 class Neo4jAccounts(Neo4jConnection):
@@ -25,20 +26,24 @@ class Neo4jAccounts(Neo4jConnection):
         def work(tx: ManagedTransaction) -> None:
             taken = self._run(
                 tx,
-                "MATCH (u:User) WHERE u.username = $u OR u.email = $e"
-                " RETURN u.username AS username",
-                u=user.username,
-                e=user.email,
+                "OPTIONAL MATCH (a:User {username_key: $uk})"
+                " OPTIONAL MATCH (b:User {email_key: $ek})"
+                " WITH coalesce(a, b) AS u WHERE u IS NOT NULL RETURN u.username AS username",
+                uk=name_key(user.username),
+                ek=name_key(user.email),
             )
             if taken:
                 raise username_taken(user, taken[0]["username"])
             self._run(
                 tx,
                 "CREATE (u:User {id: $id, username: $u, email: $e, organization: $o,"
-                " password_hash: $h, is_admin: $a, created: $c, active: true})",
+                " password_hash: $h, is_admin: $a, created: $c, active: true,"
+                " username_key: $uk, email_key: $ek})",
                 id=user.id,
                 u=user.username,
                 e=user.email,
+                uk=name_key(user.username),
+                ek=name_key(user.email),
                 o=user.organization,
                 h=user.password_hash,
                 a=user.is_admin,
@@ -48,9 +53,7 @@ class Neo4jAccounts(Neo4jConnection):
         try:
             self._write(work)
         except ConstraintError as exc:
-            raise Conflict(
-                f"username {user.username!r} or email {user.email!r} is already taken"
-            ) from exc
+            raise username_taken(user, user.username) from exc
 
     def get_user(self, username: str) -> UserRecord | None:
         """The user with this username, if any."""
@@ -136,3 +139,40 @@ class Neo4jAccounts(Neo4jConnection):
             )
             for r in rows
         ]
+
+    def attempts(self, key: str) -> tuple[int, datetime] | None:
+        """How many attempts ``key`` made and when the last was (None: none counted)."""
+        rows = self._query(
+            "MATCH (a:Attempts {key: $key}) RETURN a.count AS count, a.last AS last", key=key
+        )
+        return (int(rows[0]["count"]), parse_time(rows[0]["last"])) if rows else None
+
+    def record_attempt(self, key: str, forget_after: float) -> int:
+        """Count an attempt of ``key`` (from 1 again after ``forget_after`` quiet seconds) in
+        one transaction, the node locked by the MERGE; the count."""
+        now = utc_now()
+
+        def work(tx: ManagedTransaction) -> int:
+            rows = self._run(
+                tx,
+                "MERGE (a:Attempts {key: $key}) ON CREATE SET a.count = 0, a.last = $now"
+                " SET a._lock = true REMOVE a._lock RETURN a.count AS count, a.last AS last",
+                key=key,
+                now=format_time(now),
+            )
+            count, last = int(rows[0]["count"]), parse_time(rows[0]["last"])
+            count = count + 1 if (now - last).total_seconds() <= forget_after else 1
+            self._run(
+                tx,
+                "MATCH (a:Attempts {key: $key}) SET a.count = $count, a.last = $now",
+                key=key,
+                count=count,
+                now=format_time(now),
+            )
+            return count
+
+        return self._write(work)
+
+    def clear_attempts(self, key: str) -> None:
+        """Forget the attempts of ``key``."""
+        self._write(lambda tx: self._run(tx, "MATCH (a:Attempts {key: $key}) DELETE a", key=key))

@@ -191,3 +191,26 @@ class Neo4jBenchmark(Neo4jConnection):
             modality=modality,
         )
         return [self._submission_record(r) for r in rows]
+
+    def submission(self, submission_id: str) -> SubmissionRecord | None:
+        """The submission of that id, without its estimates (one query)."""
+        ret = self._SUBMISSION_RETURN.replace("$ESTIMATES", "null")
+        rows = self._query(
+            "MATCH (s:Submission {id: $id})-[:HAS_SCORE]->(c:Score)" + ret, id=submission_id
+        )
+        return self._submission_record(rows[0]) if rows else None
+
+    def delete_submission(self, submission_id: str) -> bool:
+        """Delete the Submission and its Score; bump the leaderboards' counter."""
+        rows = self._write(
+            lambda tx: self._run(
+                tx,
+                "MATCH (s:Submission {id: $id}) OPTIONAL MATCH (s)-[:HAS_SCORE]->(c:Score)"
+                " DETACH DELETE s, c"
+                " WITH count(*) AS n WHERE n > 0"
+                " MERGE (v:BenchmarkVersion {id: 1}) ON CREATE SET v.n = 0 SET v.n = v.n + 1"
+                " RETURN n",
+                id=submission_id,
+            )
+        )
+        return bool(rows)

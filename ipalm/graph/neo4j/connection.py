@@ -33,6 +33,7 @@ from ipalm.graph.normalize import canonical_json
 from ipalm.graph.paging import decode_cursor
 from ipalm.graph.store import GraphStore, PlannedUpload
 from ipalm.graph.timestamps import format_time, utc_now
+from ipalm.graph.validation import name_key
 
 T = TypeVar("T")
 
@@ -45,8 +46,10 @@ FIRST_RETRY_DELAY = 1.0
 #: Version 2 added the priors' statistics (PriorEvidence, LabelEvidence, ReferenceTable);
 #: version 3 the benchmark (BenchmarkTask, Submission, Score; constraints only); version 4 its
 #: counter (BenchmarkVersion, the token of the leaderboards' cache; a constraint only); version
-#: 5 makes an upload id unique per owner (Measurement.owner_id, filled in from UPLOADED).
-SCHEMA_VERSION = 5
+#: 5 makes an upload id unique per owner (Measurement.owner_id, filled in from UPLOADED);
+#: version 6 usernames and emails unique case-insensitively (User.username_key, .email_key,
+#: filled in for the oldest of any case-variants) and the shared attempt counters (Attempts).
+SCHEMA_VERSION = 6
 
 
 #: Stores older than this have measurements without statistics: setup rebuilds them.
@@ -86,6 +89,9 @@ UNIQUE = [
     ("Score", "submission_id"),
     ("BenchmarkVersion", "id"),
     ("ApiToken", "token_hash"),
+    ("User", "username_key"),
+    ("User", "email_key"),
+    ("Attempts", "key"),
     ("SchemaVersion", "version"),
 ]
 
@@ -285,6 +291,7 @@ class Neo4jConnection(GraphStore):
                 " SET m.owner_id = u.id",
             )
         )
+        self._fill_account_keys()
         self._query("CALL db.awaitIndexes(60)")
         upgrade = bool(
             self._query(
@@ -314,6 +321,38 @@ class Neo4jConnection(GraphStore):
             # Measurements written before version 2 had no statistics: compute them now.
             self.rebuild_priors()
 
+    def _fill_account_keys(self) -> None:
+        """Give users stored before version 6 their username and email keys: the oldest of
+        each group of case-variants gets the key, the later ones keep none (they still sign
+        in by their exact name; no new variant can be registered)."""
+
+        def work(tx: ManagedTransaction) -> None:
+            rows = self._run(
+                tx,
+                "MATCH (u:User) RETURN u.id AS id, u.username AS username, u.email AS email,"
+                " u.username_key AS uk, u.email_key AS ek ORDER BY u.created, u.id",
+            )
+            if all(r["uk"] is not None and r["ek"] is not None for r in rows):
+                return
+            taken = {("u", r["uk"]) for r in rows} | {("e", r["ek"]) for r in rows}
+            updates = []
+            for r in rows:
+                keys: dict[str, str] = {}
+                for kind, field, have in (("u", "username", r["uk"]), ("e", "email", r["ek"])):
+                    key = name_key(r[field])
+                    if have is None and (kind, key) not in taken:
+                        taken.add((kind, key))
+                        keys[f"{field}_key"] = key
+                if keys:
+                    updates.append({"id": r["id"], "keys": keys})
+            self._run(
+                tx,
+                "UNWIND $updates AS x MATCH (u:User {id: x.id}) SET u += x.keys",
+                updates=updates,
+            )
+
+        self._write(work)
+
     def counts(self) -> dict[str, int]:
         """How many nodes of each kind are stored (from the count store, in one query)."""
         columns = [f"COUNT {{ (:{label}) }} AS {name}" for name, label in COUNTED.items()]
@@ -329,7 +368,8 @@ class Neo4jConnection(GraphStore):
                 r["eid"]: canonical_json([sorted(r["labels"]), r["props"]])
                 for r in self._run(
                     tx,
-                    "MATCH (n) RETURN elementId(n) AS eid,"
+                    # The attempt counters are bookkeeping, not content (as in SQLite).
+                    "MATCH (n) WHERE NOT n:Attempts RETURN elementId(n) AS eid,"
                     " labels(n) AS labels, properties(n) AS props",
                 )
             }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from datetime import datetime
 from typing import Any
 
 from ipalm.graph.errors import NotFound
@@ -13,7 +14,7 @@ from ipalm.graph.model import (
 from ipalm.graph.sqlite.connection import SQLiteConnection
 from ipalm.graph.sqlite.rows import chunks, placeholders
 from ipalm.graph.timestamps import format_time, new_id, parse_time, utc_now
-from ipalm.graph.validation import username_taken
+from ipalm.graph.validation import name_key, username_taken
 
 
 class SQLiteAccounts(SQLiteConnection):
@@ -21,14 +22,16 @@ class SQLiteAccounts(SQLiteConnection):
 
     def _insert_user(self, user: UserRecord) -> None:
         with self._write():
+            # lower(): the case-variants a store held before version 8 have no key but clash.
             taken = self._q(
-                "SELECT username FROM users WHERE username = ? OR email = ?",
-                (user.username, user.email),
+                "SELECT username FROM users WHERE lower(username) = ? OR lower(email) = ?",
+                (name_key(user.username), name_key(user.email)),
             )
             if taken:
                 raise username_taken(user, taken[0][0])
             self._q(
-                "INSERT INTO users VALUES (?, ?, ?, ?, ?, ?, ?, 1)",
+                "INSERT INTO users (id, username, email, organization, password_hash, is_admin,"
+                " created, active, username_key, email_key) VALUES (?, ?, ?, ?, ?, ?, ?, 1, ?, ?)",
                 (
                     user.id,
                     user.username,
@@ -37,6 +40,8 @@ class SQLiteAccounts(SQLiteConnection):
                     user.password_hash,
                     int(user.is_admin),
                     format_time(user.created),
+                    name_key(user.username),
+                    name_key(user.email),
                 ),
             )
 
@@ -117,3 +122,28 @@ class SQLiteAccounts(SQLiteConnection):
             TokenRecord(r[0], r[1], r[2], parse_time(r[3]), parse_time(r[4]) if r[4] else None)
             for r in rows
         ]
+
+    def attempts(self, key: str) -> tuple[int, datetime] | None:
+        """How many attempts ``key`` made and when the last was (None: none counted)."""
+        rows = self._q("SELECT count, last FROM attempts WHERE key = ?", (key,))
+        return (int(rows[0][0]), parse_time(rows[0][1])) if rows else None
+
+    def record_attempt(self, key: str, forget_after: float) -> int:
+        """Count an attempt of ``key`` (starting again from 1 when the last one is more than
+        ``forget_after`` seconds old) in one transaction; the count."""
+        now = utc_now()
+        with self._write():
+            rows = self._q("SELECT count, last FROM attempts WHERE key = ?", (key,))
+            fresh = rows and (now - parse_time(rows[0][1])).total_seconds() <= forget_after
+            count = int(rows[0][0]) + 1 if fresh else 1
+            self._q(
+                "INSERT INTO attempts VALUES (?, ?, ?) ON CONFLICT (key) DO UPDATE"
+                " SET count = excluded.count, last = excluded.last",
+                (key, count, format_time(now)),
+            )
+        return count
+
+    def clear_attempts(self, key: str) -> None:
+        """Forget the attempts of ``key``."""
+        with self._write():
+            self._q("DELETE FROM attempts WHERE key = ?", (key,))

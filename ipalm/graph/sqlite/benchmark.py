@@ -149,3 +149,20 @@ class SQLiteBenchmark(SQLiteConnection):
             params.append(modality)
         rows = self._q(f"{select} WHERE {' AND '.join(clauses)} ORDER BY s.created, s.id", params)
         return [self._submission_record(r) for r in rows]
+
+    def submission(self, submission_id: str) -> SubmissionRecord | None:
+        """The submission of that id, without its estimates (one query)."""
+        select = self._SUBMISSION_SELECT.format(estimates="NULL")
+        rows = self._q(f"{select} WHERE s.id = ?", (submission_id,))
+        return self._submission_record(rows[0]) if rows else None
+
+    def delete_submission(self, submission_id: str) -> bool:
+        """Delete the submission and its score; bump the leaderboards' counter."""
+        with self._write() as conn:
+            self.round_trips += 2
+            conn.execute("DELETE FROM scores WHERE submission_id = ?", (submission_id,))
+            deleted = conn.execute("DELETE FROM submissions WHERE id = ?", (submission_id,))
+            if deleted.rowcount == 0:
+                return False
+            conn.execute("UPDATE benchmark_version SET n = n + 1")
+            return True
