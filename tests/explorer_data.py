@@ -10,8 +10,8 @@ import zlib
 from dataclasses import dataclass
 
 from ipalm.benchmark import seed_benchmark
-from ipalm.benchmark.service import submit_file
-from ipalm.benchmark.submissions import scaled_truth_csv
+from ipalm.benchmark.service import submit_estimates, submit_file
+from ipalm.benchmark.submissions import parse_submission, scaled_truth_csv
 from ipalm.benchmark.tasks import load_task
 from ipalm.graph.model import GraspOutcome, GraspProposalInput
 from ipalm.graph.store import GraphStore, UploadItem
@@ -122,6 +122,23 @@ def submit_mass(
     path."""
     task = load_task(store, "ycb-mass")
     text = scaled_truth_csv(task, scale, rel_std, objects=40) + "ycb,no-such-object,0,1.0,0.1,kg,\n"
+    if not algorithm.startswith("https://"):
+        # submitBenchmark refuses such an "URL" now; a store written before may hold one.
+        parsed = parse_submission(text, task)
+        submit_estimates(
+            store,
+            task,
+            parsed.estimates,
+            setup=setup,
+            algorithm=algorithm,
+            version="2",
+            modality=modality,
+            owner="alice",
+            source="file",
+            key=f"old:{setup}:{algorithm}",
+            rejected=[e.to_json() for e in parsed.rejected],
+        )
+        return
     submit_file(
         store,
         task="ycb-mass",

@@ -23,6 +23,7 @@ UNDO: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     6: (("benchmark_version",), ()),
     7: ((), ()),
     8: (("attempts",), ()),
+    9: ((), ()),
 }
 
 #: Per migration that changed a table in place: the SQL that puts the old table back.
@@ -56,6 +57,19 @@ DROP INDEX users_username_lower;
 DROP INDEX users_email_lower;
 ALTER TABLE users DROP COLUMN username_key;
 ALTER TABLE users DROP COLUMN email_key;
+""",
+    9: """
+CREATE TABLE same_object_v8 (
+    a TEXT NOT NULL REFERENCES object_instances(id) ON DELETE CASCADE,
+    b TEXT NOT NULL REFERENCES object_instances(id) ON DELETE CASCADE,
+    created TEXT NOT NULL,
+    PRIMARY KEY (a, b),
+    CHECK (a < b)
+);
+INSERT INTO same_object_v8 SELECT a, b, created FROM same_object;
+DROP TABLE same_object;
+ALTER TABLE same_object_v8 RENAME TO same_object;
+CREATE INDEX same_object_b ON same_object(b);
 """,
 }
 

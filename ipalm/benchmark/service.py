@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
+from urllib.parse import urlsplit
 
 from ipalm.benchmark.scoring import score
 from ipalm.benchmark.submissions import ParsedSubmission, parse_submission
@@ -25,11 +26,48 @@ class SubmitResult:
     parsed: ParsedSubmission | None
 
 
-def _text(value: str | None, path: str, errors: list[FieldError]) -> str:
+#: The longest setup name and version (a document's Name) and algorithm URL (an Algorithm's
+#: repository) a submission may give.
+MAX_NAME_LENGTH = 200
+MAX_URL_LENGTH = 500
+#: The most refused rows a submission stores and reports one by one (the rest are counted).
+MAX_STORED_PROBLEMS = 100
+
+
+def _text(value: str | None, path: str, errors: list[FieldError], limit: int) -> str:
     if value is None or not value.strip():
         errors.append(FieldError(path, "must not be empty"))
         return ""
+    if len(value.strip()) > limit:
+        errors.append(FieldError(path, f"must have at most {limit} characters"))
+        return ""
     return value.strip()
+
+
+def _url(value: str | None, path: str, errors: list[FieldError]) -> str:
+    text = _text(value, path, errors, MAX_URL_LENGTH)
+    if not text:
+        return ""
+    parts = urlsplit(text)
+    if parts.scheme.lower() not in ("http", "https") or not parts.netloc:
+        errors.append(FieldError(path, "must be an http:// or https:// URL"))
+        return ""
+    if any(c.isspace() or not c.isprintable() for c in text):
+        errors.append(FieldError(path, "must not contain spaces or control characters"))
+        return ""
+    return text
+
+
+def stored_problems(rejected: Sequence[JsonObject]) -> list[JsonObject]:
+    """The refused rows a submission keeps: the first ``MAX_STORED_PROBLEMS``, then one line
+    counting the others."""
+    if len(rejected) <= MAX_STORED_PROBLEMS:
+        return list(rejected)
+    more = len(rejected) - MAX_STORED_PROBLEMS
+    return [
+        *rejected[:MAX_STORED_PROBLEMS],
+        {"line": 0, "path": "file", "message": f"{more} more refused rows are not listed"},
+    ]
 
 
 def label_aliases(store: GraphStore, task: BenchmarkTask) -> dict[str, str]:
@@ -86,7 +124,7 @@ def submit_estimates(
         source=source,
         owner=owner,
         created=utc_now(),
-        rejected=tuple(rejected),
+        rejected=tuple(stored_problems(rejected)),
         score=total,
         estimates=tuple(estimates),
     )
@@ -129,8 +167,10 @@ def submit_file(
     stored submission.
     """
     errors: list[FieldError] = []
-    setup = _text(setup, "setup", errors)
-    algorithm = _text(algorithm, "algorithm", errors)
+    setup = _text(setup, "setup", errors, MAX_NAME_LENGTH)
+    algorithm = _url(algorithm, "algorithm", errors)
+    if version is not None:
+        version = _text(version, "version", errors, MAX_NAME_LENGTH) or None
     the_task, modality = task_and_modality(store, task, modality, errors)
     parsed = parse_submission(text, the_task, label_aliases(store, the_task))
     if not parsed.estimates:

@@ -28,7 +28,7 @@ CATEGORICAL_COLUMNS = ("dataset", "dataset_id", "trial", "label", "p", "time_s")
 #: Probabilities of one estimate must sum to 1 within this (the same tolerance as uploads).
 PROBABILITY_TOLERANCE = 1e-3
 #: The most rows a submission file may have.
-MAX_ROWS = 200_000
+MAX_ROWS = 10_000
 
 
 @dataclass(frozen=True)

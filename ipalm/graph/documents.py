@@ -74,6 +74,54 @@ UnitText = Annotated[str, StringConstraints(max_length=100, strict=True)]
 FileKey = Annotated[str, StringConstraints(min_length=1, max_length=255, strict=True)]
 """The name a document gives one of its files: only ever a label, never a path to open."""
 
+MAX_OBJECT_KEYS = 1000
+"""Most keys one free-form object (``parameters``, ``other``) may hold, nested ones included."""
+MAX_OBJECT_DEPTH = 8
+"""Deepest nesting of objects and lists in a free-form object."""
+MAX_KEY_LENGTH = 200
+"""Longest key of a free-form object (as a Name)."""
+MAX_TEXT_LENGTH = 2000
+"""Longest string in a free-form object (as a Text)."""
+
+
+def _free_json_problem(value: JsonValue, depth: int, budget: list[int]) -> str | None:
+    """Why a free-form JSON value breaks the caps (None: it keeps them); ``budget`` counts
+    down the keys and items left."""
+    if depth > MAX_OBJECT_DEPTH:
+        return f"nests deeper than {MAX_OBJECT_DEPTH} levels"
+    if isinstance(value, str):
+        if len(value) > MAX_TEXT_LENGTH:
+            return f"holds a string longer than {MAX_TEXT_LENGTH} characters"
+    elif isinstance(value, float | int) and not isinstance(value, bool):
+        # Non-finite numbers are refused with their own path by the store's JSON check.
+        if math.isfinite(value) and abs(value) > MAX_MAGNITUDE:
+            return f"holds a number beyond ±{MAX_MAGNITUDE:g}: {value!r}"
+    elif isinstance(value, dict | list):
+        budget[0] -= len(value)
+        if budget[0] < 0:
+            return f"holds more than {MAX_OBJECT_KEYS} keys and items"
+        items = value.items() if isinstance(value, dict) else enumerate(value)
+        for key, item in items:
+            if isinstance(key, str) and len(key) > MAX_KEY_LENGTH:
+                return f"has a key longer than {MAX_KEY_LENGTH} characters: {key[:40]!r}..."
+            problem = _free_json_problem(item, depth + 1, budget)
+            if problem is not None:
+                return problem
+    return None
+
+
+def _free_object(value: dict[str, JsonValue]) -> dict[str, JsonValue]:
+    problem = _free_json_problem(value, 1, [MAX_OBJECT_KEYS])
+    if problem is not None:
+        raise ValueError(problem)
+    return value
+
+
+FreeObject = Annotated[dict[str, JsonValue], AfterValidator(_free_object)]
+"""A free-form JSON object within the caps: at most MAX_OBJECT_KEYS keys and items, keys of at
+most MAX_KEY_LENGTH characters, strings of at most MAX_TEXT_LENGTH, numbers within
+±MAX_MAGNITUDE, nested at most MAX_OBJECT_DEPTH deep."""
+
 UPLOAD_ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._:\-]{0,127}$")
 
 
@@ -199,7 +247,7 @@ class ObjectInstanceRef(Document):
     maker: Name | None = None
     common_name: Name | None = None
     category: Name | None = None
-    other: dict[str, JsonValue] | None = None
+    other: FreeObject | None = None
     file: FileKey | None = None
 
     @model_validator(mode="after")
@@ -219,7 +267,7 @@ class SetupElement(Document):
 
     type: Name
     name: Name
-    parameters: dict[str, JsonValue] | None = None
+    parameters: FreeObject | None = None
     output_quantities: Annotated[list[Name], Field(max_length=1000)] = []
 
 
@@ -231,7 +279,7 @@ class SensorOutput(Document):
     values: Annotated[list[Number], Field(max_length=MAX_SERIES_LENGTH)] | None = None
     file: FileKey | None = None
     unit: UnitText | None = None
-    parameters: dict[str, JsonValue] | None = None
+    parameters: FreeObject | None = None
 
     @model_validator(mode="after")
     def _values_or_file(self) -> SensorOutput:
@@ -254,7 +302,7 @@ class EstimateElement(Document):
     mean: Number
     std: NonNegative | None = None
     unit: UnitText | None = None
-    other: dict[str, JsonValue] | None = None
+    other: FreeObject | None = None
     file: FileKey | None = None
 
 
@@ -277,7 +325,7 @@ class Estimate(Document):
     probabilities: Annotated[list[LabelProbability], Field(max_length=MAX_LIST_LENGTH)] | None = (
         None
     )
-    other: dict[str, JsonValue] | None = None
+    other: FreeObject | None = None
 
     @model_validator(mode="after")
     def _one_kind(self) -> Estimate:

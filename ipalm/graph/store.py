@@ -476,16 +476,28 @@ class GraphStore(ABC):
     def get_object_instances(self, ids: Sequence[str]) -> list[ObjectInstanceRecord | None]:
         """Objects by id, in the order asked (None where unknown), in one round trip."""
 
-    def mark_same_object(self, a: str, b: str) -> None:
-        """Record that two object instances are one physical object. NotFound if either is."""
+    def mark_same_object(self, a: str, b: str, by: str | None = None) -> None:
+        """Record that two object instances are one physical object, made by the user ``by``
+        (None: an operator). NotFound if either object (or the user) is unknown."""
         if a == b:
             raise DocumentError([FieldError("b", "an object is the same as itself already")])
-        self._link_same_objects(a, b)
+        self._link_same_objects(a, b, self._user_id(by))
 
     @abstractmethod
-    def _link_same_objects(self, a: str, b: str) -> None:
-        """Store the same-object link of two different ids (as their sorted pair) in one
-        transaction; NotFound naming the first of ``a``, ``b`` that is unknown."""
+    def _link_same_objects(self, a: str, b: str, by_id: str | None) -> None:
+        """Store the same-object link of two different ids (as their sorted pair, with the id
+        of the user who made it) and bump ``priors_version``, in one transaction; NotFound
+        naming the first of ``a``, ``b`` that is unknown."""
+
+    @abstractmethod
+    def same_object_link(self, a: str, b: str) -> tuple[bool, str | None]:
+        """Whether ``a`` and ``b`` are linked directly, and the username of who made the link
+        (None: an operator, or a link stored before links recorded it)."""
+
+    @abstractmethod
+    def unmark_same_object(self, a: str, b: str) -> bool:
+        """Remove the direct link of ``a`` and ``b`` and bump ``priors_version``, in one
+        transaction (links through other objects stay); False if they were not linked."""
 
     @abstractmethod
     def same_objects(self, object_id: str) -> list[str]:

@@ -375,7 +375,34 @@ class Mutation:
         if not user.is_admin and all(r is not None and r.owner != user.username for r in found):
             raise Forbidden("you own neither of these objects")
         store = info.context.store
-        await store_call(store, store.mark_same_object, ids[0], ids[1])
+        await store_call(store, store.mark_same_object, ids[0], ids[1], user.username)
+        group = await store_call(store, store.same_objects, ids[0])
+        records = await store_call(store, store.get_object_instances, [ids[0], *group])
+        return [object_type(r) for r in records if r is not None]
+
+    @strawberry.mutation(
+        description="Remove the direct same-object link of two object instances (the user who"
+        " made it, the owner of either object, or an admin); links through other objects stay."
+        " Answers the group ``a`` is still linked to (itself first)."
+    )
+    async def unmark_same_object(
+        self, info: Ctx, a: strawberry.ID, b: strawberry.ID
+    ) -> list[ObjectInstance]:
+        """NOT_FOUND when the two are not linked directly; FORBIDDEN for anyone else."""
+        user = info.context.require_user()
+        ids = [
+            expect_global_id(a, "ObjectInstance", "a"),
+            expect_global_id(b, "ObjectInstance", "b"),
+        ]
+        store = info.context.store
+        linked, creator = await store_call(store, store.same_object_link, ids[0], ids[1])
+        if not linked:
+            raise NotFound("these objects are not linked directly")
+        found = await info.context.loaders.objects.load_many(ids)
+        owners = {r.owner for r in found if r is not None}
+        if not (user.is_admin or creator == user.username or user.username in owners):
+            raise Forbidden("only the link's creator, an owner of either object or an admin")
+        await store_call(store, store.unmark_same_object, ids[0], ids[1])
         group = await store_call(store, store.same_objects, ids[0])
         records = await store_call(store, store.get_object_instances, [ids[0], *group])
         return [object_type(r) for r in records if r is not None]

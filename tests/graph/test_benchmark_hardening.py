@@ -12,7 +12,8 @@ import pytest
 
 from ipalm.benchmark import metrics
 from ipalm.benchmark.scoring import score
-from ipalm.benchmark.submissions import parse_submission
+from ipalm.benchmark.service import MAX_STORED_PROBLEMS
+from ipalm.benchmark.submissions import MAX_ROWS, parse_submission
 from ipalm.benchmark.tasks import install_tasks, ycb_tasks
 from ipalm.cli import main
 from ipalm.graph.store import GraphStore
@@ -109,3 +110,49 @@ def test_the_cli_withdraws_a_submission(tmp_path: Path, capsys: pytest.CaptureFi
     assert main(["bench", "leaderboard", "--task", "ycb-mass", "--json", *where]) == 0
     assert json.loads(capsys.readouterr().out) == []
     assert main(["bench", "withdraw", entry["submission"], *where]) == 1
+
+
+SUBMIT_AS = """mutation($csv: String!, $setup: String!, $algorithm: String!, $version: String) {
+  submitBenchmark(task: "ycb-mass", setup: $setup, algorithm: $algorithm, modality: "rgb",
+                  version: $version, csv: $csv) {
+    accepted errors { line path message } entry { rejected } } }"""
+
+
+@pytest.mark.parametrize(
+    ("setup", "algorithm", "version", "field"),
+    [
+        ("x" * 100_000, "https://example.org/a", None, "setup"),
+        ("lab", "https://example.org/" + "a" * 100_000, None, "algorithm"),
+        ("lab", "javascript:alert(1)", None, "algorithm"),
+        ("lab", "ftp://example.org/a", None, "algorithm"),
+        ("lab", "https://example.org/a b", None, "algorithm"),
+        ("lab", "https://example.org/a", "v" * 201, "version"),
+    ],
+)
+def test_submission_details_keep_the_documents_caps(
+    api: Api, setup: str, algorithm: str, version: str | None, field: str
+) -> None:
+    token = api.user("bob")
+    variables = {"csv": GOOD, "setup": setup, "algorithm": algorithm, "version": version}
+    error = api.error(SUBMIT_AS, variables, token)
+    assert error["extensions"]["code"] == "BAD_USER_INPUT"
+    assert [f["path"] for f in error["extensions"]["fields"]] == [field]
+    assert api.store.counts()["submissions"] == 0
+
+
+def test_rows_and_stored_row_problems_are_capped(api: Api) -> None:
+    token = api.user("bob")
+    too_many = HEADER + "ycb,011_banana,0,66,2,g,0.5\n" * (MAX_ROWS + 1)
+    error = api.error(
+        SUBMIT_AS, {"csv": too_many, "setup": "lab", "algorithm": "https://a.org"}, token
+    )
+    assert error["extensions"]["fields"][0]["path"] == "file"
+    assert f"more than {MAX_ROWS} rows" in error["extensions"]["fields"][0]["message"]
+    bad = GOOD + "ycb,nope,0,1,1,kg,\n" * 150
+    done = api.gql(SUBMIT_AS, {"csv": bad, "setup": "lab", "algorithm": "https://a.org"}, token)
+    data = done["submitBenchmark"]
+    assert data["accepted"] == 2 and data["entry"]["rejected"] == 150
+    assert len(data["errors"]) == MAX_STORED_PROBLEMS + 1
+    assert data["errors"][-1]["message"] == "50 more refused rows are not listed"
+    (stored,) = api.store.submissions("ycb-mass")
+    assert len(stored.rejected) == MAX_STORED_PROBLEMS + 1

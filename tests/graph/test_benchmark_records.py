@@ -29,7 +29,7 @@ def _submit(store: GraphStore, text: str, setup: str, modality: str = "force-tor
         store,
         task="ycb-mass",
         setup=setup,
-        algorithm=f"https://example.org/{setup}",
+        algorithm=f"https://example.org/{setup.replace(' ', '-')}",
         modality=modality,
         text=text,
         owner="alice",
@@ -89,7 +89,7 @@ def test_bad_submissions_store_nothing(store: GraphStore) -> None:
         submit_file(
             store, task="nope", setup="", algorithm="a", modality="smell", text=GOOD, owner="alice"
         )
-    assert {e.path for e in info.value.errors} == {"task", "setup", "modality"}
+    assert {e.path for e in info.value.errors} == {"task", "setup", "algorithm", "modality"}
     with pytest.raises(DocumentError) as info:
         _submit(store, HEADER + "ycb,nope,0,1,1,kg,\n", "lab")
     assert [e.path for e in info.value.errors] == ["file.line 2.dataset_id"]

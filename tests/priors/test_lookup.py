@@ -252,3 +252,25 @@ def test_instances_linked_as_one_object_count_once(api: Api) -> None:
     assert belief.measurement_count == 2  # its own and mug 0's, as one object
     linked_median = dict(belief.quantiles)[0.5]
     assert 0.3 < linked_median < 0.4  # between the two records (300 g and 400 g)
+
+
+def test_removing_a_same_object_link_changes_the_priors_back(api: Api) -> None:
+    docs = [mass_document(i, f"mug {i}", 300.0 + 10 * i, 3.0) for i in range(4)]
+    docs.append(mass_document(9, "mug 0 again", 400.0, 3.0))
+    upload(api, docs)
+    store = api.store
+    ids = {o.common_name: o.id for o in store.list_object_instances(first=50).items}
+    versions = [store.priors_version()]
+    store.mark_same_object(ids["mug 0"], ids["mug 0 again"], "lab")
+    versions.append(store.priors_version())
+    linked = api.gql(PRIOR, {"c": "mug", "p": "mass"})["prior"]
+    assert linked["instanceCount"] == 4
+    assert store.unmark_same_object(ids["mug 0 again"], ids["mug 0"])
+    versions.append(store.priors_version())
+    assert versions[0] < versions[1] < versions[2]  # other workers' caches see both changes
+    from ipalm.priors.lookup import instance_belief
+
+    unlinked = api.gql(PRIOR, {"c": "mug", "p": "mass"})["prior"]
+    assert (unlinked["instanceCount"], unlinked["measurementCount"]) == (5, 5)
+    assert instance_belief(store, ids["mug 0 again"], "mass").measurement_count == 1
+    assert not store.unmark_same_object(ids["mug 0"], ids["mug 0 again"])

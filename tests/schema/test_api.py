@@ -421,6 +421,42 @@ def test_objects_are_changed_and_linked_by_their_owners(api: Api) -> None:
     assert forbidden["extensions"]["code"] == "FORBIDDEN"
 
 
+UNSAME = """mutation($a: ID!, $b: ID!) { unmarkSameObject(a: $a, b: $b) { commonName } }"""
+SAME_AS = (
+    """query($id: ID!) { node(id: $id) { ... on ObjectInstance { sameAs { commonName } } } }"""
+)
+
+
+def test_same_object_links_are_removed_by_their_creator_an_owner_or_an_admin(api: Api) -> None:
+    alice, bob, carol = api.user("alice"), api.user("bob"), api.user("carol")
+    admin = api.user("root", admin=True)
+
+    def make(token: str, name: str) -> str:
+        made = api.gql(UPSERT, {"input": {"maker": "X", "common_name": name}}, token)
+        return str(made["upsertObjectInstance"]["objectInstance"]["id"])
+
+    hers, his, ycb = make(alice, "her mug"), make(bob, "his mug"), make(carol, "ycb mug")
+    api.gql(SAME, {"a": hers, "b": his}, bob)
+    api.gql(SAME, {"a": his, "b": ycb}, bob)
+    group = api.gql(SAME_AS, {"id": hers})["node"]["sameAs"]
+    assert sorted(o["commonName"] for o in group) == ["his mug", "ycb mug"]  # transitively
+    # Carol owns the YCB object, not the link of alice's and bob's: she may not remove it.
+    refused = api.error(UNSAME, {"a": hers, "b": his}, carol)
+    assert refused["extensions"]["code"] == "FORBIDDEN"
+    assert api.error(UNSAME, {"a": hers, "b": his})["extensions"]["code"] == "UNAUTHENTICATED"
+    # Alice did not make the link but owns one of its objects.
+    left = api.gql(UNSAME, {"a": hers, "b": his}, alice)["unmarkSameObject"]
+    assert [o["commonName"] for o in left] == ["her mug"]
+    assert api.gql(SAME_AS, {"id": hers})["node"]["sameAs"] == []
+    missing = api.error(UNSAME, {"a": hers, "b": his}, alice)
+    assert missing["extensions"]["code"] == "NOT_FOUND"
+    assert api.error(UNSAME, {"a": hers, "b": ycb}, admin)["extensions"]["code"] == "NOT_FOUND"
+    api.gql(SAME, {"a": hers, "b": ycb}, alice)
+    api.gql(UNSAME, {"a": hers, "b": ycb}, admin)  # an admin removes any link
+    api.gql(UNSAME, {"a": his, "b": ycb}, bob)  # the creator removes his own
+    assert api.gql(SAME_AS, {"id": ycb})["node"]["sameAs"] == []
+
+
 # -- queries -------------------------------------------------------------------------------
 
 PAGE = """query($first: Int!, $after: String, $filter: MeasurementFilterInput, $sort: Sort) {

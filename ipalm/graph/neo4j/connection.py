@@ -344,10 +344,10 @@ class Neo4jConnection(GraphStore):
                         taken.add((kind, key))
                         keys[f"{field}_key"] = key
                 if keys:
-                    updates.append({"id": r["id"], "keys": keys})
+                    updates.append({"id": r["id"], "props": keys})
             self._run(
                 tx,
-                "UNWIND $updates AS x MATCH (u:User {id: x.id}) SET u += x.keys",
+                "UNWIND $updates AS x MATCH (u:User {id: x.id}) SET u += x.props",
                 updates=updates,
             )
 

@@ -85,7 +85,7 @@ class Neo4jObjects(Neo4jConnection):
 
         return self._write(work)
 
-    def _link_same_objects(self, a: str, b: str) -> None:
+    def _link_same_objects(self, a: str, b: str, by_id: str | None) -> None:
         def work(tx: ManagedTransaction) -> None:
             rows = self._run(
                 tx, "MATCH (o:ObjectInstance) WHERE o.id IN [$a, $b] RETURN o.id AS id", a=a, b=b
@@ -98,13 +98,45 @@ class Neo4jObjects(Neo4jConnection):
             self._run(
                 tx,
                 "MATCH (x:ObjectInstance {id: $low}), (y:ObjectInstance {id: $high})"
-                " MERGE (x)-[r:SAME_AS]->(y) ON CREATE SET r.created = $now",
+                " MERGE (x)-[r:SAME_AS]->(y) ON CREATE SET r.created = $now, r.created_by = $by",
                 low=low,
                 high=high,
                 now=format_time(utc_now()),
+                by=by_id,
             )
+            self._bump_priors_version(tx)
 
         self._write(work)
+
+    def same_object_link(self, a: str, b: str) -> tuple[bool, str | None]:
+        """Whether the two are linked directly, and by whom."""
+        low, high = sorted((a, b))
+        rows = self._query(
+            "MATCH (:ObjectInstance {id: $low})-[r:SAME_AS]->(:ObjectInstance {id: $high})"
+            " OPTIONAL MATCH (u:User {id: r.created_by}) RETURN u.username AS by",
+            low=low,
+            high=high,
+        )
+        return (True, rows[0]["by"]) if rows else (False, None)
+
+    def unmark_same_object(self, a: str, b: str) -> bool:
+        """Delete the direct link of the two."""
+        low, high = sorted((a, b))
+
+        def work(tx: ManagedTransaction) -> bool:
+            rows = self._run(
+                tx,
+                "MATCH (:ObjectInstance {id: $low})-[r:SAME_AS]->(:ObjectInstance {id: $high})"
+                " DELETE r RETURN count(*) AS n",
+                low=low,
+                high=high,
+            )
+            if not rows or rows[0]["n"] == 0:
+                return False
+            self._bump_priors_version(tx)
+            return True
+
+        return self._write(work)
 
     def same_objects(self, object_id: str) -> list[str]:
         """Ids of every instance linked to this one, directly or through others, sorted."""

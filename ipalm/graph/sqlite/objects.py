@@ -74,7 +74,7 @@ class SQLiteObjects(SQLiteConnection):
                 raise DocumentError(errors)
         return object_id, existed, warnings
 
-    def _link_same_objects(self, a: str, b: str) -> None:
+    def _link_same_objects(self, a: str, b: str, by_id: str | None) -> None:
         with self._write():
             found = self.get_object_instances([a, b])
             for name, record in zip(("a", "b"), found, strict=True):
@@ -82,9 +82,31 @@ class SQLiteObjects(SQLiteConnection):
                     raise NotFound(f"no object instance {a if name == 'a' else b!r}")
             low, high = sorted((a, b))
             self._q(
-                "INSERT OR IGNORE INTO same_object VALUES (?, ?, ?)",
-                (low, high, format_time(utc_now())),
+                "INSERT OR IGNORE INTO same_object (a, b, created, created_by) VALUES (?, ?, ?, ?)",
+                (low, high, format_time(utc_now()), by_id),
             )
+            self._bump_priors_version()
+
+    def same_object_link(self, a: str, b: str) -> tuple[bool, str | None]:
+        """Whether the two are linked directly, and by whom."""
+        low, high = sorted((a, b))
+        rows = self._q(
+            "SELECT u.username FROM same_object s LEFT JOIN users u ON u.id = s.created_by"
+            " WHERE s.a = ? AND s.b = ?",
+            (low, high),
+        )
+        return (True, rows[0][0]) if rows else (False, None)
+
+    def unmark_same_object(self, a: str, b: str) -> bool:
+        """Delete the direct link of the two."""
+        low, high = sorted((a, b))
+        with self._write() as conn:
+            self.round_trips += 1
+            cursor = conn.execute("DELETE FROM same_object WHERE a = ? AND b = ?", (low, high))
+            if cursor.rowcount == 0:
+                return False
+            self._bump_priors_version()
+            return True
 
     def same_objects(self, object_id: str) -> list[str]:
         """Ids of every instance linked to this one, directly or through others, sorted."""
