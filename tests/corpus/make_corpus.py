@@ -898,6 +898,93 @@ def systematic() -> None:
             bad_doc(g, f"{name}-{j}", f"{name} set to {w!r}", broken(path, w), field)
 
 
+# -- hardening-accounts: accounts, benchmark submissions, same-object links, free objects ----
+
+SUBMIT_BENCHMARK = (
+    "mutation S($setup: String!, $algorithm: String!, $csv: String!) {"
+    ' submitBenchmark(task: "ycb-mass", setup: $setup, algorithm: $algorithm,'
+    ' modality: "rgb", csv: $csv) { accepted } }'
+)
+REGISTER = "mutation R($input: RegisterInput!) { register(input: $input) { username } }"
+
+
+def hardening_accounts() -> None:
+    """Requests of the accounts/benchmark hardening (issue 21) that must be refused."""
+    g = "hardening-accounts"
+    header = "dataset,dataset_id,trial,mean,std,unit,time_s\n"
+    good = header + "ycb,011_banana,0,66,2,g,0.5\n"
+    for cid, setup, algorithm, csv, field in [
+        (
+            "bench-inf",
+            "lab",
+            "https://a.org",
+            header + "ycb,001_chips_can,0,1e308,1e308,kg,1\n",
+            "file.line 2.mean",
+        ),
+        (
+            "bench-huge-mean",
+            "lab",
+            "https://a.org",
+            header + "ycb,011_banana,0,1e101,,kg,\n",
+            "file.line 2.mean",
+        ),
+        ("bench-long-setup", "x" * 1_000, "https://a.org", good, "setup"),
+        ("bench-long-algorithm", "lab", "https://a.org/" + "a" * 1_000, good, "algorithm"),
+        ("bench-javascript-url", "lab", "javascript:alert(1)", good, "algorithm"),
+    ]:
+        variables = {"setup": setup, "algorithm": algorithm, "csv": csv}
+        request = {"kind": "graphql", "query": SUBMIT_BENCHMARK, "variables": variables}
+        case(g, cid, f"submitBenchmark with {cid}", request, 200, "BAD_USER_INPUT", field)
+    account = {"organization": "CTU", "password": "a long passphrase"}
+    for cid, username, email in [
+        ("register-username-case", "ALICE", "new@example.org"),
+        ("register-email-case", "alice2", "ALICE@EXAMPLE.ORG"),
+    ]:
+        variables = {"input": {**account, "username": username, "email": email}}
+        request = {"kind": "graphql", "query": REGISTER, "variables": variables, "token": "none"}
+        case(g, cid, f"{cid}: taken", request, 200, "CONFLICT", "already registered")
+    missing = "U3VibWlzc2lvbjpub3Bl"  # Submission:nope
+    case(
+        g,
+        "withdraw-unknown",
+        "withdrawSubmission of no submission",
+        {
+            "kind": "graphql",
+            "query": f'mutation {{ withdrawSubmission(id: "{missing}") {{ withdrawn }} }}',
+        },
+        200,
+        "NOT_FOUND",
+        "no such submission",
+    )
+    a, b = "T2JqZWN0SW5zdGFuY2U6YQ==", "T2JqZWN0SW5zdGFuY2U6Yg=="  # ObjectInstance:a, :b
+    case(
+        g,
+        "unmark-unlinked",
+        "unmarkSameObject of objects not linked",
+        {
+            "kind": "graphql",
+            "query": f'mutation {{ unmarkSameObject(a: "{a}", b: "{b}") {{ commonName }} }}',
+        },
+        200,
+        "NOT_FOUND",
+        "not linked directly",
+    )
+    long_key = base()
+    long_key["setup"][0]["parameters"] = {"k" * 10_000: 1}
+    bad_doc(
+        g,
+        "parameters-long-key",
+        "a setup parameter key of 10,000 characters",
+        long_key,
+        "setup[0].parameters",
+    )
+    many_keys = base()
+    many_keys["object_instance"]["other"] = {f"k{i}": i for i in range(1001)}
+    bad_doc(
+        g, "other-many-keys", "an object's other with 1001 keys", many_keys, "object_instance.other"
+    )
+
+
 def main() -> None:
     """Write every group to its JSONL file."""
     legacy_2022()
@@ -908,6 +995,7 @@ def main() -> None:
     graphql()
     batches()
     systematic()
+    hardening_accounts()
     total = 0
     for group, cases in CASES.items():
         with (HERE / f"{group}.jsonl").open("w", encoding="utf-8") as f:

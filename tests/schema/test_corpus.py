@@ -19,6 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from starlette.testclient import TestClient
 
+from ipalm.benchmark.tasks import install_tasks
 from ipalm.graph.files import FileStore
 from ipalm.graph.registry import open_store
 from ipalm.graph.store import GraphStore
@@ -184,6 +185,7 @@ def check(status: int, body: Any, expect: dict[str, Any], batch: bool = False) -
 def make_target(store: GraphStore) -> Iterator[Target]:
     """An app over ``store`` with user alice, her token and one valid upload stored."""
     store.setup()
+    install_tasks(store)  # the benchmark's tasks, for the hardening-accounts cases
     store.create_user("alice", "alice@example.org", "CTU")
     token = auth.new_token()
     store.create_token("alice", auth.token_hash(token), "corpus")
