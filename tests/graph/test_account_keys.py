@@ -72,10 +72,10 @@ def test_a_neo4j_store_with_case_variants_is_migrated(bare_store: GraphStore) ->
         )
     store.setup()
     rows = store._query(
-        "MATCH (u:User) RETURN u.username AS u, u.username_key AS k, u.email_key AS e"
-        " ORDER BY u.created"
+        "MATCH (u:User) RETURN u.username AS name, u.username_key AS k, u.email_key AS e,"
+        " u.created AS created ORDER BY created"
     )
-    assert [(r["u"], r["k"], r["e"]) for r in rows] == [
+    assert [(r["name"], r["k"], r["e"]) for r in rows] == [
         ("victim1", "victim1", "victim1@x.org"),
         ("VICTIM1", None, None),
     ]

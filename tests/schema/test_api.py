@@ -179,7 +179,11 @@ def test_failed_logins_are_limited(api: Api) -> None:
     assert limited["extensions"]["code"] == "RATE_LIMITED"
     assert limited["extensions"]["retryAfter"] > 0
     assert api.error(LOGIN, {"u": "ALICE", "p": "x"})["extensions"]["code"] == "RATE_LIMITED"
-    # Another worker of the same store (another process with --workers 2) shares the count.
+    # Another worker of the same store (another process with --workers 2) shares the count
+    # (five more failures first: starting an app may take longer than the first 1 s delay).
+    limiter = auth.LoginLimiter()
+    for _ in range(5):
+        limiter.record(api.store, *limiter.login_key("alice", "testclient"))
     for other in make_api(api.store):
         shared = other.error(LOGIN, {"u": "alice", "p": "correct horse"})
         assert shared["extensions"]["code"] == "RATE_LIMITED"
