@@ -940,8 +940,13 @@ def hardening_accounts() -> None:
         ("register-username-case", "ALICE", "new@example.org"),
         ("register-email-case", "alice2", "ALICE@EXAMPLE.ORG"),
     ]:
-        variables = {"input": {**account, "username": username, "email": email}}
-        request = {"kind": "graphql", "query": REGISTER, "variables": variables, "token": "none"}
+        registration: dict[str, Any] = {"input": {**account, "username": username, "email": email}}
+        request = {
+            "kind": "graphql",
+            "query": REGISTER,
+            "variables": registration,
+            "token": "none",
+        }
         case(g, cid, f"{cid}: taken", request, 200, "CONFLICT", "already registered")
     missing = "U3VibWlzc2lvbjpub3Bl"  # Submission:nope
     case(
