@@ -86,12 +86,13 @@ def _metric_problem(
     truth = task.truth(*obj)
     if truth is None or truth.value is None:
         return None
-    losses = continuous_losses(
-        np.array([truth.value]),
-        np.array([truth.std or 0.0]),
-        np.array([mean]),
-        np.array([np.nan if std is None else std]),
-    )
+    with np.errstate(all="ignore"):  # the overflow is what this looks for
+        losses = continuous_losses(
+            np.array([truth.value]),
+            np.array([truth.std or 0.0]),
+            np.array([mean]),
+            np.array([np.nan if std is None else std]),
+        )
     applies = {"mae", "se"} | ({"mre"} if truth.value != 0 else set())
     if std is not None:
         applies |= {"nll", "crps", "coverage68", "coverage95"}
