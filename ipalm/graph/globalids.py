@@ -12,6 +12,8 @@ import binascii
 from ipalm.graph.errors import DocumentError, FieldError
 
 NODE_TYPES = frozenset({"ObjectInstance", "Measurement", "Setup", "User", "GraspProposal"})
+#: Every type a global ID may name: the nodes and the leaderboards' submissions.
+ID_TYPES = NODE_TYPES | {"Submission"}
 
 
 def to_global_id(type_name: str, raw_id: str) -> str:
@@ -26,7 +28,7 @@ def decode_global_id(value: str) -> tuple[str, str] | None:
         type_name, raw_id = text.split(":", 1)
     except (ValueError, UnicodeError, binascii.Error):
         return None
-    if type_name not in NODE_TYPES or not raw_id:
+    if type_name not in ID_TYPES or not raw_id:
         return None
     return type_name, raw_id
 

@@ -205,6 +205,20 @@ class GraphStore(ABC):
     def get_user(self, username: str) -> UserRecord | None:
         """The user with this username, if any."""
 
+    @abstractmethod
+    def attempts(self, key: str) -> tuple[int, datetime] | None:
+        """How many attempts (failed logins, registrations) ``key`` made and when the last
+        was, as every process serving this store counts them (None: none counted)."""
+
+    @abstractmethod
+    def record_attempt(self, key: str, forget_after: float) -> int:
+        """Count an attempt of ``key`` atomically, starting again from 1 when the last one is
+        more than ``forget_after`` seconds old; the new count."""
+
+    @abstractmethod
+    def clear_attempts(self, key: str) -> None:
+        """Forget the attempts of ``key``."""
+
     def require_user(self, username: str) -> UserRecord:
         """The user with this username; NotFound if there is none."""
         user = self.get_user(username)
@@ -465,16 +479,28 @@ class GraphStore(ABC):
     def get_object_instances(self, ids: Sequence[str]) -> list[ObjectInstanceRecord | None]:
         """Objects by id, in the order asked (None where unknown), in one round trip."""
 
-    def mark_same_object(self, a: str, b: str) -> None:
-        """Record that two object instances are one physical object. NotFound if either is."""
+    def mark_same_object(self, a: str, b: str, by: str | None = None) -> None:
+        """Record that two object instances are one physical object, made by the user ``by``
+        (None: an operator). NotFound if either object (or the user) is unknown."""
         if a == b:
             raise DocumentError([FieldError("b", "an object is the same as itself already")])
-        self._link_same_objects(a, b)
+        self._link_same_objects(a, b, self._user_id(by))
 
     @abstractmethod
-    def _link_same_objects(self, a: str, b: str) -> None:
-        """Store the same-object link of two different ids (as their sorted pair) in one
-        transaction; NotFound naming the first of ``a``, ``b`` that is unknown."""
+    def _link_same_objects(self, a: str, b: str, by_id: str | None) -> None:
+        """Store the same-object link of two different ids (as their sorted pair, with the id
+        of the user who made it) and bump ``priors_version``, in one transaction; NotFound
+        naming the first of ``a``, ``b`` that is unknown."""
+
+    @abstractmethod
+    def same_object_link(self, a: str, b: str) -> tuple[bool, str | None]:
+        """Whether ``a`` and ``b`` are linked directly, and the username of who made the link
+        (None: an operator, or a link stored before links recorded it)."""
+
+    @abstractmethod
+    def unmark_same_object(self, a: str, b: str) -> bool:
+        """Remove the direct link of ``a`` and ``b`` and bump ``priors_version``, in one
+        transaction (links through other objects stay); False if they were not linked."""
 
     @abstractmethod
     def same_objects(self, object_id: str) -> list[str]:
@@ -674,6 +700,15 @@ class GraphStore(ABC):
     ) -> list[SubmissionRecord]:
         """The submissions of a task (of one modality, if given), oldest first, ties by id;
         their estimates only ``with_estimates`` (one query either way)."""
+
+    @abstractmethod
+    def submission(self, submission_id: str) -> SubmissionRecord | None:
+        """The submission of that id (without its estimates), if any."""
+
+    @abstractmethod
+    def delete_submission(self, submission_id: str) -> bool:
+        """Delete a submission with its score (it leaves every leaderboard) and bump the
+        benchmark's counter, in one transaction; False if there is no such submission."""
 
     # -- the priors' sufficient statistics ---------------------------------------------------
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ipalm.graph.globalids import (
+    ID_TYPES,
     NODE_TYPES,
     decode_global_id,
     expect_global_id,
@@ -12,6 +13,7 @@ from ipalm.graph.globalids import (
 )
 
 __all__ = [
+    "ID_TYPES",
     "NODE_TYPES",
     "decode_global_id",
     "expect_global_id",
