@@ -121,10 +121,8 @@ def _free_json_problem(value: JsonValue, depth: int, budget: list[int]) -> str |
     if isinstance(value, str):
         if len(value) > MAX_TEXT_LENGTH:
             return f"holds a string longer than {MAX_TEXT_LENGTH} characters"
-    elif isinstance(value, float | int) and not isinstance(value, bool):
-        # Non-finite numbers are refused with their own path by the store's JSON check.
-        if math.isfinite(value) and abs(value) > MAX_MAGNITUDE:
-            return f"holds a number beyond ±{MAX_MAGNITUDE:g}: {value!r}"
+    # Numbers beyond the cap are refused with their own path (``magnitude_problem``, in the
+    # store's check of free-form JSON).
     elif isinstance(value, dict | list):
         budget[0] -= len(value)
         if budget[0] < 0:
@@ -148,8 +146,8 @@ def _free_object(value: dict[str, JsonValue]) -> dict[str, JsonValue]:
 
 FreeObject = Annotated[dict[str, JsonValue], AfterValidator(_free_object)]
 """A free-form JSON object within the caps: at most MAX_OBJECT_KEYS keys and items, keys of at
-most MAX_KEY_LENGTH characters, strings of at most MAX_TEXT_LENGTH, numbers within
-±MAX_MAGNITUDE, nested at most MAX_OBJECT_DEPTH deep."""
+most MAX_KEY_LENGTH characters, strings of at most MAX_TEXT_LENGTH, nested at most
+MAX_OBJECT_DEPTH deep (numbers within ±MAX_MAGNITUDE are checked with their own path)."""
 
 UPLOAD_ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._:\-]{0,127}$")
 

@@ -35,7 +35,7 @@ def document(**changes: Any) -> dict[str, Any]:
             "object_instance.other",
             "string longer",
         ),
-        ({"object": {"other": {"a": [1e308]}}}, "object_instance.other", "beyond"),
+        ({"object": {"other": {"a": [1e308]}}}, "object_instance.other.a[0]", "within ±1e+100"),
         (
             {"element": {"parameters": {"a": [[[[[[[[[1]]]]]]]]]}}},
             "setup[0].parameters",

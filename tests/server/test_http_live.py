@@ -19,12 +19,13 @@ LOGIN = 'mutation { login(username: "%s", password: "wrong password") { token } 
 
 
 def failed_logins_from(base: str, forwarded: bool) -> list[str]:
-    """The codes of 7 failed logins, each for a new username from a new forwarded address."""
+    """The codes of 7 failed logins of one username, each from a new forwarded address (the
+    limit counts per username and address)."""
     codes = []
     with httpx.Client(base_url=base, timeout=30) as client:
         for i in range(7):
             headers = {"X-Forwarded-For": f"203.0.113.{i}"} if forwarded else {}
-            body = client.post("/graphql", json={"query": LOGIN % f"user{i}"}, headers=headers)
+            body = client.post("/graphql", json={"query": LOGIN % "victim"}, headers=headers)
             codes.append(body.json()["errors"][0]["extensions"]["code"])
     return codes
 
@@ -33,7 +34,7 @@ def test_forwarded_for_is_ignored_by_default(bare_store: GraphStore, tmp_path: P
     bare_store.setup()
     with serve_in_thread(bare_store.url, tmp_path / "files") as base:
         codes = failed_logins_from(base, forwarded=True)
-    # One address (127.0.0.1) whatever the header says: limited after 5 failures.
+    # One address (127.0.0.1) whatever the header says: delayed after 5 failures.
     assert codes[:5] == ["UNAUTHENTICATED"] * 5
     assert codes[5:] == ["RATE_LIMITED"] * 2
 
