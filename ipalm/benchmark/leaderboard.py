@@ -32,9 +32,9 @@ class Entry:
     submission: SubmissionRecord
 
     def metric(self, key: str) -> float | None:
-        """A metric's value (None where undefined)."""
-        value = self.submission.score.get(key)
-        return None if value is None else float(value)
+        """A metric's value (None where undefined, or not finite as a store from before the
+        numbers were checked may hold)."""
+        return finite_metric(self.submission.score.get(key))
 
     def to_json(self) -> JsonObject:
         """The entry as ``ipalm bench leaderboard --json`` prints it."""
@@ -76,8 +76,17 @@ def metric_info(kind: str, key: str | None, path: str = "orderBy") -> MetricInfo
     raise DocumentError([FieldError(path, f"unknown metric {key!r} for this task ({known})")])
 
 
+def finite_metric(value: object) -> float | None:
+    """A stored metric as a number, None when it is missing or not a finite number."""
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return None
+    number = float(value)
+    return number if math.isfinite(number) else None
+
+
 def _sort_key(value: float | None, info: MetricInfo) -> tuple[int, float]:
-    if value is None or math.isnan(value):
+    value = finite_metric(value)
+    if value is None:
         return (1, 0.0)
     rounded = float(f"{value:.{TIE_DIGITS}g}")
     return (0, rounded if info.lower_is_better else -rounded)

@@ -156,8 +156,7 @@ def entry_type(entry: lb.Entry) -> LeaderboardEntry:
     score = s.score
 
     def f(key: str) -> float | None:
-        value = score.get(key)
-        return None if value is None else float(value)
+        return lb.finite_metric(score.get(key))
 
     return LeaderboardEntry(
         rank=entry.rank,

@@ -156,3 +156,47 @@ def test_rows_and_stored_row_problems_are_capped(api: Api) -> None:
     assert data["errors"][-1]["message"] == "50 more refused rows are not listed"
     (stored,) = api.store.submissions("ycb-mass")
     assert len(stored.rejected) == MAX_STORED_PROBLEMS + 1
+
+
+def test_a_stored_score_that_is_not_finite_is_shown_unranked(api: Api) -> None:
+    from ipalm.graph.model import SubmissionRecord
+    from ipalm.graph.timestamps import new_id, utc_now
+
+    token = api.user("bob")
+    api.gql(SUBMIT, {"csv": GOOD}, token)
+    # what a store written before the numbers were checked can hold
+    api.store.write_submission(
+        SubmissionRecord(
+            id=new_id(),
+            key="old-overflow",
+            task="ycb-mass",
+            setup="old",
+            setup_id=None,
+            algorithm="https://example.org/old",
+            version=None,
+            modality="rgb",
+            baseline=False,
+            source="file",
+            owner="bob",
+            created=utc_now(),
+            rejected=(),
+            score={
+                "kind": "continuous",
+                "n": 1,
+                "objects": 1,
+                "missing": 73,
+                "rmse": float("inf"),
+                "crps": float("inf"),
+                "nll": float("nan"),
+                "mae": 1e308,
+            },
+            estimates=(),
+        )
+    )
+    entries = api.gql(BOARD)["leaderboard"]["entries"]
+    old = next(e for e in entries if e["setup"] == "old")
+    assert old["rmse"] is None and old["crps"] is None and old["nll"] is None
+    assert old["mae"] == 1e308
+    assert entries[-1]["setup"] == "old"  # no CRPS: listed after the entries with one
+    page = api.client.get("/benchmark/ycb-mass")
+    assert page.status_code == 200 and "old" in page.text
