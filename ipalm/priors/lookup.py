@@ -463,7 +463,10 @@ def _continuous_prior(
         mixture = _material_mixture(store, category, prop, element, exclude)
         if mixture is not None:
             return mixture
-    root = _pool(store, prop, element, None, exclude)
+
+    def root() -> _Pool:
+        return _pool(store, prop, element, None, exclude)  # read once: _Reads keeps it
+
     level = [category]
     while True:
         level = tree.above(level)
@@ -473,6 +476,7 @@ def _continuous_prior(
         if upper.instances:
             return _borrowed(
                 store,
+                tree,
                 base,
                 upper,
                 root,
@@ -480,12 +484,14 @@ def _continuous_prior(
                 f"no instance of {category} has a {prop.name}: this is the prior of a new kind"
                 f" of {', '.join(level)}",
             )
-    if not root.instances:
+    everything = root()
+    if not everything.instances:
         return base
     return _borrowed(
         store,
+        tree,
         base,
-        root,
+        everything,
         root,
         (),
         f"no instance of {category} or its ancestors has a {prop.name}:"
@@ -493,15 +499,23 @@ def _continuous_prior(
     )
 
 
+def _instance_categories(store: _Reads, keys: Iterable[str]) -> dict[str, str]:
+    """The category of each instance (``""`` for none), in one read."""
+    ordered = sorted(keys)
+    return {
+        key: (obj.category if obj is not None else None) or ""
+        for key, obj in zip(ordered, store.get_object_instances(ordered), strict=True)
+    }
+
+
 def _category_grids(
-    store: _Reads, instances: Mapping[str, InstanceStats]
+    instances: Mapping[str, InstanceStats], categories: Mapping[str, str]
 ) -> tuple[dict[str, CategoryGrid], list[tuple[str, str]]]:
     """``instances`` grouped by their category, each group's grid without the outliers its own
     prior's robust screen flags, and those flags."""
-    keys = sorted(instances)
     groups: dict[str, dict[str, InstanceStats]] = defaultdict(dict)
-    for key, obj in zip(keys, store.get_object_instances(keys), strict=True):
-        groups[(obj.category if obj is not None else None) or ""][key] = instances[key]
+    for key in sorted(instances):
+        groups[categories[key]][key] = instances[key]
     grids: dict[str, CategoryGrid] = {}
     flagged: list[tuple[str, str]] = []
     for name in sorted(groups):
@@ -514,9 +528,10 @@ def _category_grids(
 
 def _borrowed(
     store: _Reads,
+    tree: _Tree,
     base: PriorAnswer,
     pool: _Pool,
-    root: _Pool,
+    root: Callable[[], _Pool],
     level: Sequence[str],
     note: str,
 ) -> PriorAnswer:
@@ -526,20 +541,21 @@ def _borrowed(
     The instances are taken by category. When they are all of the ancestors themselves, a new
     kind of them is like them: the answer is the ancestors' own prior. Otherwise it is
     :func:`new_category_predictive` of those categories, the other categories with data
-    (``root``'s, in families of one parent set) informing both spreads: it carries the spread
+    (``root()``'s, in families of one parent set) informing both spreads: it carries the spread
     between categories, not only between their instances.
     """
-    siblings, flagged = _category_grids(store, pool.instances)
+    categories = _instance_categories(store, pool.instances)
+    siblings, flagged = _category_grids(pool.instances, categories)
     if len(siblings) == 1 and next(iter(siblings)) in level:
         dist, outliers = _robust(pool.instances)
         flagged = [(str(k), r) for k, r in outliers]
     else:
-        everywhere, _ = _category_grids(store, root.instances)
-        parents = {c.name: c.parents for c in store.categories()}
+        everything = root().instances
+        categories.update(_instance_categories(store, everything.keys() - categories.keys()))
+        elsewhere = {k: v for k, v in everything.items() if categories[k] not in siblings}
         families: dict[tuple[str, ...], list[CategoryGrid]] = defaultdict(list)
-        for name, grid in everywhere.items():
-            if name not in siblings:
-                families[parents.get(name, ())].append(grid)
+        for name, grid in _category_grids(elsewhere, categories)[0].items():
+            families[tree.parents.get(name, ())].append(grid)
         dist = new_category_predictive(list(siblings.values()), list(families.values()))
         note += f" (the spread between its {len(siblings)} categories with data, and within them)"
     return _answer(
