@@ -80,12 +80,16 @@ class CalibrationRow:
 
 
 def leave_one_out(
-    store: GraphStore, dataset_id: str, category: str, prop: str, element: str | None, value: float
+    store: GraphStore,
+    dataset_id: str,
+    left_out: frozenset[str],
+    category: str,
+    prop: str,
+    element: str | None,
+    value: float,
 ) -> tuple[str, Outcome] | None:
-    """The case and outcome of one YCB object, None when too little else is known."""
-    left_out = left_out_instances(store, YCB_DATASET, dataset_id)
-    if not left_out:
-        return None
+    """The case and outcome of one YCB object without the instances ``left_out`` (its own
+    and those linked to it), None when too little else is known."""
     answer = category_prior(store, category, prop, element, exclude=left_out)
     dist = answer.distribution
     if answer.no_data or dist is None:
@@ -105,11 +109,14 @@ def calibration(store: GraphStore) -> list[CalibrationRow]:
     by property and case (``all`` first)."""
     results: dict[tuple[str, str], list[Outcome]] = defaultdict(list)
     for row in ycb_reference_rows():
+        left_out = left_out_instances(store, YCB_DATASET, row.ycb_id)
+        if not left_out or not row.category:
+            continue
         for prop, element, value_of in PROPERTIES:
             value = value_of(row)
-            if value is None or not row.category:
+            if value is None:
                 continue
-            found = leave_one_out(store, row.ycb_id, row.category, prop, element, value)
+            found = leave_one_out(store, row.ycb_id, left_out, row.category, prop, element, value)
             if found is not None:
                 name = prop if element is None else f"{prop}.{element}"
                 results[(name, found[0])].append(found[1])
