@@ -204,6 +204,19 @@ def _split_by_document(errors: tuple[FieldError, ...]) -> dict[int, list[FieldEr
     return grouped
 
 
+def _object_pair(a: strawberry.ID, b: strawberry.ID) -> list[str]:
+    """The store ids of the two objects of a same-object link (raw or global IDs)."""
+    return [store_id(a, "ObjectInstance", "a"), store_id(b, "ObjectInstance", "b")]
+
+
+async def _same_object_group(info: Ctx, object_id: str) -> list[ObjectInstance]:
+    """The object and every object linked to it as the same one (itself first)."""
+    store = info.context.store
+    group = await store_call(store, store.same_objects, object_id)
+    records = await store_call(store, store.get_object_instances, [object_id, *group])
+    return [object_type(r) for r in records if r is not None]
+
+
 @strawberry.type
 class Mutation:
     """Everything that changes the graph."""
@@ -361,10 +374,7 @@ class Mutation:
     ) -> list[ObjectInstance]:
         """Link two objects; the user must own one of them (or be an admin)."""
         user = info.context.require_user()
-        ids = [
-            store_id(a, "ObjectInstance", "a"),
-            store_id(b, "ObjectInstance", "b"),
-        ]
+        ids = _object_pair(a, b)
         found = await info.context.loaders.objects.load_many(ids)
         for name, record in zip(("a", "b"), found, strict=True):
             if record is None:
@@ -373,9 +383,7 @@ class Mutation:
             raise Forbidden("you own neither of these objects")
         store = info.context.store
         await store_call(store, store.mark_same_object, ids[0], ids[1], user.username)
-        group = await store_call(store, store.same_objects, ids[0])
-        records = await store_call(store, store.get_object_instances, [ids[0], *group])
-        return [object_type(r) for r in records if r is not None]
+        return await _same_object_group(info, ids[0])
 
     @strawberry.mutation(
         description="Remove the direct same-object link of two object instances (the user who"
@@ -387,10 +395,7 @@ class Mutation:
     ) -> list[ObjectInstance]:
         """NOT_FOUND when the two are not linked directly; FORBIDDEN for anyone else."""
         user = info.context.require_user()
-        ids = [
-            store_id(a, "ObjectInstance", "a"),
-            store_id(b, "ObjectInstance", "b"),
-        ]
+        ids = _object_pair(a, b)
         store = info.context.store
         linked, creator = await store_call(store, store.same_object_link, ids[0], ids[1])
         if not linked:
@@ -400,9 +405,7 @@ class Mutation:
         if not (user.is_admin or creator == user.username or user.username in owners):
             raise Forbidden("only the link's creator, an owner of either object or an admin")
         await store_call(store, store.unmark_same_object, ids[0], ids[1])
-        group = await store_call(store, store.same_objects, ids[0])
-        records = await store_call(store, store.get_object_instances, [ids[0], *group])
-        return [object_type(r) for r in records if r is not None]
+        return await _same_object_group(info, ids[0])
 
     @strawberry.mutation(description="Delete a measurement of yours with everything it owns.")
     async def delete_measurement(self, info: Ctx, id: strawberry.ID) -> DeletePayload:

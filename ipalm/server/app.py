@@ -251,14 +251,13 @@ class IpalmGraphQL(GraphQL[Context, None]):
             found = self.estimate(request_data)
         except DocumentError as exc:
             return ExecutionResult(data=None, errors=[GraphQLError(str(exc), original_error=exc)])
-        estimate = found.nodes if found is not None else None
-        if estimate is not None and estimate > budget.nodes:
+        if found is not None and found.nodes > budget.nodes:
             return _refused(
                 "QUERY_TOO_COSTLY",
-                f"the query's estimated cost is {estimate:,}, over the budget of"
+                f"the query's estimated cost is {found.nodes:,}, over the budget of"
                 f" {budget.nodes:,} for {'a signed-in' if context.user else 'an anonymous'}"
                 " request: ask for fewer items per page (first) or fewer nested lists",
-                estimate=estimate,
+                estimate=found.nodes,
                 budget=budget.nodes,
             )
         run = super().execute_single
