@@ -77,31 +77,8 @@ def test_an_untrusted_host_is_refused(api: Api) -> None:
         assert "evil.example" not in response.headers.get("location", "")
 
 
-def test_file_urls_come_from_the_public_url_not_from_host(bare_store: GraphStore) -> None:
-    with client_with(bare_store, public_url="https://ipalm.example.org/") as client:
-        api = Api(client, bare_store)
-        token = api.user("alice")
-        doc = legacy_shaped_document(0, kind="cat-vision")
-        out = api.gql(
-            UPLOAD,
-            {"document": doc, "files": [{"name": "img_cam1.png", "file": None}]},
-            token,
-            {"variables.files.0.file": ("img_cam1.png", b"\x89PNG\r\n\x1a\n")},
-        )["uploadMeasurement"]
-        query = "query($id: ID!) { measurement(id: $id) { sensorOutputs { file { url } } } }"
-        for host in ("ipalm.example.org", "localhost:8000"):
-            response = client.post(
-                "/graphql",
-                json={"query": query, "variables": {"id": out["measurement"]["id"]}},
-                headers={"Host": host},
-            )
-            url = response.json()["data"]["measurement"]["sensorOutputs"][0]["file"]["url"]
-            assert url.startswith("https://ipalm.example.org/files/"), url
-        refused = client.get("/healthz", headers={"Host": "evil.example"})
-        assert refused.status_code == 400
-
-
-def test_without_a_public_url_file_urls_use_the_socket_address(api: Api) -> None:
+def upload_with_an_image(api: Api) -> str:
+    """Upload a 2022-shaped document with its camera image; the measurement's global ID."""
     token = api.user("alice")
     doc = legacy_shaped_document(0, kind="cat-vision")
     out = api.gql(
@@ -110,13 +87,34 @@ def test_without_a_public_url_file_urls_use_the_socket_address(api: Api) -> None
         token,
         {"variables.files.0.file": ("img_cam1.png", b"\x89PNG\r\n\x1a\n")},
     )["uploadMeasurement"]
+    measurement: str = out["measurement"]["id"]
+    return measurement
+
+
+def image_url(api: Api, measurement: str, host: str) -> str:
+    """The URL the API gives for the measurement's image, asked with ``Host: host``."""
     query = "query($id: ID!) { measurement(id: $id) { sensorOutputs { file { url } } } }"
     response = api.client.post(
-        "/graphql",
-        json={"query": query, "variables": {"id": out["measurement"]["id"]}},
-        headers={"Host": "localhost:9999"},  # trusted (loopback), but not reflected
+        "/graphql", json={"query": query, "variables": {"id": measurement}}, headers={"Host": host}
     )
-    url = response.json()["data"]["measurement"]["sensorOutputs"][0]["file"]["url"]
+    url: str = response.json()["data"]["measurement"]["sensorOutputs"][0]["file"]["url"]
+    return url
+
+
+def test_file_urls_come_from_the_public_url_not_from_host(bare_store: GraphStore) -> None:
+    with client_with(bare_store, public_url="https://ipalm.example.org/") as client:
+        api = Api(client, bare_store)
+        measurement = upload_with_an_image(api)
+        for host in ("ipalm.example.org", "localhost:8000"):
+            url = image_url(api, measurement, host)
+            assert url.startswith("https://ipalm.example.org/files/"), url
+        refused = client.get("/healthz", headers={"Host": "evil.example"})
+        assert refused.status_code == 400
+
+
+def test_without_a_public_url_file_urls_use_the_socket_address(api: Api) -> None:
+    measurement = upload_with_an_image(api)
+    url = image_url(api, measurement, "localhost:9999")  # trusted (loopback), not reflected
     assert url.startswith("http://testserver/files/"), url  # the TestClient's server address
 
 
