@@ -137,7 +137,7 @@ def filled_by_baseline(
     """``estimates`` and, for each task object they leave out, the estimates of the task's
     newest baseline entry of it; with how many objects were filled (0 without a baseline)."""
     covered = {(e["dataset"], e["dataset_id"]) for e in estimates}
-    baselines = [s for s in store.submissions(task.name, with_estimates=True) if s.baseline]
+    baselines = store.submissions(task.name, with_estimates=True, baselines_only=True)
     if not baselines:
         return list(estimates), 0
     fill = [

@@ -696,10 +696,15 @@ class GraphStore(ABC):
 
     @abstractmethod
     def submissions(
-        self, task: str, modality: str | None = None, with_estimates: bool = False
+        self,
+        task: str,
+        modality: str | None = None,
+        with_estimates: bool = False,
+        baselines_only: bool = False,
     ) -> list[SubmissionRecord]:
-        """The submissions of a task (of one modality, if given), oldest first, ties by id;
-        their estimates only ``with_estimates`` (one query either way)."""
+        """The submissions of a task (of one modality, if given; only its baseline entries
+        with ``baselines_only``), oldest first, ties by id; their estimates only
+        ``with_estimates`` (one query either way)."""
 
     @abstractmethod
     def submission(self, submission_id: str) -> SubmissionRecord | None:

@@ -125,6 +125,9 @@ def test_leaderboards_order_group_and_flag_baselines(store: GraphStore) -> None:
     assert crps == sorted(crps)  # type: ignore[type-var]
     baseline = [e for e in entries if e.submission.baseline]
     assert len(baseline) == 1 and baseline[0].submission.modality == "reference"
+    (only,) = store.submissions("ycb-mass", with_estimates=True, baselines_only=True)
+    assert only.id == baseline[0].submission.id and only.estimates
+    assert store.submissions("ycb-mass", "rgb", baselines_only=True) == []
     # Ordered the other way for a higher-is-better metric.
     cov = lb.rank(store.submissions("ycb-mass"), lb.metric_info("continuous", "coverage95"))
     values = [e.metric("coverage95") for e in cov]

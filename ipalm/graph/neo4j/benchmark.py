@@ -176,7 +176,11 @@ class Neo4jBenchmark(Neo4jConnection):
         return self._write(work)
 
     def submissions(
-        self, task: str, modality: str | None = None, with_estimates: bool = False
+        self,
+        task: str,
+        modality: str | None = None,
+        with_estimates: bool = False,
+        baselines_only: bool = False,
     ) -> list[SubmissionRecord]:
         """A task's submissions, oldest first (one query)."""
         ret = self._SUBMISSION_RETURN.replace(
@@ -184,11 +188,11 @@ class Neo4jBenchmark(Neo4jConnection):
         )
         rows = self._query(
             "MATCH (s:Submission {task: $task})-[:HAS_SCORE]->(c:Score)"
-            " WHERE $modality IS NULL OR s.modality = $modality"
-            + ret
-            + " ORDER BY s.created, s.id",
+            " WHERE ($modality IS NULL OR s.modality = $modality)"
+            " AND (NOT $baselines_only OR s.baseline)" + ret + " ORDER BY s.created, s.id",
             task=task,
             modality=modality,
+            baselines_only=baselines_only,
         )
         return [self._submission_record(r) for r in rows]
 

@@ -137,7 +137,11 @@ class SQLiteBenchmark(SQLiteConnection):
         return replace(submission, setup_id=setup_id), True
 
     def submissions(
-        self, task: str, modality: str | None = None, with_estimates: bool = False
+        self,
+        task: str,
+        modality: str | None = None,
+        with_estimates: bool = False,
+        baselines_only: bool = False,
     ) -> list[SubmissionRecord]:
         """A task's submissions, oldest first (one query)."""
         select = self._SUBMISSION_SELECT.format(
@@ -147,6 +151,8 @@ class SQLiteBenchmark(SQLiteConnection):
         if modality is not None:
             clauses.append("s.modality = ?")
             params.append(modality)
+        if baselines_only:
+            clauses.append("s.baseline = 1")
         rows = self._q(f"{select} WHERE {' AND '.join(clauses)} ORDER BY s.created, s.id", params)
         return [self._submission_record(r) for r in rows]
 
