@@ -24,6 +24,7 @@ UNDO: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     7: ((), ()),
     8: (("attempts",), ()),
     9: ((), ()),
+    10: ((), ()),
 }
 
 #: Per migration that changed a table in place: the SQL that puts the old table back.
@@ -70,6 +71,10 @@ INSERT INTO same_object_v8 SELECT a, b, created FROM same_object;
 DROP TABLE same_object;
 ALTER TABLE same_object_v8 RENAME TO same_object;
 CREATE INDEX same_object_b ON same_object(b);
+""",
+    10: """
+DROP INDEX attempts_expires;
+ALTER TABLE attempts DROP COLUMN expires;
 """,
 }
 

@@ -127,6 +127,11 @@ COUNTED_KINDS = (
 )
 
 
+#: How many expired attempt counters one ``record_attempt`` deletes at most: an attempt adds
+#: at most one counter, so expired ones never pile up, and an attempt stays quick.
+ATTEMPT_PURGE_BATCH = 100
+
+
 class GraphStore(ABC):
     """The graph of objects, setups, measurements and their estimates, on one backend.
 
@@ -213,7 +218,11 @@ class GraphStore(ABC):
     @abstractmethod
     def record_attempt(self, key: str, forget_after: float) -> int:
         """Count an attempt of ``key`` atomically, starting again from 1 when the last one is
-        more than ``forget_after`` seconds old; the new count."""
+        more than ``forget_after`` seconds old; the new count.
+
+        The counter expires ``forget_after`` seconds after this attempt; the same transaction
+        deletes up to ``ATTEMPT_PURGE_BATCH`` expired counters of any key, so the counters
+        stay as many as the keys that made attempts recently."""
 
     @abstractmethod
     def clear_attempts(self, key: str) -> None:

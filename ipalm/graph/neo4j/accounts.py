@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from datetime import datetime
+from datetime import datetime, timedelta
 
 from neo4j import ManagedTransaction
 from neo4j.exceptions import ConstraintError
@@ -15,6 +15,7 @@ from ipalm.graph.model import (
 )
 from ipalm.graph.neo4j.connection import Neo4jConnection
 from ipalm.graph.neo4j.rows import user_record
+from ipalm.graph.store import ATTEMPT_PURGE_BATCH
 from ipalm.graph.timestamps import format_time, new_id, parse_time, utc_now
 from ipalm.graph.validation import name_key, username_taken
 
@@ -149,8 +150,10 @@ class Neo4jAccounts(Neo4jConnection):
 
     def record_attempt(self, key: str, forget_after: float) -> int:
         """Count an attempt of ``key`` (from 1 again after ``forget_after`` quiet seconds) in
-        one transaction, the node locked by the MERGE; the count."""
+        one transaction, the node locked by the MERGE, deleting up to ``ATTEMPT_PURGE_BATCH``
+        expired counters of any key; the count."""
         now = utc_now()
+        expires = now + timedelta(seconds=forget_after)
 
         def work(tx: ManagedTransaction) -> int:
             rows = self._run(
@@ -164,10 +167,18 @@ class Neo4jAccounts(Neo4jConnection):
             count = count + 1 if (now - last).total_seconds() <= forget_after else 1
             self._run(
                 tx,
-                "MATCH (a:Attempts {key: $key}) SET a.count = $count, a.last = $now",
+                "MATCH (a:Attempts {key: $key})"
+                " SET a.count = $count, a.last = $now, a.expires = $expires",
                 key=key,
                 count=count,
                 now=format_time(now),
+                expires=format_time(expires),
+            )
+            self._run(
+                tx,
+                "MATCH (a:Attempts) WHERE a.expires < $now WITH a LIMIT $batch DELETE a",
+                now=format_time(now),
+                batch=ATTEMPT_PURGE_BATCH,
             )
             return count
 

@@ -48,8 +48,9 @@ FIRST_RETRY_DELAY = 1.0
 #: counter (BenchmarkVersion, the token of the leaderboards' cache; a constraint only); version
 #: 5 makes an upload id unique per owner (Measurement.owner_id, filled in from UPLOADED);
 #: version 6 usernames and emails unique case-insensitively (User.username_key, .email_key,
-#: filled in for the oldest of any case-variants) and the shared attempt counters (Attempts).
-SCHEMA_VERSION = 6
+#: filled in for the oldest of any case-variants) and the shared attempt counters (Attempts);
+#: version 7 their expiry (Attempts.expires, indexed; counters stored before expire at once).
+SCHEMA_VERSION = 7
 
 
 #: Stores older than this have measurements without statistics: setup rebuilds them.
@@ -105,6 +106,7 @@ INDEXES = [
     ("LabelEvidence", "object_id"),
     ("LabelEvidence", "property"),
     ("Submission", "task"),
+    ("Attempts", "expires"),
 ]
 
 
@@ -292,6 +294,12 @@ class Neo4jConnection(GraphStore):
             )
         )
         self._fill_account_keys()
+        self._write(
+            partial(
+                self._run,
+                query="MATCH (a:Attempts) WHERE a.expires IS NULL SET a.expires = a.last",
+            )
+        )
         self._query("CALL db.awaitIndexes(60)")
         upgrade = bool(
             self._query(

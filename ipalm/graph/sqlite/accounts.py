@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from datetime import datetime
+from datetime import datetime, timedelta
 from typing import Any
 
 from ipalm.graph.errors import NotFound
@@ -13,6 +13,7 @@ from ipalm.graph.model import (
 )
 from ipalm.graph.sqlite.connection import SQLiteConnection
 from ipalm.graph.sqlite.rows import chunks, placeholders
+from ipalm.graph.store import ATTEMPT_PURGE_BATCH
 from ipalm.graph.timestamps import format_time, new_id, parse_time, utc_now
 from ipalm.graph.validation import name_key, username_taken
 
@@ -130,16 +131,23 @@ class SQLiteAccounts(SQLiteConnection):
 
     def record_attempt(self, key: str, forget_after: float) -> int:
         """Count an attempt of ``key`` (starting again from 1 when the last one is more than
-        ``forget_after`` seconds old) in one transaction; the count."""
+        ``forget_after`` seconds old) in one transaction, deleting up to ``ATTEMPT_PURGE_BATCH``
+        expired counters of any key; the count."""
         now = utc_now()
+        expires = now + timedelta(seconds=forget_after)
         with self._write():
             rows = self._q("SELECT count, last FROM attempts WHERE key = ?", (key,))
             fresh = rows and (now - parse_time(rows[0][1])).total_seconds() <= forget_after
             count = int(rows[0][0]) + 1 if fresh else 1
             self._q(
-                "INSERT INTO attempts VALUES (?, ?, ?) ON CONFLICT (key) DO UPDATE"
-                " SET count = excluded.count, last = excluded.last",
-                (key, count, format_time(now)),
+                "INSERT INTO attempts VALUES (?, ?, ?, ?) ON CONFLICT (key) DO UPDATE"
+                " SET count = excluded.count, last = excluded.last, expires = excluded.expires",
+                (key, count, format_time(now), format_time(expires)),
+            )
+            self._q(
+                "DELETE FROM attempts WHERE key IN"
+                " (SELECT key FROM attempts WHERE expires < ? LIMIT ?)",
+                (format_time(now), ATTEMPT_PURGE_BATCH),
             )
         return count
 
