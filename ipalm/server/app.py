@@ -429,7 +429,11 @@ def prepare_store(store: GraphStore, settings: Settings) -> None:
 def security_middleware(settings: Settings, playground_csp: str) -> list[Middleware]:
     """The outermost middleware: security headers on every response, untrusted hosts refused."""
     return [
-        Middleware(headers.SecurityHeaders, graphql_page_csp=playground_csp),
+        Middleware(
+            headers.SecurityHeaders,
+            graphql_page_csp=playground_csp,
+            https_only=(settings.public_url or "").lower().startswith("https://"),
+        ),
         Middleware(hosts.TrustedHosts, settings=settings),
     ]
 

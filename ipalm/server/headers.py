@@ -4,7 +4,10 @@ The explorer's pages draw plots with the vendored Vega, which compiles its expre
 ``Function`` (hence ``'unsafe-eval'``) and injects its own ``<style>`` (hence
 ``'unsafe-inline'`` for styles); their data sits in ``<script type="application/json">``,
 which is not executed. The GraphiQL playground has one inline script, allowed by its hash.
-Responses that set their own policy (``/files/...``) keep it.
+Responses that set their own policy (``/files/...``) keep it. Over HTTPS (the request's
+scheme, which uvicorn takes from a trusted proxy's ``X-Forwarded-Proto``, or a public URL that
+is ``https``) every response also carries ``Strict-Transport-Security``, so browsers never fall
+back to plain HTTP; browsers ignore it over HTTP, where it is not sent.
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ COMMON = {
     "X-Content-Type-Options": "nosniff",
 }
 
+#: The HSTS header over HTTPS: a year, as browsers' preload lists ask at least.
+HSTS = "max-age=31536000"
+
 _INLINE_SCRIPT = re.compile(r"<script>(.*?)</script>", re.DOTALL)
 
 
@@ -52,11 +58,13 @@ def playground_csp(html: str) -> str:
 
 class SecurityHeaders:
     """ASGI middleware: add :data:`COMMON` and a Content-Security-Policy to every response
-    that does not set them itself (``graphql_page_csp`` for HTML under /graphql)."""
+    that does not set them itself (``graphql_page_csp`` for HTML under /graphql), and
+    :data:`HSTS` over HTTPS (always when ``https_only``: the public URL is https)."""
 
-    def __init__(self, app: ASGIApp, graphql_page_csp: str) -> None:
+    def __init__(self, app: ASGIApp, graphql_page_csp: str, https_only: bool = False) -> None:
         self.app = app
         self.graphql_page_csp = graphql_page_csp
+        self.https_only = https_only
 
     def policy(self, path: str, content_type: str) -> str:
         """The Content-Security-Policy of a response at ``path`` of ``content_type``."""
@@ -77,6 +85,8 @@ class SecurityHeaders:
                     headers.setdefault(name, value)
                 policy = self.policy(scope["path"], headers.get("content-type", ""))
                 headers.setdefault("Content-Security-Policy", policy)
+                if self.https_only or scope.get("scheme") == "https":
+                    headers.setdefault("Strict-Transport-Security", HSTS)
             await send(message)
 
         await self.app(scope, receive, send_with_headers)

@@ -66,6 +66,20 @@ def test_graphql_answers_and_the_playground_have_policies(api: Api) -> None:
     assert page.headers["x-frame-options"] == "DENY"
 
 
+def test_hsts_only_over_https(api: Api, bare_store: GraphStore) -> None:
+    assert "strict-transport-security" not in api.client.get("/healthz").headers
+    secure = TestClient(
+        create_app(Settings(seed_on_empty=False), store=bare_store), base_url="https://testserver"
+    )
+    with secure:
+        for path in ("/healthz", "/"):
+            hsts = secure.get(path).headers["strict-transport-security"]
+            assert hsts == "max-age=31536000", path
+    with client_with(bare_store, public_url="https://ipalm.example.org") as client:
+        # behind a TLS proxy that is not trusted to say so, the public URL decides
+        assert client.get("/healthz").headers["strict-transport-security"].startswith("max-age=")
+
+
 # -- 3. the Host header -----------------------------------------------------------------------
 
 
