@@ -1,13 +1,13 @@
 """Security headers on every response: a Content-Security-Policy, no framing, no referrer.
 
-The explorer's pages draw plots with the vendored Vega, which compiles its expressions with
-``Function`` (hence ``'unsafe-eval'``) and injects its own ``<style>`` (hence
-``'unsafe-inline'`` for styles); their data sits in ``<script type="application/json">``,
-which is not executed. The GraphiQL playground has one inline script, allowed by its hash.
-Responses that set their own policy (``/files/...``) keep it. Over HTTPS (the request's
-scheme, which uvicorn takes from a trusted proxy's ``X-Forwarded-Proto``, or a public URL that
-is ``https``) every response also carries ``Strict-Transport-Security``, so browsers never fall
-back to plain HTTP; browsers ignore it over HTTP, where it is not sent.
+The explorer's pages draw plots with the vendored Vega, its expressions evaluated by vega-
+embed's interpreter (no ``Function``, so no ``'unsafe-eval'``); Vega injects its own ``<style>``
+(hence ``'unsafe-inline'`` for styles); the plots' data sits in ``<script
+type="application/json">``, which is not executed. The GraphiQL playground has one inline
+script, allowed by its hash. Responses that set their own policy (``/files/...``) keep it. Over
+HTTPS (the request's scheme, which uvicorn takes from a trusted proxy's ``X-Forwarded-Proto``,
+or a public URL that is ``https``) every response also carries ``Strict-Transport-Security``, so
+browsers never fall back to plain HTTP; browsers ignore it over HTTP, where it is not sent.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 #: The policy of the explorer's HTML pages.
 PAGE_CSP = (
-    "default-src 'self'; script-src 'self' 'unsafe-eval'; style-src 'self' 'unsafe-inline';"
+    "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline';"
     " img-src 'self' data:; font-src 'self' data:; connect-src 'self'; object-src 'none';"
     " base-uri 'none'; form-action 'self'; frame-ancestors 'none'"
 )

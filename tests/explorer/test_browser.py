@@ -69,6 +69,12 @@ class Visit:
         self.errors: list[str] = []
         self.page.on("request", lambda r: self.hosts.add(urlsplit(r.url).netloc))
         self.page.on("pageerror", lambda e: self.errors.append(str(e)))
+        self.page.on("console", self.note_policy_violation)
+
+    def note_policy_violation(self, message: Any) -> None:
+        """Record a Content-Security-Policy refusal the browser reports on the console."""
+        if message.type == "error" and "Content Security Policy" in message.text:
+            self.errors.append(message.text)
 
     def go(self, path: str, shot: str) -> Any:
         response = self.page.goto(self.base + path)
