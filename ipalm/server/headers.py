@@ -1,13 +1,14 @@
 """Security headers on every response: a Content-Security-Policy, no framing, no referrer.
 
-The explorer's pages draw plots with the vendored Vega, its expressions evaluated by vega-
-embed's interpreter (no ``Function``, so no ``'unsafe-eval'``); Vega injects its own ``<style>``
-(hence ``'unsafe-inline'`` for styles); the plots' data sits in ``<script
-type="application/json">``, which is not executed. The GraphiQL playground has one inline
-script, allowed by its hash. Responses that set their own policy (``/files/...``) keep it. Over
-HTTPS (the request's scheme, which uvicorn takes from a trusted proxy's ``X-Forwarded-Proto``,
-or a public URL that is ``https``) every response also carries ``Strict-Transport-Security``, so
-browsers never fall back to plain HTTP; browsers ignore it over HTTP, where it is not sent.
+The explorer's pages draw plots with the vendored Vega, its expressions evaluated by
+vega-embed's interpreter (no ``Function``, so no ``'unsafe-eval'``); Vega injects its own
+``<style>`` (hence ``'unsafe-inline'`` for styles); the plots' data sits in
+``<script type="application/json">``, which is not executed. The GraphiQL playground has one
+inline script, allowed by its hash. Responses that set their own policy (``/files/...``) keep
+it. Over HTTPS (the request's scheme, which uvicorn takes from a trusted proxy's
+``X-Forwarded-Proto``, or a public URL that is ``https``) every response also carries
+``Strict-Transport-Security``, so browsers never fall back to plain HTTP; over HTTP, where
+browsers ignore it, it is not sent.
 """
 
 from __future__ import annotations
