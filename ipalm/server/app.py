@@ -373,6 +373,10 @@ class IpalmGraphQL(GraphQL[Context, None]):
 #: Series at least this long are encoded to JSON in the worker thread that resolved them.
 _ENCODE_IN_WORKER = 10_000
 
+#: Samples encoded per step: each step holds the GIL a few milliseconds, so encoding a long
+#: series in the worker thread never stalls the event loop (``/healthz``) for longer.
+_SAMPLES_PER_STEP = 100_000
+
 
 def _encoded_series(value: Any) -> Any:
     """``value`` with every long series (a tuple of numbers) already encoded as JSON
@@ -382,8 +386,20 @@ def _encoded_series(value: Any) -> Any:
     if isinstance(value, list):
         return [_encoded_series(v) for v in value]
     if isinstance(value, tuple) and len(value) >= _ENCODE_IN_WORKER:
-        return orjson.Fragment(orjson.dumps(value))
+        return orjson.Fragment(encode_series(value))
     return value
+
+
+def encode_series(values: tuple[Any, ...]) -> bytes:
+    """``values`` as a JSON array, the same bytes as ``orjson.dumps(values)``, encoded
+    ``_SAMPLES_PER_STEP`` at a time."""
+    if len(values) <= _SAMPLES_PER_STEP:
+        return orjson.dumps(values)
+    parts = (
+        orjson.dumps(values[start : start + _SAMPLES_PER_STEP])[1:-1]
+        for start in range(0, len(values), _SAMPLES_PER_STEP)
+    )
+    return b"[" + b",".join(parts) + b"]"
 
 
 @functools.lru_cache(maxsize=256)

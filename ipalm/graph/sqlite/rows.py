@@ -31,13 +31,23 @@ def samples_to_blob(values: Sequence[float]) -> bytes:
     return data.tobytes()
 
 
+#: Samples converted per step when reading a series: each step holds the GIL a few
+#: milliseconds, so a long series read in a worker thread never stalls the event loop.
+SAMPLES_PER_STEP = 100_000
+
+
 def blob_to_samples(blob: bytes) -> tuple[float, ...]:
     """The inverse of :func:`samples_to_blob`."""
     data = array("d")
     data.frombytes(blob)
     if sys.byteorder != "little":
         data.byteswap()
-    return tuple(data)
+    if len(data) <= SAMPLES_PER_STEP:
+        return tuple(data)
+    samples: list[float] = []
+    for start in range(0, len(data), SAMPLES_PER_STEP):
+        samples.extend(data[start : start + SAMPLES_PER_STEP])
+    return tuple(samples)
 
 
 def bool_or_none(value: int | None) -> bool | None:
