@@ -15,6 +15,7 @@ from strawberry.extensions import (
 from strawberry.schema.config import StrawberryConfig
 from strawberry.types import ExecutionContext
 
+from ipalm.schema.fastpath import FastExecutionContext
 from ipalm.schema.mutations import Mutation
 from ipalm.schema.queries import Query
 from ipalm.schema.scalars import SCALARS
@@ -53,6 +54,7 @@ def build_schema(settings: Settings | None = None) -> strawberry.Schema:
             lambda: ValidationCache(maxsize=512),
         ],
         config=StrawberryConfig(auto_camel_case=True, scalar_map=SCALARS),
+        execution_context_class=FastExecutionContext,
     )
 
 

@@ -140,6 +140,11 @@ class LabelKind(Enum):
     MATERIAL = "material"
 
 
+#: The label kinds by value: a dict lookup, for the hundreds of probabilities of a page
+#: (``LabelKind(value)`` goes through Enum's metaclass call, a microsecond each).
+LABEL_KINDS = {kind.value: kind for kind in LabelKind}
+
+
 @strawberry.type(description="A stored file, served at its URL.")
 class File:
     """A content-addressed file."""
@@ -529,7 +534,7 @@ def estimate_type(record: m.EstimateRecord, info: Ctx) -> Estimate:
             other=other,
             _property=record.property,
             probabilities=[
-                LabelProbability(label=p.label, kind=LabelKind(p.label_kind), p=p.p)
+                LabelProbability(label=p.label, kind=LABEL_KINDS[p.label_kind], p=p.p)
                 for p in record.probabilities
             ],
         )

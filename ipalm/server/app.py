@@ -47,6 +47,7 @@ from ipalm.schema.settings import Settings
 from ipalm.server import accesslog, csrf, graphql_http, headers, hosts, jsonbody, multipart
 from ipalm.server.export_routes import export_actsel
 from ipalm.server.files_route import serve_file
+from ipalm.server.offloop import run_off_loop
 from ipalm.server.responses import error_response
 
 log = logging.getLogger("ipalm.app")
@@ -287,7 +288,7 @@ class IpalmGraphQL(GraphQL[Context, None]):
             return result
 
         try:
-            return await run_in_threadpool(asyncio.run, limited())
+            return await run_off_loop(limited())
         except TimeoutError:
             return _refused(
                 "QUERY_TIMEOUT",
