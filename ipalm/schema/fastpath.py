@@ -328,32 +328,34 @@ class FastExecutionContext(StrawberryGraphQLCoreExecutionContext):
     ) -> Completer:
         """Completion of an interface or union value by the object type it is an instance
         of (as strawberry resolves it for types that are neither generic nor cast)."""
-        plans: dict[str, _ObjectPlan | None] = {}
+        plans: dict[type, _ObjectPlan | None] = {}
         schema = self.schema
+
+        def plan_of(cls: type) -> _ObjectPlan | None:
+            definition = getattr(cls, "__strawberry_definition__", None)
+            if not isinstance(definition, StrawberryObjectDefinition) or (
+                definition.is_graphql_generic
+            ):
+                return None
+            runtime = schema.get_type(definition.name)
+            if not isinstance(runtime, GraphQLObjectType) or not schema.is_sub_type(type_, runtime):
+                return None
+            try:
+                return self._compile_object(runtime, details)
+            except _Fallback:
+                return None
 
         def abstract(value: Any) -> Any:
             if value is None:
                 if nullable:
                     return None
                 raise _Fallback
-            definition = getattr(type(value), "__strawberry_definition__", None)
-            if (
-                not isinstance(definition, StrawberryObjectDefinition)
-                or definition.is_graphql_generic
-                or get_strawberry_type_cast(value) is not None
-            ):
+            if get_strawberry_type_cast(value) is not None:
                 raise _Fallback
-            if definition.name not in plans:
-                runtime = schema.get_type(definition.name)
-                if not isinstance(runtime, GraphQLObjectType) or not schema.is_sub_type(
-                    type_, runtime
-                ):
-                    raise _Fallback
-                try:
-                    plans[definition.name] = self._compile_object(runtime, details)
-                except _Fallback:
-                    plans[definition.name] = None
-            plan = plans[definition.name]
+            cls = type(value)
+            if cls not in plans:
+                plans[cls] = plan_of(cls)
+            plan = plans[cls]
             if plan is None:
                 raise _NotCompilable
             return plan.complete(value)
