@@ -189,7 +189,7 @@ def datasets(ex: Explorer) -> list[str]:
 def home_view(ex: Explorer) -> dict[str, Any]:
     """Counts and the latest uploads."""
     counts = ex.store.counts()
-    latest = ex.store.list_measurements(first=LATEST_UPLOADS, order="-created")
+    latest = ex.store.list_measurements(first=LATEST_UPLOADS, order="-created", series=False)
     return {
         "counts": [(label, counts.get(key, 0)) for key, label in HOME_COUNTS],
         "latest": [measurement_row(m) for m in latest.items],
@@ -390,9 +390,11 @@ def object_view(ex: Explorer, object_id: str, after: str | None) -> dict[str, An
     same = [o for o in ex.store.get_object_instances(same_ids) if o is not None]
     where = MeasurementFilter(object_instance=obj.id)
     try:
-        page = ex.store.list_measurements(where, first=MEASUREMENTS_PER_PAGE, after=after)
+        page = ex.store.list_measurements(
+            where, first=MEASUREMENTS_PER_PAGE, after=after, series=False
+        )
     except (DocumentError, ValueError):
-        page = ex.store.list_measurements(where, first=MEASUREMENTS_PER_PAGE)
+        page = ex.store.list_measurements(where, first=MEASUREMENTS_PER_PAGE, series=False)
     images: list[dict[str, Any]] = []
     seen: set[str] = set()
     candidates: list[FileRecord | None] = [obj.file]

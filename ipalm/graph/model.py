@@ -147,7 +147,11 @@ class SetupRecord:
 
 @dataclass(frozen=True, slots=True)
 class SensorOutputRecord:
-    """One quantity recorded by one element in one measurement: inline values or a file."""
+    """One quantity recorded by one element in one measurement: inline values or a file.
+
+    ``sample_count`` is the number of inline values (None for a file); ``values`` is None for
+    a file and also when the record was read without its series (``series=False``).
+    """
 
     id: str
     sensor_id: str
@@ -157,6 +161,7 @@ class SensorOutputRecord:
     values: tuple[float, ...] | None
     file: FileRecord | None
     parameters: JsonObject | None
+    sample_count: int | None = None
 
 
 @dataclass(frozen=True, slots=True)

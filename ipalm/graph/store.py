@@ -552,8 +552,11 @@ class GraphStore(ABC):
         return self.get_measurements([measurement_id])[0]
 
     @abstractmethod
-    def get_measurements(self, ids: Sequence[str]) -> list[MeasurementRecord | None]:
-        """Measurements by id, in the order asked, each with all its nested parts.
+    def get_measurements(
+        self, ids: Sequence[str], series: bool = True
+    ) -> list[MeasurementRecord | None]:
+        """Measurements by id, in the order asked, each with all its nested parts; without
+        their sensor outputs' samples unless ``series`` (``values`` None, ``sample_count`` set).
 
         The number of round trips is bounded and does not depend on ``len(ids)``.
         """
@@ -564,8 +567,10 @@ class GraphStore(ABC):
         first: int = 50,
         after: str | None = None,
         order: SortOrder = "created",
+        series: bool = True,
     ) -> Page[MeasurementRecord]:
-        """One page of measurements matching ``where``, sorted by creation time.
+        """One page of measurements matching ``where``, sorted by creation time (without the
+        samples of their series unless ``series``, as ``get_measurements``).
 
         ``first`` is capped at MAX_PAGE_SIZE; ``after`` is the ``end_cursor`` of the previous page.
         """
@@ -573,11 +578,16 @@ class GraphStore(ABC):
         where = where or MeasurementFilter()
         check_time(where.created_after, "where.created_after")
         check_time(where.created_before, "where.created_before")
-        return self._list_measurements(where, first, after, order)
+        return self._list_measurements(where, first, after, order, series)
 
     @abstractmethod
     def _list_measurements(
-        self, where: MeasurementFilter, first: int, after: str | None, order: SortOrder
+        self,
+        where: MeasurementFilter,
+        first: int,
+        after: str | None,
+        order: SortOrder,
+        series: bool = True,
     ) -> Page[MeasurementRecord]:
         """The backend's half of ``list_measurements`` (``first`` already checked)."""
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
@@ -69,10 +70,13 @@ class Loaders:
     grasp_proposals: DataLoader[str, GraspProposalRecord | None]
 
     @classmethod
-    def for_store(cls, store: GraphStore) -> Loaders:
-        """Fresh loaders over ``store``."""
+    def for_store(cls, store: GraphStore, series: bool = True) -> Loaders:
+        """Fresh loaders over ``store`` (measurements without their series' samples unless
+        ``series``)."""
         return cls(
-            measurements=batch_loader(store, store.get_measurements),
+            measurements=batch_loader(
+                store, functools.partial(store.get_measurements, series=series)
+            ),
             objects=batch_loader(store, store.get_object_instances),
             setups=batch_loader(store, store.get_setups),
             users=batch_loader(store, store.get_users),
@@ -97,6 +101,9 @@ class Context:
     samples: SampleMeter = field(default_factory=lambda: SampleMeter(ANONYMOUS.samples))
     #: The leaderboards' cache (None: every leaderboard is read from the store).
     boards: BoardCache | None = None
+    #: Whether the request selects any series (``SensorOutput.values``): only then do its
+    #: reads of measurements fetch the samples.
+    series: bool = True
 
     def require_user(self) -> UserRecord:
         """The signed-in user; UNAUTHENTICATED if the request has no valid token."""

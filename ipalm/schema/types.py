@@ -574,7 +574,8 @@ class SensorOutput:
     @strawberry.field(description="How many samples the inline values hold.")
     def length(self) -> int | None:
         """The number of inline samples (null for a file)."""
-        return len(self._record.values) if self._record.values is not None else None
+        record = self._record
+        return len(record.values) if record.values is not None else record.sample_count
 
     @strawberry.field(
         description="The raw samples, as one array (counted against the request's budget of"
@@ -584,6 +585,9 @@ class SensorOutput:
         """The inline samples."""
         values = self._record.values
         if values is None:
+            if self._record.sample_count is not None:
+                # the cost estimate found no series in the query, so none was read
+                raise LookupError("the series was not read for this request")
             return None
         info.context.samples.charge(len(values))
         return FloatArray(values)
@@ -688,7 +692,9 @@ async def measurement_connection(
     """One page of the measurements matching ``where`` (a fixed number of store round trips);
     the request's measurement loader learns them."""
     store = info.context.store
-    page = await store_call(store, store.list_measurements, where, first, after, sort.value)
+    page = await store_call(
+        store, store.list_measurements, where, first, after, sort.value, info.context.series
+    )
     info.context.loaders.measurements.prime_many({x.id: x for x in page.items})
     return connection(page, [measurement_type(x) for x in page.items], after)
 

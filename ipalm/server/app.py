@@ -252,6 +252,11 @@ class IpalmGraphQL(GraphQL[Context, None]):
             found = self.estimate(request_data)
         except DocumentError as exc:
             return ExecutionResult(data=None, errors=[GraphQLError(str(exc), original_error=exc)])
+        if found is not None and not found.series:
+            # no series selected anywhere in the operation: its measurements are read without
+            # their samples (the loaders are made again: none has been used yet)
+            context.series = False
+            context.loaders = Loaders.for_store(self.store, series=False)
         if found is not None and found.nodes > budget.nodes:
             return _refused(
                 "QUERY_TOO_COSTLY",

@@ -28,13 +28,14 @@ from ipalm.graph.neo4j.rows import (
     CREATE_MEASUREMENTS,
     IN_CATEGORY,
     LOOKUP,
-    MEASUREMENT,
     MEASUREMENT_PARTS,
     PAGE_RETURN,
     READ_MEASUREMENTS,
+    READ_MEASUREMENTS_WITHOUT_SERIES,
     Evidence,
     file_param,
     file_record,
+    measurement_map,
     measurement_record,
     page_info,
 )
@@ -411,12 +412,16 @@ class Neo4jMeasurements(Neo4jConnection):
 
         return self._write(work)
 
-    def get_measurements(self, ids: Sequence[str]) -> list[MeasurementRecord | None]:
+    def get_measurements(
+        self, ids: Sequence[str], series: bool = True
+    ) -> list[MeasurementRecord | None]:
         """Measurements by id with all nested parts, in one query."""
         unique = list(dict.fromkeys(ids))
         if not unique:
             return []
-        rows = self._query(READ_MEASUREMENTS, ids=unique)
+        rows = self._query(
+            READ_MEASUREMENTS if series else READ_MEASUREMENTS_WITHOUT_SERIES, ids=unique
+        )
         records = {r["r"]["m"]["id"]: measurement_record(r["r"]) for r in rows}
         return [records.get(i) for i in ids]
 
@@ -429,7 +434,12 @@ class Neo4jMeasurements(Neo4jConnection):
         return [records.get(i) for i in ids]
 
     def _list_measurements(
-        self, where: MeasurementFilter, first: int, after: str | None, order: SortOrder
+        self,
+        where: MeasurementFilter,
+        first: int,
+        after: str | None,
+        order: SortOrder,
+        series: bool = True,
     ) -> Page[MeasurementRecord]:
         clauses, params = self._filter_cypher(where)
         # Only the patterns a filter needs: an unfiltered count is then answered from the
@@ -451,7 +461,7 @@ class Neo4jMeasurements(Neo4jConnection):
             + " CALL (page) { UNWIND page AS m"
             + MEASUREMENT_PARTS
             + " RETURN collect("
-            + MEASUREMENT
+            + measurement_map(series)
             + ") AS rows }"
             + PAGE_RETURN,
             **params,

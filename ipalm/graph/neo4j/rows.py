@@ -317,7 +317,8 @@ MEASUREMENT = (
     " elements: COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} },"
     " outputs: COLLECT { MATCH (m)-[:HAS_OUTPUT]->(so:SensorOutput)-[:FROM]->(e:SetupElement)"
     "   OPTIONAL MATCH (so)-[:STORED_IN]->(f:File)"
-    "   RETURN {so: so {.*}, eid: e.id, ename: e.name, file: f {.*}} },"
+    "   RETURN {so: so {.*}, eid: e.id, ename: e.name, file: f {.*},"
+    "   sample_count: size(so.values)} },"
     " estimates: COLLECT { MATCH (m)-[:PRODUCED]->(x:Estimate)-[:OF_PROPERTY]->(p:Property)"
     "   OPTIONAL MATCH (x)-[:BY]->(a:Algorithm)"
     "   RETURN {x: x {.*}, property: p.name, a: a {.*},"
@@ -331,12 +332,26 @@ MEASUREMENT = (
 )
 
 
+#: ``MEASUREMENT`` without the samples of the series (``sample_count`` still read).
+MEASUREMENT_WITHOUT_SERIES = MEASUREMENT.replace("{so: so {.*},", "{so: so {.*, values: null},")
+
+
+def measurement_map(series: bool) -> str:
+    """``MEASUREMENT``, or ``MEASUREMENT_WITHOUT_SERIES`` when ``series`` is False."""
+    return MEASUREMENT if series else MEASUREMENT_WITHOUT_SERIES
+
+
 READ_MEASUREMENTS = (
     "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})"
     + MEASUREMENT_PARTS
     + " RETURN "
     + MEASUREMENT
     + " AS r"
+)
+
+#: ``READ_MEASUREMENTS`` without the samples of the series.
+READ_MEASUREMENTS_WITHOUT_SERIES = READ_MEASUREMENTS.replace(
+    MEASUREMENT, MEASUREMENT_WITHOUT_SERIES
 )
 
 
@@ -349,9 +364,10 @@ def output_record(r: Mapping[str, Any]) -> SensorOutputRecord:
         r["ename"],
         so["quantity"],
         so.get("unit"),
-        tuple(so["values"]) if so.get("has_values") else None,
+        tuple(so["values"]) if so.get("has_values") and so.get("values") is not None else None,
         file_record(r["file"], so.get("file_name")),
         loads_or_none(so.get("parameters")),
+        r.get("sample_count"),
     )
 
 

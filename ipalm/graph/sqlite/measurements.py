@@ -359,7 +359,9 @@ class SQLiteMeasurements(SQLiteConnection):
             cursor = conn.execute("DELETE FROM measurements WHERE id = ?", (measurement_id,))
             return cursor.rowcount > 0
 
-    def get_measurements(self, ids: Sequence[str]) -> list[MeasurementRecord | None]:
+    def get_measurements(
+        self, ids: Sequence[str], series: bool = True
+    ) -> list[MeasurementRecord | None]:
         """Measurements by id with all nested parts, in a fixed number of queries."""
         unique = list(dict.fromkeys(ids))
         if not unique:
@@ -380,7 +382,7 @@ class SQLiteMeasurements(SQLiteConnection):
         )
         setups = self._setups(list({r[6] for r in base}))
         poses, grasps = self._poses(mids)
-        outputs = self._sensor_outputs(mids)
+        outputs = self._sensor_outputs(mids, series)
         estimates = self._estimates(mids)
         records: dict[str, MeasurementRecord] = {}
         for r in base:
@@ -429,11 +431,15 @@ class SQLiteMeasurements(SQLiteConnection):
         }
         return poses, grasps
 
-    def _sensor_outputs(self, mids: Sequence[str]) -> dict[str, list[SensorOutputRecord]]:
+    def _sensor_outputs(
+        self, mids: Sequence[str], series: bool
+    ) -> dict[str, list[SensorOutputRecord]]:
         out: dict[str, list[SensorOutputRecord]] = defaultdict(list)
+        samples = "s.samples" if series else "NULL"
         rows = self._q(
-            "SELECT s.measurement_id, s.id, s.element_id, e.name, s.quantity, s.unit, s.samples,"
-            " s.file_sha, f.size, f.media_type, s.file_name, s.parameters FROM sensor_outputs s"
+            "SELECT s.measurement_id, s.id, s.element_id, e.name, s.quantity, s.unit,"
+            f" {samples}, s.file_sha, f.size, f.media_type, s.file_name, s.parameters,"
+            " s.sample_count FROM sensor_outputs s"
             " JOIN setup_elements e ON e.id = s.element_id LEFT JOIN files f"
             f" ON f.sha256 = s.file_sha WHERE s.measurement_id IN ({placeholders(len(mids))})"
             " ORDER BY s.measurement_id, s.position",
@@ -450,6 +456,7 @@ class SQLiteMeasurements(SQLiteConnection):
                     blob_to_samples(r[6]) if r[6] is not None else None,
                     file_record(r[7], r[8], r[9], r[10]),
                     loads_or_none(r[11]),
+                    r[12],
                 )
             )
         return out
@@ -509,7 +516,12 @@ class SQLiteMeasurements(SQLiteConnection):
         return out
 
     def _list_measurements(
-        self, where: MeasurementFilter, first: int, after: str | None, order: SortOrder
+        self,
+        where: MeasurementFilter,
+        first: int,
+        after: str | None,
+        order: SortOrder,
+        series: bool = True,
     ) -> Page[MeasurementRecord]:
         clauses, params = self._filter_sql(where)
         # Only the joins a filter needs (every measurement has its object and owner: NOT NULL
@@ -522,7 +534,7 @@ class SQLiteMeasurements(SQLiteConnection):
         ids, total, end, has_next = self._keyset_page(
             table, "m", clauses, params, first, after, descending=order == "-created"
         )
-        items = [r for r in self.get_measurements(ids) if r is not None]
+        items = [r for r in self.get_measurements(ids, series) if r is not None]
         return Page(tuple(items), total, end, has_next)
 
     def _filter_sql(self, where: MeasurementFilter) -> tuple[list[str], list[Any]]:
