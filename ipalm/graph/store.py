@@ -168,6 +168,11 @@ class GraphStore(ABC):
     def setup(self) -> None:
         """Create or migrate the schema and load the built-in property definitions. Idempotent."""
 
+    def warm_up(self) -> float:
+        """Do at start what the first requests would otherwise wait for (Neo4j: plan the hot
+        statements; SQLite: nothing); the seconds it took. Stores nothing."""
+        return 0.0
+
     @abstractmethod
     def ping(self) -> None:
         """Raise StoreUnavailable unless the backend answers."""

@@ -446,6 +446,9 @@ def prepare_store(store: GraphStore, settings: Settings) -> None:
         log.info("seeded the reference data: %s", report)
         log.info("seeded the benchmark: %s", seed_benchmark(store))
     store.vocabulary()  # cached from now on: resolvers read it without a store round trip
+    took = store.warm_up()
+    if took:
+        log.info("warmed up the store's query plans in %.2f s", took)
 
 
 def security_middleware(settings: Settings, playground_csp: str) -> list[Middleware]:

@@ -9,6 +9,7 @@ from ipalm.graph.neo4j.measurements import Neo4jMeasurements
 from ipalm.graph.neo4j.objects import Neo4jObjects
 from ipalm.graph.neo4j.statistics import Neo4jStatistics
 from ipalm.graph.neo4j.vocabulary import Neo4jVocabulary
+from ipalm.graph.neo4j.warmup import warm_up
 
 
 class Neo4jStore(
@@ -21,3 +22,7 @@ class Neo4jStore(
     Neo4jStatistics,
 ):
     """The graph in a Neo4j 5 database (``neo4j://`` or ``bolt://``, ``?database=name``)."""
+
+    def warm_up(self) -> float:
+        """Plan the statements of an upload (rolled back) and of the hot reads."""
+        return warm_up(self)
