@@ -17,16 +17,24 @@ if TYPE_CHECKING:
     from ipalm.graph.store import GraphStore
 
 
-def _store_arg(parser: argparse.ArgumentParser) -> None:
+#: The hint after a store that does not answer.
+STORE_HINT = "check that its server runs and that --store (or $IPALM_STORE) names it"
+
+
+def _store_arg(
+    parser: argparse.ArgumentParser,
+    store_default: str = "sqlite:///./ipalm-data/ipalm.db",
+    files_default: str = "./ipalm-data/files",
+) -> None:
     parser.add_argument(
         "--store",
         default=None,
-        help="store URL (default: $IPALM_STORE, else sqlite:///./ipalm-data/ipalm.db)",
+        help=f"store URL (default: $IPALM_STORE, else {store_default})",
     )
     parser.add_argument(
         "--files",
         default=None,
-        help="file store directory (default: $IPALM_FILES, else ./ipalm-data/files)",
+        help=f"file store directory (default: $IPALM_FILES, else {files_default})",
     )
 
 
@@ -41,16 +49,18 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     serve = commands.add_parser("serve", help="run the GraphQL service (uvicorn)")
-    serve.add_argument("--host", default="127.0.0.1")
-    serve.add_argument("--port", type=int, default=8000)
+    serve.add_argument(
+        "--host", default="127.0.0.1", help="address to listen on (default: %(default)s)"
+    )
+    serve.add_argument("--port", type=int, default=8000, help="TCP port (default: %(default)s)")
     serve.add_argument(
         "--workers",
         type=int,
         default=1,
         help="worker processes, each with its own connection to the store; the parent"
-        " accepts the connections and deals them to the workers in turn",
+        " accepts the connections and deals them to the workers in turn (default: 1)",
     )
-    serve.add_argument("--log-level", default="info")
+    serve.add_argument("--log-level", default="info", help="uvicorn's (default: %(default)s)")
     serve.add_argument(
         "--trusted-proxies",
         help="comma-separated addresses of reverse proxies whose X-Forwarded-For and"
@@ -65,12 +75,14 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--objects",
         nargs="+",
-        help="YCB ids or names (default: the 21 YCB-Video objects)",
+        help="YCB ids or names, separated by spaces or commas, such as 025, 025_mug or mug"
+        " (default: the 21 YCB-Video objects)",
     )
     demo.add_argument(
         "--actions",
         nargs="+",
-        help="among weigh, squeeze, look, measure_size (default: all)",
+        help="among weigh, squeeze, look, measure_size, separated by spaces or commas"
+        " (default: all)",
     )
     demo.add_argument("--repeats", type=int, default=1)
     demo.add_argument("--seed", type=int, default=0)
@@ -79,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument(
         "--out", type=Path, default=Path("ipalm-demo"), help="work folder (default ./ipalm-demo)"
     )
-    _store_arg(demo)
+    _store_arg(demo, "sqlite:///OUT/ipalm.db in the --out folder", "OUT/files")
 
     grasp = commands.add_parser("grasp", help="grasp proposals from simulated depth views")
     grasp_commands = grasp.add_subparsers(dest="grasp_command", metavar="ACTION", required=True)
@@ -220,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from ipalm.server.workers import APP, serve_options, serve_workers
+    from ipalm.server.workers import APP, bind_listener, serve_options, serve_workers
 
     if args.store:
         os.environ["IPALM_STORE"] = args.store
@@ -228,6 +240,25 @@ def _serve(args: argparse.Namespace) -> int:
         os.environ["IPALM_FILES"] = args.files
     if args.trusted_proxies is not None:
         os.environ["IPALM_TRUSTED_PROXIES"] = args.trusted_proxies
+    try:
+        bind_listener(args.host, args.port).close()
+    except OSError as exc:
+        print(
+            f"ipalm serve: cannot listen on {args.host}:{args.port} ({exc.strerror or exc}):"
+            " choose another port with --port (or another address with --host)",
+            file=sys.stderr,
+        )
+        return 1
+    from ipalm.graph import StoreUnavailable, open_store
+
+    store = open_store(args.store, args.files)
+    try:
+        store.check_reachable()
+    except StoreUnavailable as exc:
+        print(f"ipalm serve: {_one_line(exc)}; {STORE_HINT}", file=sys.stderr)
+        return 1
+    finally:
+        store.close()
     if args.workers > 1:
         return serve_workers(args.host, args.port, args.workers, args.log_level)
     uvicorn.run(APP, **serve_options(args.host, args.port, args.log_level))
@@ -364,11 +395,26 @@ def _show_priors(store: GraphStore, category: str) -> None:
                 )
 
 
+def _one_line(exc: BaseException) -> str:
+    """The first line of an error's message (a driver's may run to several)."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def _read_password(from_stdin: bool) -> str:
     if from_stdin:
         return sys.stdin.readline().rstrip("\n")
-    first = getpass.getpass("password: ")
-    if getpass.getpass("again: ") != first:
+    no_prompt = ValueError(
+        "no terminal to ask for the password: give it on standard input with --password-stdin"
+    )
+    if not sys.stdin.isatty():
+        raise no_prompt
+    try:
+        first = getpass.getpass("password: ")
+        again = getpass.getpass("again: ")
+    except EOFError:
+        raise no_prompt from None
+    if again != first:
         raise ValueError("the two passwords differ")
     return first
 
@@ -378,6 +424,7 @@ def _store_command(args: argparse.Namespace) -> int:
     from ipalm.schema import auth
 
     with open_store(args.store, args.files) as store:
+        store.check_reachable()
         store.setup()
         if args.command == "seed":
             from ipalm.priors.seed import seed_reference_data
@@ -462,7 +509,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _upload(args)
     if args.command == "demo":
         return _demo(args)
-    from ipalm.graph import IpalmError
+    from ipalm.graph import IpalmError, StoreUnavailable
 
     if args.command == "bench":
         from ipalm.benchmark.commands import run as run_bench
@@ -479,6 +526,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         return _store_command(args)
+    except StoreUnavailable as exc:
+        print(f"ipalm {args.command}: {_one_line(exc)}; {STORE_HINT}", file=sys.stderr)
+        return 1
     except (IpalmError, ValueError) as exc:
         print(f"ipalm {args.command}: {exc}", file=sys.stderr)
         return 1

@@ -3,7 +3,10 @@ leaderboards (``docs/benchmark.md``)."""
 
 from __future__ import annotations
 
-from ipalm.graph.store import GraphStore
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the command line imports this package for its parser: kept light
+    from ipalm.graph.store import GraphStore
 
 
 def seed_benchmark(store: GraphStore) -> dict[str, int]:

@@ -9,9 +9,10 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from ipalm.graph.model import JsonObject
+if TYPE_CHECKING:  # ``ipalm --help`` builds this parser: the store's modules stay unimported
+    from ipalm.graph.model import JsonObject
 
 SUBMIT_MUTATION = """
 mutation Submit($task: String!, $setup: String!, $algorithm: String!, $modality: String!,
@@ -121,6 +122,7 @@ def _open(args: argparse.Namespace) -> Any:
     from ipalm.graph.registry import open_store
 
     store = open_store(args.store, args.files)
+    store.check_reachable()
     store.setup()
     return store
 

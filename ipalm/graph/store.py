@@ -167,6 +167,15 @@ class GraphStore(ABC):
     def ping(self) -> None:
         """Raise StoreUnavailable unless the backend answers."""
 
+    def check_reachable(self) -> None:
+        """Raise StoreUnavailable, at once, when the store's server cannot be reached.
+
+        Called before ``setup`` by the commands that open a store, so that a server that is
+        not running is one clear error rather than a setup retried for seconds. A store
+        without a server (a file) has nothing to reach: the default does nothing.
+        """
+        return None
+
     @abstractmethod
     def close(self) -> None:
         """Release connections."""

@@ -3,6 +3,7 @@ brief outages, the schema's constraints and indexes, and the inspection of what 
 
 from __future__ import annotations
 
+import logging
 import random
 import time
 from abc import abstractmethod
@@ -34,6 +35,11 @@ from ipalm.graph.paging import decode_cursor
 from ipalm.graph.store import GraphStore, PlannedUpload
 from ipalm.graph.timestamps import format_time, utc_now
 from ipalm.graph.validation import name_key
+
+# The driver logs a failed connection at ERROR and has no handler of its own, so without one
+# Python's last-resort handler would print it beside the StoreUnavailable that reports it.
+# Handlers an application configures (uvicorn's, a test's) still receive its records.
+logging.getLogger("neo4j").addHandler(logging.NullHandler())
 
 T = TypeVar("T")
 
@@ -259,6 +265,12 @@ class Neo4jConnection(GraphStore):
             self._driver.verify_connectivity()
         except (Neo4jError, ServiceUnavailable, SessionExpired, OSError) as exc:
             raise StoreUnavailable(f"Neo4j at {self.uri} does not answer: {exc}") from exc
+
+    def check_reachable(self) -> None:
+        """Raise StoreUnavailable unless Neo4j answers (``ping``: a refused connection fails
+        in milliseconds, a host that does not answer after the driver's 5 s connection
+        timeout)."""
+        self.ping()
 
     @property
     def url(self) -> str:
