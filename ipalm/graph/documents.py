@@ -441,10 +441,51 @@ def errors_from_pydantic(exc: ValidationError) -> list[FieldError]:
     return errors
 
 
+#: The version of the bundle ``ipalm format`` writes (``ipalm.ingest.sources.write_bundle``).
+BUNDLE_VERSION = 1
+#: The keys of a bundle: the document and what ``ipalm format`` wrote beside it.
+BUNDLE_KEYS = ("ipalm_upload", "document", "files", "source", "notes")
+
+
+def unwrap_bundle(data: Mapping[str, Any]) -> tuple[Any, str]:
+    """The document of an ``ipalm format`` bundle and the path prefix of its problems
+    (``"document"``); any other mapping is itself a document (prefix ``""``).
+
+    A bundle is ``{"ipalm_upload": 1, "document": {...}, "files": {name: local path},
+    "source": ..., "notes": [...]}``: only its document is uploaded (its ``files`` are paths on
+    the machine that formatted it; the files themselves are sent beside the document). Raises
+    DocumentError for a bundle of another version or with keys a bundle has not.
+    """
+    if "ipalm_upload" not in data:
+        return data, ""
+    problems: list[FieldError] = []
+    if data["ipalm_upload"] != BUNDLE_VERSION:
+        problems.append(
+            FieldError(
+                "ipalm_upload",
+                f"an ipalm format bundle of version {data['ipalm_upload']!r}: this server reads"
+                f" version {BUNDLE_VERSION}",
+            )
+        )
+    for key in sorted(set(data) - set(BUNDLE_KEYS), key=str):
+        problems.append(
+            FieldError(str(key), f"not a key of a bundle (it has {', '.join(BUNDLE_KEYS)})")
+        )
+    if not isinstance(data.get("document"), Mapping):
+        problems.append(FieldError("document", "a bundle's document must be a JSON object"))
+    if problems:
+        raise DocumentError(problems)
+    return data["document"], "document"
+
+
 def parse_measurement_document(
     data: Mapping[str, Any] | MeasurementDocument,
 ) -> MeasurementDocument:
-    """Validate a decoded JSON document; raise DocumentError listing every problem with its path."""
+    """Validate a decoded JSON document; raise DocumentError listing every problem with its path.
+
+    An ``ipalm format`` bundle is read as its document (``unwrap_bundle``); the paths of its
+    problems then start with ``document.``.
+    """
     if isinstance(data, MeasurementDocument):
         return data
     if not isinstance(data, Mapping):
@@ -455,7 +496,9 @@ def parse_measurement_document(
                 )
             ]
         )
+    document, prefix = unwrap_bundle(data)
     try:
-        return MeasurementDocument.model_validate(data)
+        return MeasurementDocument.model_validate(document)
     except ValidationError as exc:
-        raise DocumentError(errors_from_pydantic(exc)) from None
+        error = DocumentError(errors_from_pydantic(exc))
+        raise (error.prefixed(prefix) if prefix else error) from None

@@ -76,17 +76,44 @@ def _read_json(path: Path, label: str) -> Any:
         raise DocumentError([FieldError(label, f"{path.name} is not valid JSON: {exc}")]) from None
 
 
+def _experiments_in(path: Path, depth: int) -> list[Path]:
+    """The experiment folders of one path, looking ``depth`` folder levels further down."""
+    if not path.is_dir():
+        return []
+    children = sorted(p for p in path.iterdir() if p.is_dir())
+    sessions = [p for p in children if p.name.startswith("experiment_")]
+    if sessions:  # a session folder (the simulated lab writes its setup.json beside them)
+        return sessions
+    if (path / "setup.json").is_file() and property_folders(path):
+        return [path]
+    if depth == 0:
+        return []
+    return [e for child in children for e in _experiments_in(child, depth - 1)]
+
+
 def experiment_folders(paths: Iterable[Path]) -> list[Path]:
-    """The experiment folders among ``paths``: each is one, or a folder holding some."""
+    """The experiment folders among ``paths``. Each path is an experiment folder (``setup.json``
+    and ``<property>_<k>/data/`` folders), a session folder (``experiment_*`` folders), or a
+    folder whose sub-folders are either (such as ``ipalm demo``'s work folder)."""
     found: list[Path] = []
     for path in paths:
-        if (path / "setup.json").is_file():
-            found.append(path)
-        elif path.is_dir():
-            found += sorted(
-                p for p in path.iterdir() if p.is_dir() and p.name.startswith("experiment_")
-            )
+        found += _experiments_in(path, 1)
     return found
+
+
+def no_experiment_reason(path: Path) -> str:
+    """Why ``experiment_folders`` finds no experiment under ``path``."""
+    if not path.exists():
+        return f"{path} does not exist"
+    if not path.is_dir():
+        return f"{path} is not a folder (ipalm upload takes formatted upload_*.json files)"
+    what = (
+        "an experiment folder holds setup.json and <property>_<k>/data/ folders, a session"
+        " folder holds experiment_* folders"
+    )
+    if (path / "setup.json").is_file():
+        return f"{path} has a setup.json but no <property>_<k>/data/ folder: {what}"
+    return f"no experiment folder in {path} nor in its sub-folders: {what}"
 
 
 def property_folders(experiment: Path) -> list[Path]:
@@ -297,10 +324,19 @@ def format_experiment(path: Path, *, skip_invalid_estimates: bool = False) -> Fo
 def format_experiments(
     paths: Iterable[Path], *, skip_invalid_estimates: bool = False
 ) -> FormatReport:
-    """Format every experiment folder found under ``paths`` (see ``experiment_folders``)."""
+    """Format every experiment folder found under ``paths`` (see ``experiment_folders``); a
+    path holding none is a problem saying why (``no_experiment_reason``)."""
     report = FormatReport()
-    for experiment in experiment_folders(paths):
-        one = format_experiment(experiment, skip_invalid_estimates=skip_invalid_estimates)
-        report.documents += one.documents
-        report.problems += one.problems
+    for path in paths:
+        experiments = experiment_folders([path])
+        if not experiments:
+            report.problems.append((str(path), [FieldError("", no_experiment_reason(path))]))
+        for experiment in experiments:
+            one = format_experiment(experiment, skip_invalid_estimates=skip_invalid_estimates)
+            if not one.documents and not one.problems:
+                one.problems.append(
+                    (str(experiment), [FieldError("", no_experiment_reason(experiment))])
+                )
+            report.documents += one.documents
+            report.problems += one.problems
     return report

@@ -17,12 +17,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ipalm.graph.documents import BUNDLE_VERSION
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.ingest.formatting import experiment_folders, format_experiments
 from ipalm.ingest.legacy import convert_legacy, find_files_beside, load_legacy_json
 from ipalm.ingest.uploader import Outcome, PreparedDocument, rejected_locally
-
-BUNDLE_VERSION = 1
 
 
 @dataclass

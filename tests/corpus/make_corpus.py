@@ -1226,6 +1226,50 @@ def hardening_accounts() -> None:
     )
 
 
+# -- newcomer-cli (issue 22): the ipalm format bundle sent as the document ------------------
+
+
+def newcomer_cli() -> None:
+    """A bundle of ``ipalm format`` as the document is read as its document; these are not."""
+    g = "newcomer-cli"
+
+    def bundle(cid: str, **changes: Any) -> dict[str, Any]:
+        doc = base()
+        doc["upload_id"] = f"corpus-{g}-{cid}"
+        wrapper: dict[str, Any] = {
+            "ipalm_upload": 1,
+            "source": "experiment_1/mass_0",
+            "document": doc,
+            "files": {"img.png": "../lab/experiment_1/mass_0/data/img.png"},
+            "notes": [],
+        }
+        wrapper.update(changes)
+        return wrapper
+
+    bad_doc(
+        g, "bundle-version", "a bundle of version 2", bundle("v", ipalm_upload=2), "ipalm_upload"
+    )
+    bad_doc(
+        g, "bundle-extra-key", "a bundle with a key bundles have not", bundle("k", extra=1), "extra"
+    )
+    bad_doc(
+        g,
+        "bundle-document-list",
+        "a bundle whose document is a list",
+        bundle("l", document=[]),
+        "document",
+    )
+    inner = bundle("inner")
+    inner["document"]["estimates"][0]["elements"][0]["mean"] = "heavy"
+    bad_doc(
+        g,
+        "bundle-bad-mean",
+        "a bundle whose document has a mean that is text: the path starts with document.",
+        inner,
+        "document.estimates[0].elements[0].mean",
+    )
+
+
 def main() -> None:
     """Write every group to its JSONL file."""
     legacy_2022()
@@ -1243,6 +1287,8 @@ def main() -> None:
     hardening_docs_store()
 
     hardening_accounts()
+
+    newcomer_cli()
     total = 0
     for group, cases in CASES.items():
         with (HERE / f"{group}.jsonl").open("w", encoding="utf-8") as f:
