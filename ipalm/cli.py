@@ -304,11 +304,13 @@ def _upload(args: argparse.Namespace) -> int:
 
 def _demo(args: argparse.Namespace) -> int:
     try:
+        import ipalm.sim.lab  # noqa: F401
         from ipalm.demo import print_report, run_demo
     except ImportError as exc:
         print(f"ipalm demo needs the sim extra (pip install 'ipalm[sim]'): {exc}", file=sys.stderr)
         return 1
     from ipalm.client import ClientError
+    from ipalm.graph import StoreUnavailable
 
     try:
         report = run_demo(
@@ -322,11 +324,14 @@ def _demo(args: argparse.Namespace) -> int:
             store_url=args.store,
             files_dir=Path(args.files) if args.files else None,
         )
+    except StoreUnavailable as exc:
+        print(f"ipalm demo: {_one_line(exc)}; {STORE_HINT}", file=sys.stderr)
+        return 1
     except (ValueError, ClientError) as exc:
         print(f"ipalm demo: {exc}", file=sys.stderr)
         return 1
     print_report(report)
-    return 0 if report.rejected == 0 else 1
+    return 0 if report.ok else 1
 
 
 def _priors(store: GraphStore, args: argparse.Namespace) -> int:

@@ -85,7 +85,10 @@ def test_ipalm_demo_on_the_command_line(tmp_path: Path) -> None:
         timeout=600,
     )
     assert done.returncode == 0, done.stderr
-    assert "uploaded 3 measurements (0 already present, 0 rejected) of 1 objects" in done.stdout
+    assert (
+        "uploaded 3 measurements (0 already present, 0 rejected, 0 failed) of 1 objects"
+        in done.stdout
+    )
     assert "belief of 061_foam_brick material: no data -> foam" in done.stdout
     bad = subprocess.run(
         [sys.executable, "-m", "ipalm.cli", "demo", "--actions", "dance", "--out", str(tmp_path)],

@@ -351,8 +351,10 @@ def plan_grasp(
     width, theta, mid = best
     if width > STROKE - margin:
         raise ActionFailed(
-            f"{action} {name}: no grasp: the object is {width * 1000:.0f} mm wide in every "
-            f"horizontal direction, more than the {STROKE * 1000:.0f} mm stroke allows"
+            f"{action} {name}: no grasp: where the pads would hold it the object is"
+            f" {width * 1000:.0f} mm across at its narrowest, more than the"
+            f" {(STROKE - margin) * 1000:.0f} mm a grasp may take (the {STROKE * 1000:.0f} mm"
+            f" stroke less {margin * 1000:.0f} mm of clearance for the open pads)"
         )
     u = np.array([math.cos(theta), math.sin(theta)])
     perp = np.array([-u[1], u[0]])

@@ -68,6 +68,8 @@ __all__ = [
     "ObjectModel",
     "UnknownObject",
     "cache_root",
+    "dataset_id",
+    "is_cached",
     "load_model",
     "resolve_name",
     "silence_stdout",
@@ -264,6 +266,15 @@ def resolve_name(name_or_id: str) -> str:
     raise _unknown(name_or_id, f"{name_or_id!r} {where}")
 
 
+def dataset_id(name_or_id: str) -> str:
+    """The id the lab records a model's measurements under (dataset ``ycb``): the YCB table's
+    id (``"025_mug"``), or the model name when the table has no row for it. Raises
+    ``UnknownObject`` as ``resolve_name`` does."""
+    name = resolve_name(name_or_id)
+    row = _row_for(name)
+    return row.ycb_id if row is not None else name
+
+
 # -- the cache ------------------------------------------------------------------------------
 
 
@@ -390,6 +401,18 @@ def load_model(name_or_id: str, cache_dir: Path | None = None) -> ObjectModel:
         if model is not None:
             return model
         return _build(folder, name, row, stl_path, inputs, digest)
+
+
+def is_cached(name_or_id: str, cache_dir: Path | None = None) -> bool:
+    """Whether ``load_model`` would read the model back from the cache (no V-HACD run)."""
+    name = resolve_name(name_or_id)
+    row = _row_for(name)
+    try:
+        stl = (_stl_dir() / f"{name}.stl").read_bytes()
+    except OSError:
+        return False
+    folder = (cache_dir if cache_dir is not None else cache_root()) / name
+    return _read_cached(folder, name, row, _digest(_inputs(name, stl, row))) is not None
 
 
 def _read_cached(folder: Path, name: str, row: YcbRow | None, digest: str) -> ObjectModel | None:

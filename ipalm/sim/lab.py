@@ -114,8 +114,19 @@ class _Recorder:
 
     def measure(self, measurement: dict[str, Any]) -> dict[str, Any]:
         """Return the measurement (the decorated call: Butler records it)."""
-        print(f"[INFO] {measurement['property_name']}: {measurement.get('params') or ''}")
+        print(f"[INFO] {measurement['property_name']}: {_shown(measurement)}")
         return measurement
+
+
+def _shown(measurement: Mapping[str, Any]) -> str:
+    """What the log line of a measurement shows: its parameters, or a prediction's three most
+    probable labels."""
+    prediction = measurement.get("prediction")
+    if isinstance(prediction, Mapping) and prediction:
+        top = sorted(prediction.items(), key=lambda kv: -kv[1])
+        shown = ", ".join(f"{label} {p:.2f}" for label, p in top[:3])
+        return shown + (f" (and {len(top) - 3} more labels)" if len(top) > 3 else "")
+    return str(measurement.get("params") or "")
 
 
 def _png16(depth_m: np.ndarray, path: Path) -> None:
@@ -380,7 +391,9 @@ def run_lab(
             for action in actions:
                 what = f"{model.name} {action} #{repeat}"
                 if action == "weigh" and not model.mass_known:
-                    run.skipped.append((what, "its mass is not known: nothing to compare with"))
+                    reason = "its mass is not known: nothing to compare with"
+                    run.skipped.append((what, reason))
+                    echo(f"skipped {what}: {reason}")
                     continue
                 try:
                     with timed(run.seconds, action):
