@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import re
 import unicodedata
 from collections import defaultdict
@@ -12,6 +13,7 @@ from email_validator import EmailNotValidError, validate_email
 from starlette.concurrency import run_in_threadpool
 from strawberry.file_uploads import Upload
 
+from ipalm.graph.documents import unwrap_bundle
 from ipalm.graph.errors import DocumentError, FieldError, NotFound, PayloadTooLarge
 from ipalm.graph.model import UserRecord, WriteResult
 from ipalm.graph.names import USERNAME_PATTERN, USERNAME_RULE, name_problem
@@ -181,7 +183,10 @@ def accepted(index: int, result: WriteResult) -> UploadResult:
 
 
 def rejected(index: int, document: Any, errors: list[FieldError]) -> UploadResult:
-    """The result of a refused document."""
+    """The result of a refused document (an ``ipalm format`` bundle: its document's id)."""
+    if isinstance(document, dict):
+        with contextlib.suppress(DocumentError):
+            document = unwrap_bundle(document)[0]
     upload_id = document.get("upload_id") if isinstance(document, dict) else None
     return UploadResult(
         index=index,

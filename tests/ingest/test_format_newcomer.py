@@ -126,3 +126,33 @@ def test_a_formatted_file_uploads_as_the_docs_curl_example_sends_it(
     (stored,) = bare_store.list_measurements(first=10).items
     assert stored.upload_id == bundle["document"]["upload_id"]
     assert stored.image is not None and stored.image.size == len(PNG)
+
+
+BATCH = (
+    "mutation B($uploads: [UploadInput!]!) { uploadMeasurements(uploads: $uploads) {"
+    " accepted uploadId errors { path message } } }"
+)
+
+
+def test_a_refused_bundle_in_a_batch_names_its_documents_upload_id(
+    bare_store: GraphStore, tmp_path: Path
+) -> None:
+    lab = lab_folder(tmp_path)
+    assert run_ipalm("format", str(lab), "--out", str(tmp_path / "out")).returncode == 0
+    (bundle_path,) = (tmp_path / "out").glob("upload_*.json")
+    bundle = json.loads(bundle_path.read_text("utf-8"))
+    bundle["document"]["estimates"][0]["elements"][0]["mean"] = "heavy"
+    bare_store.create_user("lab", "lab@example.org", "Lab")
+    token = auth.new_token()
+    bare_store.create_token("lab", auth.token_hash(token))
+    app = create_app(Settings(seed_on_empty=False), store=bare_store)
+    with TestClient(app) as client:
+        response = client.post(
+            "/graphql",
+            headers={"Authorization": f"Bearer {token}"},
+            json={"query": BATCH, "variables": {"uploads": [{"document": bundle}]}},
+        )
+    (result,) = response.json()["data"]["uploadMeasurements"]
+    assert not result["accepted"]
+    assert result["uploadId"] == bundle["document"]["upload_id"]
+    assert [e["path"] for e in result["errors"]] == ["document.estimates[0].elements[0].mean"]
