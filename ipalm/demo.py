@@ -256,8 +256,6 @@ def run_demo(
         raise ValueError("no object to run: " + "; ".join(reason for _, reason in not_models))
     report = DemoReport(chosen, skipped=list(not_models))
     work_dir.mkdir(parents=True, exist_ok=True)
-    with timed(report.seconds, "models"):
-        report.models_built = build_models(chosen, echo)
     with contextlib.ExitStack() as stack:
         with timed(report.seconds, "server"):
             if server is None:
@@ -268,6 +266,10 @@ def run_demo(
         with timed(report.seconds, "read before"):
             ids = _object_ids(client, chosen)
             before = _snapshot(client, ids)
+        # After the server and the first reads: a store or a token that does not work is
+        # reported before minutes of building models.
+        with timed(report.seconds, "models"):
+            report.models_built = build_models(chosen, echo)
         with timed(report.seconds, "simulate"):
             # Skips are listed once, by the report (print_report), not as they happen.
             run = run_lab(

@@ -132,3 +132,17 @@ def test_a_rejected_upload_prints_the_servers_reason(tmp_path: Path) -> None:
     assert "nothing was uploaded" in done.stdout
     assert unknown.returncode == 1
     assert "UNAUTHENTICATED: the token is unknown" in unknown.stderr
+
+
+def test_a_missing_neo4j_store_is_one_line_before_anything_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from tests.test_cli_errors import closed_port
+
+    url = f"neo4j://127.0.0.1:{closed_port()}"
+    monkeypatch.setenv("IPALM_STORE", url)
+    done = run_ipalm("demo", "--objects", "061", "--out", str(tmp_path / "out"))
+    assert done.returncode == 1
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith(f"ipalm demo: Neo4j at {url} does not answer") and "--store" in line
+    assert not (tmp_path / "out" / "lab").exists()
