@@ -32,13 +32,12 @@ from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from types import MappingProxyType, TracebackType
-from typing import Any, Final
+from typing import TYPE_CHECKING, Any, Final
 
 import httpx
-import numpy as np
-from scipy import stats
 
-from ipalm.priors.mixture import LogNormalMixture
+if TYPE_CHECKING:
+    from ipalm.priors.mixture import LogNormalMixture
 
 __all__ = [
     "BadUserInputError",
@@ -61,6 +60,16 @@ __all__ = [
     "UnauthenticatedError",
     "is_retryable",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    """``LogNormalMixture``, imported on first use (it needs scipy, a second to import)."""
+    if name == "LogNormalMixture":
+        from ipalm.priors.mixture import LogNormalMixture
+
+        return LogNormalMixture
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 DEFAULT_SERVER: Final = "http://127.0.0.1:8000"
 USER_AGENT: Final = "ipalm-client/0.1"
@@ -440,6 +449,13 @@ class PriorResult:
     frozen = dist
 
     def _make_dist(self) -> Any:
+        # scipy and numpy are imported here, on the first distribution asked for: importing
+        # them takes about a second, which every `ipalm upload` would otherwise wait
+        import numpy as np
+        from scipy import stats
+
+        from ipalm.priors.mixture import LogNormalMixture
+
         what = f"{self.family} of {self.property} for {self.category}"
         if self.no_data:
             raise NoDataError(f"no data: the {what} has no distribution")

@@ -74,6 +74,19 @@ def test_importing_the_command_line_leaves_the_heavy_modules_alone() -> None:
     assert done.stdout.strip() == "[]"
 
 
+@pytest.mark.parametrize("module", ["ipalm.client", "ipalm.ingest.uploader"])
+def test_the_client_and_the_uploader_import_no_store_no_pint_no_scipy(module: str) -> None:
+    code = (
+        f"import sys, {module}\n"
+        "heavy = ('ipalm.graph.store', 'pint', 'scipy', 'strawberry', 'neo4j')\n"
+        "print(sorted(m for m in heavy if m in sys.modules))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
+    )
+    assert done.stdout.strip() == "[]"
+
+
 def test_user_create_without_a_terminal_names_password_stdin(tmp_path: Path) -> None:
     done = ipalm(
         "user", "create", "ada", "--email", "ada@example.org", "--organization", "CTU",

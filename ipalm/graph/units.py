@@ -3,10 +3,19 @@
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
-import pint
+if TYPE_CHECKING:
+    import pint
 
-_registry: pint.UnitRegistry[float] = pint.UnitRegistry(autoconvert_offset_to_baseunit=False)
+
+@lru_cache(maxsize=1)
+def unit_registry() -> pint.UnitRegistry[float]:
+    """pint's unit registry, built on first use (importing pint and building it take about
+    0.4 s, which a command that converts no unit should not wait for)."""
+    import pint
+
+    return pint.UnitRegistry(autoconvert_offset_to_baseunit=False)
 
 
 class UnitError(ValueError):
@@ -16,8 +25,11 @@ class UnitError(ValueError):
 @lru_cache(maxsize=4096)
 def parse_unit(text: str) -> pint.Unit:
     """Parse ``text`` as a unit; the empty string is dimensionless. Raises UnitError."""
+    import pint
+
+    registry = unit_registry()
     try:
-        unit = _registry.Unit(text) if text.strip() else _registry.dimensionless
+        unit = registry.Unit(text) if text.strip() else registry.dimensionless
     except (
         pint.errors.UndefinedUnitError,
         pint.errors.DefinitionSyntaxError,
@@ -46,7 +58,7 @@ def conversion_factor(unit: str, canonical: str) -> float:
             f"unit {unit!r} ({source.dimensionality}) cannot be converted to {canonical!r}"
             f" ({target.dimensionality})"
         )
-    quantity = _registry.Quantity(1.0, source)
+    quantity = unit_registry().Quantity(1.0, source)
     if not quantity._is_multiplicative:  # offset units such as degC
         raise UnitError(f"unit {unit!r} has an offset and cannot be used here")
     return float(quantity.to(target).magnitude)
