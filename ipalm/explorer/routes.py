@@ -32,7 +32,8 @@ from ipalm.explorer.views import (
     object_view,
     objects_view,
 )
-from ipalm.graph.errors import StoreUnavailable
+from ipalm.graph.errors import DocumentError, StoreUnavailable
+from ipalm.graph.globalids import store_id
 from ipalm.graph.storecalls import store_call
 
 #: The longest query parameter value read; longer ones are cut (a search box, not a payload).
@@ -149,7 +150,11 @@ async def series_csv(request: Request) -> Response:
     """``/measurements/{id}/series/{index}.csv``: one sensor output's samples, whole, as CSV
     (a download; the page plots at most ``SERIES_PLOT_POINTS`` of them)."""
     ex = _explorer(request)
-    measurement = await store_call(ex.store, ex.store.get_measurement, request.path_params["id"])
+    try:
+        measurement_id = store_id(request.path_params["id"], "Measurement")
+    except DocumentError as exc:
+        return await page_not_found(request, exc)
+    measurement = await store_call(ex.store, ex.store.get_measurement, measurement_id)
     index = request.path_params["index"]
     if measurement is None or not 0 <= index < len(measurement.sensor_outputs):
         return await page_not_found(request, LookupError("no such series"))

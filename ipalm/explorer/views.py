@@ -16,6 +16,7 @@ from typing import Any, TypeVar
 
 from ipalm.explorer.plots import Plot, density_plot, fmt, probability_bars, series_plot
 from ipalm.graph.errors import DocumentError, IpalmError, NotFound
+from ipalm.graph.globalids import store_id, to_global_id
 from ipalm.graph.model import (
     CategoryRecord,
     FileRecord,
@@ -68,6 +69,38 @@ class Explorer:
 
 
 # -- small helpers --------------------------------------------------------------------------
+
+#: The fewest characters of an id a table shows (its end: ids made close together share
+#: their start, the time).
+SHORT_ID = 8
+
+
+def short_ids(ids: Sequence[str]) -> dict[str, str]:
+    """Each id's shortest end, of at least ``SHORT_ID`` characters, that no other id of
+    ``ids`` ends with: what a page shows of it (the whole id is copied)."""
+    distinct = sorted(set(ids))
+    out: dict[str, str] = {}
+    for i in distinct:
+        n = min(SHORT_ID, len(i))
+        while n < len(i) and any(o != i and o.endswith(i[-n:]) for o in distinct):
+            n += 1
+        out[i] = i[-n:]
+    return out
+
+
+def with_short_ids(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Measurement rows with their ``short_id``, distinct among the rows."""
+    shown = short_ids([r["id"] for r in rows])
+    return [{**r, "short_id": shown[r["id"]]} for r in rows]
+
+
+def page_id(value: str, type_name: str, back: str, back_label: str) -> str:
+    """The store id a page's URL names, by store id or global ID; PageNotFound for the
+    global ID of another type."""
+    try:
+        return store_id(value, type_name)
+    except DocumentError as exc:
+        raise PageNotFound(f"“{value}” {exc.errors[0].message}.", back, back_label) from None
 
 
 def object_label(obj: ObjectInstanceRecord) -> str:
@@ -192,7 +225,7 @@ def home_view(ex: Explorer) -> dict[str, Any]:
     latest = ex.store.list_measurements(first=LATEST_UPLOADS, order="-created")
     return {
         "counts": [(label, counts.get(key, 0)) for key, label in HOME_COUNTS],
-        "latest": [measurement_row(m) for m in latest.items],
+        "latest": with_short_ids([measurement_row(m) for m in latest.items]),
     }
 
 
@@ -381,6 +414,7 @@ def _summary(answer: PriorAnswer) -> dict[str, Any]:
 
 def object_view(ex: Explorer, object_id: str, after: str | None) -> dict[str, Any]:
     """An object with its identifiers, images, measurements, beliefs and grasp proposals."""
+    object_id = page_id(object_id, "ObjectInstance", "/objects", "all objects")
     (obj,) = ex.store.get_object_instances([object_id])
     if obj is None:
         raise PageNotFound(
@@ -416,14 +450,14 @@ def object_view(ex: Explorer, object_id: str, after: str | None) -> dict[str, An
                 ("category", obj.category),
                 ("owner", obj.owner),
                 ("created", obj.created.strftime("%Y-%m-%d %H:%M UTC")),
-                ("id", obj.id),
             ],
+            "global_id": to_global_id("ObjectInstance", obj.id),
             "category": obj.category,
             "other": obj.other,
         },
         "same": [{"id": o.id, "name": object_label(o), "dataset": o.dataset} for o in same],
         "images": images,
-        "measurements": [measurement_row(m) for m in page.items],
+        "measurements": with_short_ids([measurement_row(m) for m in page.items]),
         "measurement_total": page.total_count,
         "next_after": page.end_cursor if page.has_next_page else None,
         "paged": bool(after),
@@ -578,6 +612,7 @@ def _pose(label: str, pose: Any) -> dict[str, Any] | None:
 
 def measurement_view(ex: Explorer, measurement_id: str) -> dict[str, Any]:
     """A measurement: its sensor outputs plotted, its files, estimates, setup and poses."""
+    measurement_id = page_id(measurement_id, "Measurement", "/objects", "all objects")
     m = ex.store.get_measurement(measurement_id)
     if m is None:
         raise PageNotFound(
@@ -666,7 +701,12 @@ def measurement_view(ex: Explorer, measurement_id: str) -> dict[str, Any]:
     ]
     return {
         "m": measurement_row(m),
-        "object": {"id": m.object_instance.id, "name": object_label(m.object_instance)},
+        "global_id": to_global_id("Measurement", m.id),
+        "object": {
+            "id": m.object_instance.id,
+            "global_id": to_global_id("ObjectInstance", m.object_instance.id),
+            "name": object_label(m.object_instance),
+        },
         "method": m.method,
         "upload_id": m.upload_id,
         "setup": [

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import base64
 import binascii
+import re
 
 from ipalm.graph.errors import DocumentError, FieldError
 
 NODE_TYPES = frozenset({"ObjectInstance", "Measurement", "Setup", "User", "GraspProposal"})
 #: Every type a global ID may name: the nodes and the leaderboards' submissions.
 ID_TYPES = NODE_TYPES | {"Submission"}
+#: The form of a store id (``timestamps.new_id``: hex time, counter, random).
+STORE_ID = re.compile(r"[0-9a-f]{28}")
 
 
 def to_global_id(type_name: str, raw_id: str) -> str:
@@ -59,3 +62,14 @@ def store_id(value: str, type_name: str, path: str = "id") -> str:
     if found != type_name:
         raise DocumentError([FieldError(path, f"names a {found}, not a {type_name}")])
     return raw_id
+
+
+def any_id(value: str, path: str = "id") -> tuple[str | None, str]:
+    """(type name, store id) of a global ID, or (None, value) for a store id of a type not
+    known yet; BAD_USER_INPUT for a value that is neither."""
+    decoded = decode_global_id(value)
+    if decoded is not None:
+        return decoded
+    if STORE_ID.fullmatch(value) is None:
+        raise DocumentError([FieldError(path, "not a valid ID: give a global ID or a store id")])
+    return None, value

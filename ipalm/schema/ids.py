@@ -5,6 +5,7 @@ from __future__ import annotations
 from ipalm.graph.globalids import (
     ID_TYPES,
     NODE_TYPES,
+    any_id,
     decode_global_id,
     expect_global_id,
     parse_global_id,
@@ -15,6 +16,7 @@ from ipalm.graph.globalids import (
 __all__ = [
     "ID_TYPES",
     "NODE_TYPES",
+    "any_id",
     "decode_global_id",
     "expect_global_id",
     "parse_global_id",

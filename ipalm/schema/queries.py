@@ -17,7 +17,7 @@ from ipalm.schema.benchmark import (
     resolve_leaderboard,
 )
 from ipalm.schema.grasps import GraspProposal, load_grasp_proposal, resolve_grasp_proposals
-from ipalm.schema.ids import NODE_TYPES, expect_global_id, parse_global_id
+from ipalm.schema.ids import NODE_TYPES, any_id, store_id
 from ipalm.schema.priors import (
     Prior,
     resolve_belief,
@@ -72,7 +72,7 @@ class MeasurementFilterInput:
     def to_store(self) -> MeasurementFilter:
         """The store's filter for these values."""
         object_id = (
-            expect_global_id(self.object_instance, "ObjectInstance", "filter.objectInstance")
+            store_id(self.object_instance, "ObjectInstance", "filter.objectInstance")
             if self.object_instance is not None
             else None
         )
@@ -103,30 +103,47 @@ class ObjectInstanceFilterInput:
     has_measurements: bool | None = None
 
 
+#: The node types a store id is looked up in, most often meant first.
+NODE_LOOKUP_ORDER = ("ObjectInstance", "Measurement", "Setup", "GraspProposal", "User")
+
+
+async def _node(info: Ctx, type_name: str, raw_id: str) -> Node | None:
+    """The ``type_name`` node of store id ``raw_id``, or None."""
+    if type_name not in NODE_TYPES:  # a submission is a leaderboard entry, not a node
+        return None
+    loaders = info.context.loaders
+    if type_name == "Measurement":
+        found = await loaders.measurements.load(raw_id)
+        return measurement_type(found) if found else None
+    if type_name == "ObjectInstance":
+        obj = await loaders.objects.load(raw_id)
+        return object_type(obj) if obj else None
+    if type_name == "Setup":
+        setup = await loaders.setups.load(raw_id)
+        return setup_type(setup) if setup else None
+    if type_name == "GraspProposal":
+        return await load_grasp_proposal(info, raw_id)
+    user = await loaders.users.load(raw_id)
+    return user_type(user) if user else None
+
+
 @strawberry.type
 class Query:
     """Everything ipalm serves to read."""
 
-    @strawberry.field(description="Any node by its global ID (null if there is none).")
+    @strawberry.field(
+        description="Any node by its global ID or its store id (null if there is none)."
+    )
     async def node(self, info: Ctx, id: strawberry.ID) -> Node | None:
-        """Relay's node lookup."""
-        type_name, raw_id = parse_global_id(id)
-        if type_name not in NODE_TYPES:  # a submission is a leaderboard entry, not a node
-            return None
-        loaders = info.context.loaders
-        if type_name == "Measurement":
-            found = await loaders.measurements.load(raw_id)
-            return measurement_type(found) if found else None
-        if type_name == "ObjectInstance":
-            obj = await loaders.objects.load(raw_id)
-            return object_type(obj) if obj else None
-        if type_name == "Setup":
-            setup = await loaders.setups.load(raw_id)
-            return setup_type(setup) if setup else None
-        if type_name == "GraspProposal":
-            return await load_grasp_proposal(info, raw_id)
-        user = await loaders.users.load(raw_id)
-        return user_type(user) if user else None
+        """Relay's node lookup; a store id (as the pages show) is looked up in every type."""
+        type_name, raw_id = any_id(id)
+        if type_name is not None:
+            return await _node(info, type_name, raw_id)
+        for candidate in NODE_LOOKUP_ORDER:
+            found = await _node(info, candidate, raw_id)
+            if found is not None:
+                return found
+        return None
 
     @strawberry.field(description="Object instances, filtered and paginated.")
     async def object_instances(
@@ -159,7 +176,7 @@ class Query:
     ) -> ObjectInstance | None:
         """An object instance, or NOT_FOUND."""
         if id is not None:
-            raw = expect_global_id(id, "ObjectInstance")
+            raw = store_id(id, "ObjectInstance")
             found = await info.context.loaders.objects.load(raw)
         elif dataset is not None and dataset_id is not None:
             found = await store_call(
@@ -240,7 +257,7 @@ class Query:
     @strawberry.field(description="One measurement by id.")
     async def measurement(self, info: Ctx, id: strawberry.ID) -> Measurement:
         """A measurement, or NOT_FOUND."""
-        found = await info.context.loaders.measurements.load(expect_global_id(id, "Measurement"))
+        found = await info.context.loaders.measurements.load(store_id(id, "Measurement"))
         if found is None:
             raise NotFound("no such measurement")
         return measurement_type(found)

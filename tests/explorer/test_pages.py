@@ -410,3 +410,53 @@ def test_an_unknown_task_is_a_404_with_a_way_back(client: TestClient, boards: Gr
 def test_a_store_without_tasks_says_how_to_seed_them(client: TestClient) -> None:
     html = client.get("/benchmark").text
     assert "There are no benchmark tasks yet" in html and "ipalm bench seed" in html
+
+
+def shown_ids(html: str) -> list[str]:
+    """The (possibly shortened) ids the measurement tables of a page show."""
+    return re.findall(
+        r'<a href="/measurements/[^"]+" title="[^"]+"><code>…([0-9a-f]+)</code>', html
+    )
+
+
+def test_every_page_id_is_copyable_distinct_and_taken_in_both_forms(
+    client: TestClient, browsed: Browsed, store: GraphStore
+) -> None:
+    """Issue 22: the ids a page shows are distinct, copyable, and work in the API and pages."""
+    from ipalm.graph.globalids import to_global_id
+
+    for path in ("/", f"/objects/{browsed.banana}", f"/objects/{browsed.sample}"):
+        html = client.get(path).text
+        shown = shown_ids(html)
+        assert shown and len(set(shown)) == len(shown), (path, shown)
+        full = re.findall(r'<a href="/measurements/([0-9a-f]+)" title="\1">', html)
+        assert len(full) == len(shown)
+        for short, whole in zip(shown, full, strict=True):
+            assert whole.endswith(short) and len(short) >= 8
+            assert f'data-copy="{whole}"' in html
+    gid = to_global_id("ObjectInstance", browsed.banana)
+    page = client.get(f"/objects/{browsed.banana}").text
+    assert f'<code class="id">{gid}</code>' in page and f'data-copy="{gid}"' in page
+    assert f'data-copy="{browsed.banana}"' in page
+    by_global = client.get(f"/objects/{gid}")
+    assert by_global.status_code == 200 and "<h1>banana</h1>" in by_global.text
+    mid = browsed.series_measurement
+    mgid = to_global_id("Measurement", mid)
+    measurement = client.get(f"/measurements/{mid}").text
+    assert f'data-copy="{mgid}"' in measurement and f'data-copy="{mid}"' in measurement
+    assert client.get(f"/measurements/{mgid}").status_code == 200
+    assert client.get(f"/measurements/{mgid}/series/0.csv").status_code == 200
+    wrong = client.get(f"/objects/{mgid}")
+    assert wrong.status_code == 404 and "not a ObjectInstance" in wrong.text
+    for value in (browsed.banana, gid):
+        answer = client.post(
+            "/graphql",
+            json={
+                "query": 'query($id: ID!) { belief(objectInstance: $id, property: "mass")'
+                " { measurementCount } objectInstance(id: $id) { commonName } }",
+                "variables": {"id": value},
+            },
+        ).json()
+        assert answer["data"]["objectInstance"] == {"commonName": "banana"}, answer
+    assert client.get("/static/copy.js").status_code == 200
+    assert '<script src="/static/copy.js"></script>' in page

@@ -95,3 +95,85 @@ def test_mutations_take_store_ids_and_refuse_other_types(api: Api) -> None:
     deleted = api.gql(DELETE, {"id": raw}, token)["deleteMeasurement"]
     assert deleted == {"id": gid, "deleted": True}
     assert api.store.counts()["measurements"] == 0
+
+
+def test_every_id_argument_takes_the_store_id_the_pages_show(api: Api) -> None:
+    """Issue 22: pages show store ids; every ID argument takes them as well as global IDs."""
+    from ipalm.graph.model import GraspProposalInput
+
+    token = api.user("alice")
+    api.store.upsert_material("ceramic")
+    api.gql(UPLOAD, {"document": document()}, token)
+    (m,) = api.store.list_measurements().items
+    obj, setup = m.object_instance.id, m.setup.id
+    (proposal,) = api.store.write_grasp_proposals(
+        obj,
+        "robotiq_2f85",
+        [GraspProposalInput((0.0, 0.0, 0.1), (0.0, 0.0, 0.0, 1.0), 0.04, (0.0, 0.0, -1.0), 0.5)],
+        "alice",
+    )
+    queries = [
+        ("query($id: ID!) { objectInstance(id: $id) { id } }", obj, "ObjectInstance"),
+        ("query($id: ID!) { measurement(id: $id) { id } }", m.id, "Measurement"),
+        ("query($id: ID!) { node(id: $id) { id } }", obj, "ObjectInstance"),
+        ("query($id: ID!) { node(id: $id) { id } }", m.id, "Measurement"),
+        ("query($id: ID!) { node(id: $id) { id } }", setup, "Setup"),
+        (
+            'query($id: ID!) { belief(objectInstance: $id, property: "mass")'
+            " { measurementCount } }",
+            obj,
+            "ObjectInstance",
+        ),
+        (
+            "query($id: ID!) { graspProposals(objectInstance: $id) { totalCount } }",
+            obj,
+            "ObjectInstance",
+        ),
+        (
+            "query($id: ID!) { measurements(filter: {objectInstance: $id}) { totalCount } }",
+            obj,
+            "ObjectInstance",
+        ),
+        (
+            'query($id: ID!) { materialPrior(material: "ceramic", property: "density",'
+            " setup: $id) { instanceCount } }",
+            setup,
+            "Setup",
+        ),
+    ]
+    for query, raw, type_name in queries:
+        by_raw = api.gql(query, {"id": raw})
+        by_global = api.gql(query, {"id": to_global_id(type_name, raw)})
+        assert by_raw == by_global, query
+        assert "null" not in str(by_raw.values()), (query, by_raw)
+    assert api.gql("query($id: ID!) { node(id: $id) { id } }", {"id": m.id})["node"] == {
+        "id": to_global_id("Measurement", m.id)
+    }
+    assert (
+        api.gql(
+            "query($id: ID!) { measurements(filter: {objectInstance: $id}) { totalCount } }",
+            {"id": obj},
+        )["measurements"]["totalCount"]
+        == 1
+    )
+    outcome = api.gql(
+        "mutation($p: ID!, $m: ID) { recordGraspOutcome(proposal: $p, success: true,"
+        " measurement: $m) { id } }",
+        {"p": proposal.id, "m": m.id},
+        token,
+    )["recordGraspOutcome"]
+    assert outcome == {"id": to_global_id("GraspProposal", proposal.id)}
+
+
+def test_a_value_that_is_no_kind_of_id_names_its_argument(api: Api) -> None:
+    error = api.error('{ node(id: "garbage") { id } }')
+    assert error["extensions"]["code"] == "BAD_USER_INPUT"
+    assert error["extensions"]["fields"][0]["path"] == "id"
+    assert "store id" in error["extensions"]["fields"][0]["message"]
+    missing = api.gql('{ node(id: "0123456789abcdef0123456789ab") { id } }')
+    assert missing == {"node": None}
+    wrong = api.error(
+        'query($id: ID!) { belief(objectInstance: $id, property: "mass") { instanceCount } }',
+        {"id": to_global_id("Measurement", "0123456789abcdef0123456789ab")},
+    )
+    assert [f["path"] for f in wrong["extensions"]["fields"]] == ["objectInstance"]
