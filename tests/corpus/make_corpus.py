@@ -1226,6 +1226,36 @@ def hardening_accounts() -> None:
     )
 
 
+# -- newcomer-web (issue 22: ids, links) ---------------------------------------------------
+
+
+def newcomer_web() -> None:
+    """Requests of issue 22's web points that must be refused with their argument named."""
+    g = "newcomer-web"
+    measurement = "TWVhc3VyZW1lbnQ6MDEyMzQ1Njc4OWFiY2RlZjAxMjM0NTY3ODlhYg=="  # Measurement:0123...
+    for cid, query, field in [
+        ("node-truncated-id", '{ node(id: "18f2bcac") { id } }', "id"),
+        ("node-id-with-ellipsis", '{ node(id: "…85994a12") { id } }', "id"),
+        (
+            "belief-of-a-measurement",
+            f'{{ belief(objectInstance: "{measurement}", property: "mass") {{ instanceCount }} }}',
+            "objectInstance",
+        ),
+        (
+            "grasps-of-a-measurement",
+            f'{{ graspProposals(objectInstance: "{measurement}") {{ totalCount }} }}',
+            "objectInstance",
+        ),
+        (
+            "filter-object-is-a-measurement",
+            f'{{ measurements(filter: {{objectInstance: "{measurement}"}}) {{ totalCount }} }}',
+            "filter.objectInstance",
+        ),
+    ]:
+        request = {"kind": "graphql", "query": query}
+        case(g, cid, f"{cid}: names its argument", request, 200, "BAD_USER_INPUT", field)
+
+
 def main() -> None:
     """Write every group to its JSONL file."""
     legacy_2022()
@@ -1243,6 +1273,8 @@ def main() -> None:
     hardening_docs_store()
 
     hardening_accounts()
+
+    newcomer_web()
     total = 0
     for group, cases in CASES.items():
         with (HERE / f"{group}.jsonl").open("w", encoding="utf-8") as f:
