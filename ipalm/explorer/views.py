@@ -378,16 +378,43 @@ def _belief_plots(ex: Explorer, obj: ObjectInstanceRecord) -> list[dict[str, Any
         top = sorted(belief.probabilities, key=lambda p: -p.p)[:8]
         bars = [(p.label, p.p, p.lower, p.upper) for p in top]
         plot = probability_bars(f"belief-{name}", f"{name} belief", bars, series="belief")
+        title = name
+        reference = obj.category if name == "category" else None
+        sensed = _sensed_labels(ex, obj, name) if reference is not None else None
         out.append(
             {
                 "plot": plot,
-                "title": name,
+                "title": title,
                 "belief": _summary(belief),
                 "prior": None,
                 "own_measurements": belief.measurement_count,
+                # The stored category is what the object is; the sensors' outputs are what
+                # its measurements say, which may disagree (a vision model's guess).
+                "reference": reference,
+                "sensed": sensed,
+                "disagrees": sensed is not None and sensed["top"] != reference,
             }
         )
     return out
+
+
+def _sensed_labels(ex: Explorer, obj: ObjectInstanceRecord, name: str) -> dict[str, Any] | None:
+    """The mean of the classifier outputs of ``name`` about ``obj`` (its top labels and their
+    number), or None without any."""
+    totals: dict[str, float] = {}
+    n = 0
+    for row in ex.store.label_stats(name, object_ids=[obj.id]):
+        n += row.n
+        for label, value in row.total.items():
+            totals[label] = totals.get(label, 0.0) + value
+    if n == 0 or not totals:
+        return None
+    ranked = sorted(totals.items(), key=lambda t: (-t[1], t[0]))
+    return {
+        "top": ranked[0][0],
+        "text": ", ".join(f"{label} {value / n:.2f}" for label, value in ranked[:3]),
+        "outputs": n,
+    }
 
 
 def _band(answer: PriorAnswer) -> tuple[float, float] | None:
@@ -447,7 +474,7 @@ def object_view(ex: Explorer, object_id: str, after: str | None) -> dict[str, An
                 ("dataset id", obj.dataset_id),
                 ("maker", obj.maker),
                 ("common name", obj.common_name),
-                ("category", obj.category),
+                ("reference category", obj.category),
                 ("owner", obj.owner),
                 ("created", obj.created.strftime("%Y-%m-%d %H:%M UTC")),
             ],

@@ -460,3 +460,36 @@ def test_every_page_id_is_copyable_distinct_and_taken_in_both_forms(
         assert answer["data"]["objectInstance"] == {"commonName": "banana"}, answer
     assert client.get("/static/copy.js").status_code == 200
     assert '<script src="/static/copy.js"></script>' in page
+
+
+def test_the_reference_category_and_the_sensors_estimate_do_not_contradict(
+    client: TestClient, store: GraphStore, browsed: Browsed
+) -> None:
+    """Issue 22: the banana is a fruit; a vision estimate of "box" is shown as the sensors'
+    estimate beside the reference, never as a second, unlabelled category."""
+    labels = [c.name for c in store.categories()]
+    guess = [{"label": label, "p": 1.0 if label == "box" else 0.0} for label in labels]
+    doc = {
+        "upload_id": "banana-looks-like-a-box",
+        "object_instance": {
+            "dataset": "sim",
+            "dataset_id": "011_banana",
+            "common_name": "banana",
+            "category": "fruit",
+        },
+        "setup": [{"type": "camera", "name": "sim_d435"}],
+        "estimates": [{"property": "category", "probabilities": guess}],
+    }
+    result = store.write_measurement(doc, "alice")
+    (m,) = store.get_measurements([result.measurement_id])
+    assert m is not None
+    html = client.get(f"/objects/{m.object_instance.id}").text
+    assert "<dt>reference category</dt>" in html
+    assert "<dt>category</dt>" not in html
+    reference = re.search(r'<p class="reference">(.*?)</p>', html, re.S)
+    assert reference, "no reference line beside the category belief"
+    text = re.sub(r"<[^>]+>", "", reference.group(1))
+    assert text.startswith("Reference: fruit; estimated by sensors: box 1.00")
+    assert "(the mean of 1 classifier output)" in text
+    assert "The sensors disagree with the reference category" in text
+    assert "Belief, the reference category's instances updated" in html
