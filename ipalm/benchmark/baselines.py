@@ -15,12 +15,13 @@ from collections import Counter
 
 from ipalm.benchmark.service import submit_estimates
 from ipalm.benchmark.tasks import BenchmarkTask
+from ipalm.graph.algorithms import own_algorithm
 from ipalm.graph.errors import DocumentError, NotFound
 from ipalm.graph.model import JsonObject, SubmissionRecord
 from ipalm.graph.store import GraphStore
 from ipalm.priors.lookup import PriorAnswer, category_prior
 
-BASELINE_ALGORITHM = "https://github.com/ipalm/ipalm/blob/main/ipalm/benchmark/baselines.py"
+BASELINE_ALGORITHM = own_algorithm("ipalm/benchmark/baselines.py")
 BASELINE_SETUP = "category prior (no sensing)"
 
 

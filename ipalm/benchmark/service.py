@@ -10,6 +10,7 @@ from urllib.parse import urlsplit
 from ipalm.benchmark.scoring import score
 from ipalm.benchmark.submissions import ParsedSubmission, parse_submission
 from ipalm.benchmark.tasks import BenchmarkTask, task_and_modality
+from ipalm.graph.algorithms import is_invented, is_own_form, own_path
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.graph.model import JsonObject, LabelKind, SubmissionRecord
 from ipalm.graph.normalize import canonical_json
@@ -48,9 +49,17 @@ def _url(value: str | None, path: str, errors: list[FieldError]) -> str:
     text = _text(value, path, errors, MAX_URL_LENGTH)
     if not text:
         return ""
+    if is_own_form(text):  # ipalm's own code, by its package URL (ipalm.graph.algorithms)
+        return text
     parts = urlsplit(text)
     if parts.scheme.lower() not in ("http", "https") or not parts.netloc:
-        errors.append(FieldError(path, "must be an http:// or https:// URL"))
+        errors.append(
+            FieldError(
+                path,
+                "must be an http:// or https:// URL (or ipalm's own code as"
+                " pkg:pypi/ipalm@VERSION#PATH)",
+            )
+        )
         return ""
     if any(c.isspace() or not c.isprintable() for c in text):
         errors.append(FieldError(path, "must not contain spaces or control characters"))
@@ -111,6 +120,7 @@ def submit_estimates(
                 total[count] = own.get(count)
         total["filled_by_baseline"] = fill_count
         total["own"] = {k: v for k, v in own.items() if k not in ("ci", "kind")}
+    _supersede_invented(store, task, key, algorithm)
     record = SubmissionRecord(
         id=new_id(),
         key=key,
@@ -129,6 +139,17 @@ def submit_estimates(
         estimates=tuple(estimates),
     )
     return store.write_submission(record)
+
+
+def _supersede_invented(store: GraphStore, task: BenchmarkTask, key: str, algorithm: str) -> None:
+    """Delete the entry stored under ``key`` when it names the same code of ipalm's by an
+    invented address (an older release's): the entry is stored again with ``algorithm``."""
+    path = own_path(algorithm)
+    if path is None:
+        return
+    for old in store.submissions(task.name):
+        if old.key == key and is_invented(old.algorithm) and own_path(old.algorithm) == path:
+            store.delete_submission(old.id)
 
 
 def filled_by_baseline(

@@ -25,6 +25,7 @@ from typing import Any
 from ipalm.benchmark.ground_truth import SIMULATION, GroundTruth, simulation
 from ipalm.benchmark.service import submit_estimates
 from ipalm.benchmark.tasks import BenchmarkTask, install_tasks
+from ipalm.graph.algorithms import canonical_algorithm, own_algorithm
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.graph.model import JsonObject, SubmissionRecord
 from ipalm.graph.normalize import canonical_json
@@ -177,7 +178,9 @@ def read_lab_run(experiment_dirs: Sequence[Path]) -> tuple[list[JsonObject], lis
                 }
             )
             trials[key] += 1
-            level.algorithm = level.algorithm or doc.get("repository")
+            repository = doc.get("repository")
+            if level.algorithm is None and isinstance(repository, str):
+                level.algorithm = canonical_algorithm(repository)
             level.estimates[str(doc["property_name"])].append(value)
     if errors:
         raise DocumentError(errors)
@@ -274,7 +277,7 @@ def submit_lab_run(
                 task,
                 estimates,
                 setup=setup,
-                algorithm=level.algorithm or "ipalm/sim/actions.py",
+                algorithm=level.algorithm or own_algorithm("ipalm/sim/actions.py"),
                 version=f"noise-x{level.noise_scale:g}",
                 modality=prop.modality,
                 owner=None,

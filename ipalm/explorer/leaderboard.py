@@ -18,6 +18,7 @@ from ipalm.benchmark.cache import BoardCache
 from ipalm.benchmark.metrics import MetricInfo, metric_infos
 from ipalm.benchmark.tasks import MODALITIES, BenchmarkTask, resolve_modality
 from ipalm.explorer.plots import Plot, fmt, interval_plot
+from ipalm.graph.algorithms import canonical_algorithm
 from ipalm.graph.errors import DocumentError
 from ipalm.graph.model import SubmissionRecord
 
@@ -188,9 +189,9 @@ def _row(
         rank=entry.rank,
         submission_id=s.id,
         setup=s.setup,
-        algorithm=s.algorithm,
-        algorithm_href=_link(s.algorithm),
-        algorithm_text=_short(s.algorithm),
+        algorithm=canonical_algorithm(s.algorithm),
+        algorithm_href=_link(canonical_algorithm(s.algorithm)),
+        algorithm_text=_short(canonical_algorithm(s.algorithm)),
         version=s.version,
         modality=s.modality,
         owner=s.owner,

@@ -15,6 +15,7 @@ from functools import partial
 from typing import Any, TypeVar
 
 from ipalm.explorer.plots import Plot, density_plot, fmt, probability_bars, series_plot
+from ipalm.graph.algorithms import canonical_algorithm
 from ipalm.graph.errors import DocumentError, IpalmError, NotFound
 from ipalm.graph.globalids import store_id, to_global_id
 from ipalm.graph.model import (
@@ -174,7 +175,10 @@ def measurement_row(m: MeasurementRecord) -> dict[str, Any]:
         "id": m.id,
         "object_id": m.object_instance.id,
         "object": object_label(m.object_instance),
-        "setup": ", ".join(el.name for el in m.setup.elements),
+        "setup": ", ".join(
+            canonical_algorithm(el.name) if el.type == "algorithm" else el.name
+            for el in m.setup.elements
+        ),
         "estimates": estimate_text(m),
         "time": (m.measured_at or m.created).strftime("%Y-%m-%d %H:%M UTC"),
         "owner": m.owner,
@@ -495,7 +499,7 @@ def object_view(ex: Explorer, object_id: str, after: str | None) -> dict[str, An
                 "gripper": g.gripper,
                 "score": f"{g.score:.3f}",
                 "width": fmt(g.width, "m"),
-                "algorithm": g.algorithm.repository if g.algorithm else None,
+                "algorithm": canonical_algorithm(g.algorithm.repository) if g.algorithm else None,
                 "outcome": None
                 if g.outcome is None
                 else ("success" if g.outcome.success else "failure")
@@ -688,7 +692,8 @@ def measurement_view(ex: Explorer, measurement_id: str) -> dict[str, Any]:
                 "kind": e.kind,
                 "method": e.method,
                 "ground_truth": e.ground_truth,
-                "algorithm": f"{e.algorithm.repository} {e.algorithm.version or ''}".strip()
+                "algorithm": f"{canonical_algorithm(e.algorithm.repository)}"
+                f" {e.algorithm.version or ''}".strip()
                 if e.algorithm
                 else None,
                 "elements": [
@@ -737,7 +742,11 @@ def measurement_view(ex: Explorer, measurement_id: str) -> dict[str, Any]:
         "method": m.method,
         "upload_id": m.upload_id,
         "setup": [
-            {"type": el.type, "name": el.name, "parameters": el.parameters}
+            {
+                "type": el.type,
+                "name": canonical_algorithm(el.name) if el.type == "algorithm" else el.name,
+                "parameters": el.parameters,
+            }
             for el in m.setup.elements
         ],
         "outputs": outputs,

@@ -21,11 +21,11 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from importlib import metadata
 from typing import Any
 
 import numpy as np
 
+from ipalm.graph.algorithms import ipalm_version, own_algorithm
 from ipalm.graph.errors import NotFound
 from ipalm.graph.model import AlgorithmRecord, GraspOutcome, GraspProposalInput
 from ipalm.graph.store import GraphStore
@@ -39,14 +39,14 @@ CAMERA_RADIUS_M = 0.6
 CAMERA_ELEVATION = math.radians(50)
 
 
-def _version() -> str:
-    try:
-        return metadata.version("ipalm")
-    except metadata.PackageNotFoundError:  # pragma: no cover - a source checkout without install
-        return "0"
-
-
-ALGORITHM = AlgorithmRecord("https://github.com/ipalm/ipalm/tree/main/ipalm/grasping", _version())
+#: The proposals' algorithm: this package's grasping code (a package URL), at this version.
+ALGORITHM = AlgorithmRecord(own_algorithm("ipalm/grasping"), ipalm_version())
+#: The module of each scorer, the algorithm of the proposals it scores.
+SCORER_MODULES = {
+    "learned": "ipalm/grasping/learned.py",
+    "geometric": "ipalm/grasping/scoring.py",
+    "random": "ipalm/grasping/scoring.py",
+}
 
 
 @dataclass
@@ -240,7 +240,7 @@ def propose_for_object(
                     score=float(c.score if c.score is not None else 0.0),
                     scores={scorer: float(c.score if c.score is not None else 0.0)},
                     algorithm=AlgorithmRecord(
-                        f"{ALGORITHM.repository}#{scorer}", ALGORITHM.version
+                        own_algorithm(SCORER_MODULES[scorer]), ALGORITHM.version
                     ),
                     assumed_properties={
                         **record,

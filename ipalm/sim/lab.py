@@ -26,26 +26,20 @@ import json
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from ipalm.graph.algorithms import own_algorithm
 from ipalm.ingest.recorder import Butler, add_object_context, add_tmp_files
 
 ACTIONS = ("weigh", "squeeze", "look", "measure_size")
 
 
-def _version() -> str:
-    try:
-        return metadata.version("ipalm")
-    except metadata.PackageNotFoundError:  # pragma: no cover - a source checkout without install
-        return "0"
-
-
-#: The algorithm that computed every estimate: this package's actions, at this version.
-ALGORITHM = f"https://github.com/ipalm/ipalm/tree/v{_version()}/ipalm/sim/actions.py"
+#: The algorithm that computed every estimate: this package's actions, at this version (a
+#: package URL: ``ipalm.graph.algorithms``).
+ALGORITHM = own_algorithm("ipalm/sim/actions.py")
 #: The setup of the simulated lab, as Butler's setup.json.
 SETUP = {
     "arm": "sim_panda",

@@ -1254,6 +1254,15 @@ def newcomer_web() -> None:
     ]:
         request = {"kind": "graphql", "query": query}
         case(g, cid, f"{cid}: names its argument", request, 200, "BAD_USER_INPUT", field)
+    good = "dataset,dataset_id,trial,mean,std,unit,time_s\nycb,011_banana,0,66,2,g,0.5\n"
+    for cid, algorithm in [
+        ("bench-pkg-of-another-package", "pkg:npm/left-pad@1.0.0#index.js"),
+        ("bench-pkg-ipalm-with-space", "pkg:pypi/ipalm@0.1.0#ipalm/sim/actions.py x"),
+        ("bench-pkg-ipalm-no-path", "pkg:pypi/ipalm@0.1.0"),
+    ]:
+        variables = {"setup": "lab", "algorithm": algorithm, "csv": good}
+        request = {"kind": "graphql", "query": SUBMIT_BENCHMARK, "variables": variables}
+        case(g, cid, f"submitBenchmark with {cid}", request, 200, "BAD_USER_INPUT", "algorithm")
 
 
 def main() -> None:

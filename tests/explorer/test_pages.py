@@ -493,3 +493,35 @@ def test_the_reference_category_and_the_sensors_estimate_do_not_contradict(
     assert "(the mean of 1 classifier output)" in text
     assert "The sensors disagree with the reference category" in text
     assert "Belief, the reference category's instances updated" in html
+
+
+def test_ipalms_own_algorithms_are_named_truly_and_never_linked(
+    client: TestClient, boards: GraphStore
+) -> None:
+    """Issue 22: no page links to the invented github.com/ipalm/ipalm; an entry stored under
+    such an address by an older release shows the package URL it meant, as text."""
+    from ipalm.benchmark.service import submit_estimates
+    from ipalm.benchmark.tasks import BenchmarkTask
+
+    (record,) = [t for t in boards.benchmark_tasks() if t.name == "ycb-mass"]
+    task = BenchmarkTask.from_record(record)
+    o = task.objects[0]
+    old = "https://github.com/ipalm/ipalm/tree/v0.1.0/ipalm/sim/actions.py"
+    submit_estimates(
+        boards,
+        task,
+        [{"dataset": o.dataset, "dataset_id": o.dataset_id, "trial": 0, "mean": 0.1, "std": 0.1}],
+        setup="simulated lab, noise x1",
+        algorithm=old,
+        version="noise-x1",
+        modality="rgb",
+        owner=None,
+        source="simulation",
+        key="sim:old-release",
+    )
+    html = client.get("/benchmark/ycb-mass").text
+    assert "github.com/ipalm" not in html
+    assert 'title="pkg:pypi/ipalm@0.1.0#ipalm/sim/actions.py"' in html
+    assert 'title="pkg:pypi/ipalm@' in html and 'href="pkg:' not in html
+    for path in ("/", "/benchmark", "/benchmark/ycb-material"):
+        assert "github.com/ipalm" not in client.get(path).text, path
