@@ -73,3 +73,12 @@ def any_id(value: str, path: str = "id") -> tuple[str | None, str]:
     if STORE_ID.fullmatch(value) is None:
         raise DocumentError([FieldError(path, "not a valid ID: give a global ID or a store id")])
     return None, value
+
+
+def given_id(value: str, type_name: str, path: str = "id") -> str:
+    """The store id of a ``type_name`` given as its global ID or as its store id (what the
+    pages show); BAD_USER_INPUT for the global ID of another type or a value that is neither."""
+    found, raw_id = any_id(value, path)
+    if found is not None and found != type_name:
+        raise DocumentError([FieldError(path, f"names a {found}, not a {type_name}")])
+    return raw_id

@@ -18,7 +18,7 @@ from ipalm.graph.errors import DocumentError, FieldError, NotFound, PayloadTooLa
 from ipalm.graph.store import GraphStore
 from ipalm.graph.storecalls import store_call
 from ipalm.schema.errors import Forbidden
-from ipalm.schema.ids import store_id, to_global_id
+from ipalm.schema.ids import given_id, to_global_id
 from ipalm.schema.scalars import JSONObject
 from ipalm.schema.types import Ctx, Setup, setup_type
 from ipalm.schema.uploads import expect_upload
@@ -338,7 +338,7 @@ async def resolve_withdraw_submission(info: Ctx, id: strawberry.ID) -> WithdrawS
     """The ``withdrawSubmission`` mutation: the submitter or an admin deletes a submission
     with its score (FORBIDDEN for anyone else, NOT_FOUND for an unknown one)."""
     info.context.require_user()
-    raw = store_id(id, "Submission")
+    raw = given_id(id, "Submission")
     store = info.context.store
     record = await store_call(store, store.submission, raw)
     if record is None:

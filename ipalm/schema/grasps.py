@@ -15,7 +15,7 @@ from ipalm.graph import model as m
 from ipalm.graph.errors import DocumentError, FieldError, NotFound
 from ipalm.graph.paging import encode_score_cursor
 from ipalm.graph.storecalls import store_call
-from ipalm.schema.ids import store_id, to_global_id
+from ipalm.schema.ids import given_id, store_id, to_global_id
 from ipalm.schema.scalars import JSONObject
 from ipalm.schema.types import (
     Algorithm,
@@ -138,7 +138,7 @@ async def resolve_grasp_proposals(
     after: str | None,
 ) -> Connection[GraspProposal]:
     """The ``graspProposals`` query: NOT_FOUND for an unknown object instance."""
-    object_id = store_id(object_instance, "ObjectInstance", "objectInstance")
+    object_id = given_id(object_instance, "ObjectInstance", "objectInstance")
     if await info.context.loaders.objects.load(object_id) is None:
         raise NotFound("no such object instance")
     return await grasp_proposal_connection(info, object_id, gripper, first, after)
@@ -169,7 +169,7 @@ async def resolve_record_grasp_outcome(
 ) -> GraspProposal:
     """The ``recordGraspOutcome`` mutation: the proposal's owner or an admin only."""
     user = info.context.require_user()
-    proposal_id = store_id(proposal, "GraspProposal", "proposal")
+    proposal_id = given_id(proposal, "GraspProposal", "proposal")
     measurement_id = (
         store_id(measurement, "Measurement", "measurement") if measurement is not None else None
     )

@@ -16,7 +16,7 @@ from ipalm.priors.lookup import (
     material_prior,
     prior_updated,
 )
-from ipalm.schema.ids import store_id, to_global_id
+from ipalm.schema.ids import given_id, to_global_id
 from ipalm.schema.scalars import JSONObject
 from ipalm.schema.types import Ctx
 
@@ -177,7 +177,7 @@ async def resolve_belief(
     info: Ctx, object_instance: strawberry.ID, property: str, element: str | None = None
 ) -> Prior:
     """An instance's belief: its category's prior updated with its own estimates."""
-    raw = store_id(object_instance, "ObjectInstance", "objectInstance")
+    raw = given_id(object_instance, "ObjectInstance", "objectInstance")
     store = info.context.store
     answer = await _cached(
         info,
@@ -191,7 +191,7 @@ async def resolve_material_prior(
     info: Ctx, material: str, property: str, setup: strawberry.ID | None = None
 ) -> Prior:
     """A material's distribution of a property (density, elasticity)."""
-    raw = store_id(setup, "Setup", "setup") if setup is not None else None
+    raw = given_id(setup, "Setup", "setup") if setup is not None else None
     store = info.context.store
     answer = await _cached(
         info,

@@ -17,7 +17,7 @@ from ipalm.schema.benchmark import (
     resolve_leaderboard,
 )
 from ipalm.schema.grasps import GraspProposal, load_grasp_proposal, resolve_grasp_proposals
-from ipalm.schema.ids import NODE_TYPES, any_id, store_id
+from ipalm.schema.ids import NODE_TYPES, any_id, given_id
 from ipalm.schema.priors import (
     Prior,
     resolve_belief,
@@ -72,7 +72,7 @@ class MeasurementFilterInput:
     def to_store(self) -> MeasurementFilter:
         """The store's filter for these values."""
         object_id = (
-            store_id(self.object_instance, "ObjectInstance", "filter.objectInstance")
+            given_id(self.object_instance, "ObjectInstance", "filter.objectInstance")
             if self.object_instance is not None
             else None
         )
@@ -176,7 +176,7 @@ class Query:
     ) -> ObjectInstance | None:
         """An object instance, or NOT_FOUND."""
         if id is not None:
-            raw = store_id(id, "ObjectInstance")
+            raw = given_id(id, "ObjectInstance")
             found = await info.context.loaders.objects.load(raw)
         elif dataset is not None and dataset_id is not None:
             found = await store_call(
@@ -257,7 +257,7 @@ class Query:
     @strawberry.field(description="One measurement by id.")
     async def measurement(self, info: Ctx, id: strawberry.ID) -> Measurement:
         """A measurement, or NOT_FOUND."""
-        found = await info.context.loaders.measurements.load(store_id(id, "Measurement"))
+        found = await info.context.loaders.measurements.load(given_id(id, "Measurement"))
         if found is None:
             raise NotFound("no such measurement")
         return measurement_type(found)

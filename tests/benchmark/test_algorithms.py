@@ -3,6 +3,8 @@ invented ``github.com/ipalm/ipalm`` addresses of older releases take it when see
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 
 from ipalm.benchmark.baselines import BASELINE_ALGORITHM
@@ -45,7 +47,7 @@ def ycb_mass(store: GraphStore) -> BenchmarkTask:
     return task
 
 
-def estimate(task: BenchmarkTask) -> list[dict[str, object]]:
+def estimate(task: BenchmarkTask) -> list[dict[str, Any]]:
     o = task.objects[0]
     return [
         {"dataset": o.dataset, "dataset_id": o.dataset_id, "trial": 0, "mean": 0.1, "std": 0.05}
@@ -56,7 +58,7 @@ def test_a_baseline_stored_under_an_invented_address_takes_the_package_url_on_re
     store: GraphStore,
 ) -> None:
     task = ycb_mass(store)
-    details = {
+    details: dict[str, Any] = {
         "setup": "category prior (no sensing)",
         "version": "3",
         "modality": "reference",
@@ -77,7 +79,7 @@ def test_a_baseline_stored_under_an_invented_address_takes_the_package_url_on_re
     )
     assert not created and again.id == new.id
     # Someone else's entry under the same key is never touched.
-    other = {**details, "key": "sim:x", "baseline": False, "source": "simulation"}
+    other: dict[str, Any] = {**details, "key": "sim:x", "baseline": False, "source": "simulation"}
     kept, _ = submit_estimates(
         store, task, estimate(task), algorithm="https://example.org/x", **other
     )
@@ -90,7 +92,12 @@ def test_a_submission_may_name_ipalms_own_code_by_its_package_url(store: GraphSt
     o = task.objects[0]
     header = "dataset,dataset_id,trial,mean,std,unit,time_s\n"
     csv = f"{header}{o.dataset},{o.dataset_id},0,0.1,0.05,kg,\n"
-    common = {"task": task.name, "setup": "sim", "modality": "reference", "text": csv}
+    common: dict[str, Any] = {
+        "task": task.name,
+        "setup": "sim",
+        "modality": "reference",
+        "text": csv,
+    }
     done = submit_file(
         store, algorithm=own_algorithm("ipalm/sim/actions.py"), owner="alice", **common
     )

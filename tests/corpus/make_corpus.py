@@ -1261,8 +1261,9 @@ def newcomer_web() -> None:
         ("bench-pkg-ipalm-no-path", "pkg:pypi/ipalm@0.1.0"),
     ]:
         variables = {"setup": "lab", "algorithm": algorithm, "csv": good}
-        request = {"kind": "graphql", "query": SUBMIT_BENCHMARK, "variables": variables}
-        case(g, cid, f"submitBenchmark with {cid}", request, 200, "BAD_USER_INPUT", "algorithm")
+        submit: dict[str, Any] = {"kind": "graphql", "query": SUBMIT_BENCHMARK}
+        submit["variables"] = variables
+        case(g, cid, f"submitBenchmark with {cid}", submit, 200, "BAD_USER_INPUT", "algorithm")
 
 
 def main() -> None:
