@@ -27,6 +27,7 @@ from ipalm.explorer.views import (
     PageNotFound,
     categories_view,
     category_view,
+    get_started_view,
     home_view,
     measurement_view,
     object_view,
@@ -177,6 +178,11 @@ async def series_csv(request: Request) -> Response:
     )
 
 
+async def get_started(request: Request) -> HTMLResponse:
+    """``/get-started``: register, get a token, put it in the playground's headers, run."""
+    return render("get_started.html", **get_started_view())
+
+
 async def docs_index(request: Request) -> HTMLResponse:
     """``/docs``: the documentation pages."""
     return render("docs_index.html", pages=list(doc_pages().values()))
@@ -252,6 +258,7 @@ def explorer_routes() -> list[BaseRoute]:
         Route("/categories/{name:path}", category_page, methods=["GET"]),
         Route("/measurements/{id}", measurement_page, methods=["GET"]),
         Route("/measurements/{id}/series/{index:int}.csv", series_csv, methods=["GET"]),
+        Route("/get-started", get_started, methods=["GET"]),
         Route("/docs", docs_index, methods=["GET"]),
         Route("/docs/{name}", doc_page, methods=["GET"]),
         Route("/benchmark", benchmark, methods=["GET"]),

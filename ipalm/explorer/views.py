@@ -13,6 +13,7 @@ from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from functools import partial
 from typing import Any, TypeVar
+from urllib.parse import urlencode
 
 from ipalm.explorer.plots import Plot, density_plot, fmt, probability_bars, series_plot
 from ipalm.graph.algorithms import canonical_algorithm
@@ -27,6 +28,7 @@ from ipalm.graph.model import (
     ObjectInstanceRecord,
     PropertyDef,
 )
+from ipalm.graph.names import USERNAME_RULE
 from ipalm.graph.paging import MAX_PAGE_SIZE
 from ipalm.graph.store import GraphStore
 from ipalm.priors.cache import PriorCache
@@ -230,6 +232,39 @@ def home_view(ex: Explorer) -> dict[str, Any]:
     return {
         "counts": [(label, counts.get(key, 0)) for key, label in HOME_COUNTS],
         "latest": with_short_ids([measurement_row(m) for m in latest.items]),
+    }
+
+
+# -- get started ----------------------------------------------------------------------------
+
+#: The playground's stand-in for a token in its header template (``schema/playground.py``).
+TOKEN_PLACEHOLDER = "<paste your token here>"
+REGISTER_EXAMPLE = (
+    "mutation Register {\n"
+    "  register(input: {\n"
+    '    username: "your-name"\n'
+    '    email: "you@example.org"\n'
+    '    organization: "your lab"\n'
+    '    password: "a long passphrase"\n'
+    "  }) { username }\n"
+    "}\n"
+)
+LOGIN_EXAMPLE = (
+    'mutation Login {\n  login(username: "your-name", password: "a long passphrase") { token }\n}\n'
+)
+
+
+def get_started_view() -> dict[str, Any]:
+    """The steps of the Get started page, with the playground links that open each query."""
+    return {
+        "register": REGISTER_EXAMPLE,
+        "register_href": "/graphql?" + urlencode({"query": REGISTER_EXAMPLE}),
+        "login": LOGIN_EXAMPLE,
+        "login_href": "/graphql?" + urlencode({"query": LOGIN_EXAMPLE}),
+        "headers": '{\n  "Authorization": "Bearer ' + TOKEN_PLACEHOLDER + '"\n}',
+        "placeholder": TOKEN_PLACEHOLDER,
+        "username_rule": USERNAME_RULE,
+        "min_password": 10,
     }
 
 

@@ -10,7 +10,6 @@ import gc
 import logging
 import time
 from collections.abc import AsyncIterator
-from importlib import resources
 from typing import Any
 
 import orjson
@@ -39,7 +38,7 @@ from ipalm.graph.registry import open_store
 from ipalm.graph.store import GraphStore
 from ipalm.graph.storecalls import store_call
 from ipalm.priors.cache import PriorCache
-from ipalm.schema import auth, cost
+from ipalm.schema import auth, cost, playground
 from ipalm.schema.context import Context, Loaders
 from ipalm.schema.errors import format_error
 from ipalm.schema.schema import build_schema
@@ -130,8 +129,9 @@ def negotiate_media_type(request: Request, response: Response) -> None:
 
 
 def playground_html() -> str:
-    """The GraphiQL page, whose scripts and styles ipalm serves itself."""
-    return resources.files("ipalm.schema").joinpath("static/graphiql/index.html").read_text("utf-8")
+    """The GraphiQL page, whose scripts and styles ipalm serves itself (before its JSON block
+    of the example is written: ``ipalm.schema.playground.page``)."""
+    return playground.template()
 
 
 class RequestAdapter(StarletteRequestAdapter):
@@ -309,9 +309,29 @@ class IpalmGraphQL(GraphQL[Context, None]):
         graphql_schema = self.schema._schema  # type: ignore[attr-defined]
         return cost.estimate(graphql_schema, document, request_data.operation_name, variables)
 
+    def should_render_graphql_ide(self, request: Any) -> bool:
+        """Whether to answer with the playground: a ``GET`` a browser makes for a page
+        (``Accept: text/html``), also with ``?query=...``, which the playground opens; any
+        other ``GET`` with a query is run."""
+        if request.method != "GET":
+            return False
+        accept = request.headers.get("accept", "")
+        if "text/html" in accept:
+            return True
+        return request.query_params.get("query") is None and "*/*" in accept
+
     async def render_graphql_ide(self, request: Request) -> HTMLResponse:
-        """The playground, with assets served from /static."""
-        return HTMLResponse(self._playground)
+        """The playground, with assets served from /static and its example query."""
+        try:
+            found = await store_call(
+                self.store,
+                lambda: self.store.find_object_instance(
+                    dataset=playground.EXAMPLE_OBJECT[0], dataset_id=playground.EXAMPLE_OBJECT[1]
+                ),
+            )
+        except StoreUnavailable:
+            found = None
+        return HTMLResponse(playground.page(self._playground, found.id if found else None))
 
     async def process_result(
         self, request: Request, result: ExecutionResult

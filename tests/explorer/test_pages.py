@@ -525,3 +525,54 @@ def test_ipalms_own_algorithms_are_named_truly_and_never_linked(
     assert 'title="pkg:pypi/ipalm@' in html and 'href="pkg:' not in html
     for path in ("/", "/benchmark", "/benchmark/ycb-material"):
         assert "github.com/ipalm" not in client.get(path).text, path
+
+
+BROWSER_ACCEPT = "text/html,application/xhtml+xml,application/xml;q=0.9,*/*;q=0.8"
+
+
+def playground_config(html: str) -> dict[str, str]:
+    import json
+
+    block = re.search(r'<script type="application/json" id="ipalm-playground">(.*?)</script>', html)
+    assert block, "the playground has no example block"
+    config: dict[str, str] = json.loads(block.group(1))
+    return config
+
+
+def test_a_get_started_page_leads_from_the_home_page_to_a_first_query(
+    client: TestClient, browsed: Browsed
+) -> None:
+    """Issue 22: register, get a token, paste it into the headers, run the example."""
+    from urllib.parse import parse_qs, urlsplit
+
+    from ipalm.explorer.views import TOKEN_PLACEHOLDER
+    from ipalm.schema.playground import PLACEHOLDER
+
+    assert TOKEN_PLACEHOLDER == PLACEHOLDER
+    assert 'href="/get-started"' in client.get("/").text
+    page = client.get("/get-started")
+    assert page.status_code == 200
+    for step in ("step-register", "step-token", "step-headers", "step-run"):
+        assert f'id="{step}"' in page.text
+    links = re.findall(r'href="(/graphql\?query=[^"]+)"', page.text)
+    queries = [parse_qs(urlsplit(link.replace("&amp;", "&")).query)["query"][0] for link in links]
+    assert [q.split()[1] for q in queries] == ["Register", "Login"]
+    # The playground, from a browser, with or without ?query=: the page, prefilled.
+    for path in ["/graphql", *[link.replace("&amp;", "&") for link in links]]:
+        answer = client.get(path, headers={"Accept": BROWSER_ACCEPT})
+        assert answer.status_code == 200, path
+        assert answer.headers["content-type"].startswith("text/html"), path
+    config = playground_config(client.get("/graphql", headers={"Accept": BROWSER_ACCEPT}).text)
+    assert PLACEHOLDER in config["headers"] and '"Authorization"' in config["headers"]
+    example = config["defaultQuery"]
+    for part in ("prior(", f'belief(objectInstance: "{browsed.banana}"', "measurements(", "me {"):
+        assert part in example, part
+    assert example.startswith("#")  # commented
+    ran = client.post("/graphql", json={"query": example}).json()
+    assert "errors" not in ran, ran
+    assert ran["data"]["measurements"]["totalCount"] > 0 and ran["data"]["me"] is None
+    assert ran["data"]["belief"]["measurementCount"] >= 1
+    # A client that asks for JSON still gets the query run over GET.
+    run = client.get("/graphql?query={__typename}", headers={"Accept": "application/json"})
+    assert run.json() == {"data": {"__typename": "Query"}}
+    assert client.get("/graphql?query={__typename}").json() == {"data": {"__typename": "Query"}}
