@@ -10,17 +10,68 @@ from __future__ import annotations
 
 import json
 import re
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from tests.explorer.test_browser import Visit, browser, site
-from tests.explorer_data import Browsed
+from tests.explorer.test_browser import Visit, browser
+from tests.explorer_data import Browsed, populate, seed_leaderboards
 
-__all__ = ["browser", "site"]  # the fixtures, shared with test_browser.py
+__all__ = ["browser"]  # the fixture, shared with test_browser.py
 
 pytestmark = pytest.mark.slow
+
+
+def simulated_entries(store: Any) -> None:
+    """ycb-mass entries as ``ipalm bench sim`` stores them: long setup names, versions and
+    algorithms (the columns that did not fit at 1280 px), one under an older release's address."""
+    from ipalm.benchmark.service import submit_estimates
+    from ipalm.benchmark.sim import SIM_SETUP
+    from ipalm.benchmark.submissions import parse_submission, scaled_truth_csv
+    from ipalm.benchmark.tasks import load_task
+    from ipalm.graph.algorithms import own_algorithm
+
+    task = load_task(store, "ycb-mass")
+    for k, (noise, algorithm) in enumerate(
+        [
+            (1.0, own_algorithm("ipalm/sim/actions.py")),
+            (2.0, "https://github.com/ipalm/ipalm/tree/v0.1.0/ipalm/sim/actions.py"),
+        ]
+    ):
+        text = scaled_truth_csv(task, 1.0 + 0.05 * k, 0.1, objects=60)
+        submit_estimates(
+            store,
+            task,
+            parse_submission(text, task).estimates,
+            setup=f"{SIM_SETUP}, noise x{noise:g}, std x2 (mis-stated on purpose)",
+            algorithm=algorithm,
+            version=f"noise-x{noise:g}",
+            modality="multimodal",
+            owner=None,
+            source="simulation",
+            key=f"sim:wide:{k}",
+        )
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, Browsed]]:
+    """``test_browser.py``'s site with simulated-lab entries on the ycb-mass leaderboard."""
+    from ipalm.graph.registry import open_store
+    from ipalm.server.launch import serve
+
+    tmp = tmp_path_factory.mktemp("newcomer")
+    url = f"sqlite:///{tmp}/ipalm.db"
+    store = open_store(url, str(tmp / "files"))
+    store.setup()
+    browsed = populate(store, uploads=40)
+    seed_leaderboards(store)
+    simulated_entries(store)
+    store.close()
+    with serve(url, tmp / "files") as base:
+        yield base, browsed
+
 
 EDITOR_VALUE = "sel => document.querySelector(sel).CodeMirror.getValue()"
 RESPONSE = ".graphiql-response .CodeMirror"

@@ -523,6 +523,8 @@ def test_ipalms_own_algorithms_are_named_truly_and_never_linked(
     assert "github.com/ipalm" not in html
     assert 'title="pkg:pypi/ipalm@0.1.0#ipalm/sim/actions.py"' in html
     assert 'title="pkg:pypi/ipalm@' in html and 'href="pkg:' not in html
+    assert '<span class="muted">noise-x1</span>' in html  # not "vnoise-x1"
+    assert '<span class="muted">v3</span>' in html  # the baseline's version 3
     for path in ("/", "/benchmark", "/benchmark/ycb-material"):
         assert "github.com/ipalm" not in client.get(path).text, path
 
