@@ -24,7 +24,10 @@ from types import ModuleType
 
 __all__ = ["INSTALL_HINT", "open3d", "preload_libusb"]
 
-INSTALL_HINT = "install the grasp extra: pip install 'ipalm[grasp]' (open3d-cpu, libusb-package)"
+INSTALL_HINT = (
+    "install the grasp extra: pip install -e '.[grasp]' in a clone of ipalm"
+    " (open3d-cpu, libusb-package)"
+)
 
 
 def preload_libusb() -> str | None:
