@@ -137,7 +137,7 @@ def test_the_loader_names_the_grasp_extra_when_open3d_is_missing(
     o3d_loader.open3d.cache_clear()
     monkeypatch.setattr(importlib, "import_module", fake)
     try:
-        with pytest.raises(ImportError, match=r"ipalm\[grasp\]"):
+        with pytest.raises(ImportError, match=r"pip install -e '\.\[grasp\]'"):
             o3d_loader.open3d()
     finally:
         monkeypatch.undo()
