@@ -85,6 +85,18 @@ class Shots(Visit):
         super().__init__(context, base)
         self.folder = folder
 
+    def go(self, path: str, shot: str) -> Any:
+        """Load a page and wait until its scripts ran and its plots are drawn (not for the
+        network to be idle, which a busy machine can delay past the timeout)."""
+        response = self.page.goto(self.base + path, wait_until="load", timeout=60_000)
+        self.page.wait_for_function(
+            "() => [...document.querySelectorAll('div.vega')]"
+            ".every(e => e.dataset.rendered || e.dataset.error)",
+            timeout=60_000,
+        )
+        self.shot(shot)
+        return response
+
     def shot(self, name: str) -> None:
         self.page.screenshot(path=str(self.folder / f"{name}.png"), full_page=True)
 
