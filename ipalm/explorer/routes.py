@@ -27,12 +27,14 @@ from ipalm.explorer.views import (
     PageNotFound,
     categories_view,
     category_view,
+    get_started_view,
     home_view,
     measurement_view,
     object_view,
     objects_view,
 )
-from ipalm.graph.errors import StoreUnavailable
+from ipalm.graph.errors import DocumentError, StoreUnavailable
+from ipalm.graph.globalids import store_id
 from ipalm.graph.storecalls import store_call
 
 #: The longest query parameter value read; longer ones are cut (a search box, not a payload).
@@ -149,7 +151,11 @@ async def series_csv(request: Request) -> Response:
     """``/measurements/{id}/series/{index}.csv``: one sensor output's samples, whole, as CSV
     (a download; the page plots at most ``SERIES_PLOT_POINTS`` of them)."""
     ex = _explorer(request)
-    measurement = await store_call(ex.store, ex.store.get_measurement, request.path_params["id"])
+    try:
+        measurement_id = store_id(request.path_params["id"], "Measurement")
+    except DocumentError as exc:
+        return await page_not_found(request, exc)
+    measurement = await store_call(ex.store, ex.store.get_measurement, measurement_id)
     index = request.path_params["index"]
     if measurement is None or not 0 <= index < len(measurement.sensor_outputs):
         return await page_not_found(request, LookupError("no such series"))
@@ -170,6 +176,11 @@ async def series_csv(request: Request) -> Response:
         media_type="text/csv; charset=utf-8",
         headers={"Content-Disposition": f'attachment; filename="{name}.csv"'},
     )
+
+
+async def get_started(request: Request) -> HTMLResponse:
+    """``/get-started``: register, get a token, put it in the playground's headers, run."""
+    return render("get_started.html", **get_started_view())
 
 
 async def docs_index(request: Request) -> HTMLResponse:
@@ -247,6 +258,7 @@ def explorer_routes() -> list[BaseRoute]:
         Route("/categories/{name:path}", category_page, methods=["GET"]),
         Route("/measurements/{id}", measurement_page, methods=["GET"]),
         Route("/measurements/{id}/series/{index:int}.csv", series_csv, methods=["GET"]),
+        Route("/get-started", get_started, methods=["GET"]),
         Route("/docs", docs_index, methods=["GET"]),
         Route("/docs/{name}", doc_page, methods=["GET"]),
         Route("/benchmark", benchmark, methods=["GET"]),

@@ -13,9 +13,12 @@ from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from functools import partial
 from typing import Any, TypeVar
+from urllib.parse import urlencode
 
 from ipalm.explorer.plots import Plot, density_plot, fmt, probability_bars, series_plot
+from ipalm.graph.algorithms import canonical_algorithm
 from ipalm.graph.errors import DocumentError, IpalmError, NotFound
+from ipalm.graph.globalids import store_id, to_global_id
 from ipalm.graph.model import (
     CategoryRecord,
     FileRecord,
@@ -25,6 +28,7 @@ from ipalm.graph.model import (
     ObjectInstanceRecord,
     PropertyDef,
 )
+from ipalm.graph.names import USERNAME_RULE
 from ipalm.graph.paging import MAX_PAGE_SIZE
 from ipalm.graph.store import GraphStore
 from ipalm.priors.cache import PriorCache
@@ -68,6 +72,38 @@ class Explorer:
 
 
 # -- small helpers --------------------------------------------------------------------------
+
+#: The fewest characters of an id a table shows (its end: ids made close together share
+#: their start, the time).
+SHORT_ID = 8
+
+
+def short_ids(ids: Sequence[str]) -> dict[str, str]:
+    """Each id's shortest end, of at least ``SHORT_ID`` characters, that no other id of
+    ``ids`` ends with: what a page shows of it (the whole id is copied)."""
+    distinct = sorted(set(ids))
+    out: dict[str, str] = {}
+    for i in distinct:
+        n = min(SHORT_ID, len(i))
+        while n < len(i) and any(o != i and o.endswith(i[-n:]) for o in distinct):
+            n += 1
+        out[i] = i[-n:]
+    return out
+
+
+def with_short_ids(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Measurement rows with their ``short_id``, distinct among the rows."""
+    shown = short_ids([r["id"] for r in rows])
+    return [{**r, "short_id": shown[r["id"]]} for r in rows]
+
+
+def page_id(value: str, type_name: str, back: str, back_label: str) -> str:
+    """The store id a page's URL names, by store id or global ID; PageNotFound for the
+    global ID of another type."""
+    try:
+        return store_id(value, type_name)
+    except DocumentError as exc:
+        raise PageNotFound(f"“{value}” {exc.errors[0].message}.", back, back_label) from None
 
 
 def object_label(obj: ObjectInstanceRecord) -> str:
@@ -141,7 +177,10 @@ def measurement_row(m: MeasurementRecord) -> dict[str, Any]:
         "id": m.id,
         "object_id": m.object_instance.id,
         "object": object_label(m.object_instance),
-        "setup": ", ".join(el.name for el in m.setup.elements),
+        "setup": ", ".join(
+            canonical_algorithm(el.name) if el.type == "algorithm" else el.name
+            for el in m.setup.elements
+        ),
         "estimates": estimate_text(m),
         "time": (m.measured_at or m.created).strftime("%Y-%m-%d %H:%M UTC"),
         "owner": m.owner,
@@ -192,7 +231,40 @@ def home_view(ex: Explorer) -> dict[str, Any]:
     latest = ex.store.list_measurements(first=LATEST_UPLOADS, order="-created", series=False)
     return {
         "counts": [(label, counts.get(key, 0)) for key, label in HOME_COUNTS],
-        "latest": [measurement_row(m) for m in latest.items],
+        "latest": with_short_ids([measurement_row(m) for m in latest.items]),
+    }
+
+
+# -- get started ----------------------------------------------------------------------------
+
+#: The playground's stand-in for a token in its header template (``schema/playground.py``).
+TOKEN_PLACEHOLDER = "<paste your token here>"
+REGISTER_EXAMPLE = (
+    "mutation Register {\n"
+    "  register(input: {\n"
+    '    username: "your-name"\n'
+    '    email: "you@example.org"\n'
+    '    organization: "your lab"\n'
+    '    password: "a long passphrase"\n'
+    "  }) { username }\n"
+    "}\n"
+)
+LOGIN_EXAMPLE = (
+    'mutation Login {\n  login(username: "your-name", password: "a long passphrase") { token }\n}\n'
+)
+
+
+def get_started_view() -> dict[str, Any]:
+    """The steps of the Get started page, with the playground links that open each query."""
+    return {
+        "register": REGISTER_EXAMPLE,
+        "register_href": "/graphql?" + urlencode({"query": REGISTER_EXAMPLE}),
+        "login": LOGIN_EXAMPLE,
+        "login_href": "/graphql?" + urlencode({"query": LOGIN_EXAMPLE}),
+        "headers": '{\n  "Authorization": "Bearer ' + TOKEN_PLACEHOLDER + '"\n}',
+        "placeholder": TOKEN_PLACEHOLDER,
+        "username_rule": USERNAME_RULE,
+        "min_password": 10,
     }
 
 
@@ -345,16 +417,43 @@ def _belief_plots(ex: Explorer, obj: ObjectInstanceRecord) -> list[dict[str, Any
         top = sorted(belief.probabilities, key=lambda p: -p.p)[:8]
         bars = [(p.label, p.p, p.lower, p.upper) for p in top]
         plot = probability_bars(f"belief-{name}", f"{name} belief", bars, series="belief")
+        title = name
+        reference = obj.category if name == "category" else None
+        sensed = _sensed_labels(ex, obj, name) if reference is not None else None
         out.append(
             {
                 "plot": plot,
-                "title": name,
+                "title": title,
                 "belief": _summary(belief),
                 "prior": None,
                 "own_measurements": belief.measurement_count,
+                # The stored category is what the object is; the sensors' outputs are what
+                # its measurements say, which may disagree (a vision model's guess).
+                "reference": reference,
+                "sensed": sensed,
+                "disagrees": sensed is not None and sensed["top"] != reference,
             }
         )
     return out
+
+
+def _sensed_labels(ex: Explorer, obj: ObjectInstanceRecord, name: str) -> dict[str, Any] | None:
+    """The mean of the classifier outputs of ``name`` about ``obj`` (its top labels and their
+    number), or None without any."""
+    totals: dict[str, float] = {}
+    n = 0
+    for row in ex.store.label_stats(name, object_ids=[obj.id]):
+        n += row.n
+        for label, value in row.total.items():
+            totals[label] = totals.get(label, 0.0) + value
+    if n == 0 or not totals:
+        return None
+    ranked = sorted(totals.items(), key=lambda t: (-t[1], t[0]))
+    return {
+        "top": ranked[0][0],
+        "text": ", ".join(f"{label} {value / n:.2f}" for label, value in ranked[:3]),
+        "outputs": n,
+    }
 
 
 def _band(answer: PriorAnswer) -> tuple[float, float] | None:
@@ -381,6 +480,7 @@ def _summary(answer: PriorAnswer) -> dict[str, Any]:
 
 def object_view(ex: Explorer, object_id: str, after: str | None) -> dict[str, Any]:
     """An object with its identifiers, images, measurements, beliefs and grasp proposals."""
+    object_id = page_id(object_id, "ObjectInstance", "/objects", "all objects")
     (obj,) = ex.store.get_object_instances([object_id])
     if obj is None:
         raise PageNotFound(
@@ -415,17 +515,17 @@ def object_view(ex: Explorer, object_id: str, after: str | None) -> dict[str, An
                 ("dataset id", obj.dataset_id),
                 ("maker", obj.maker),
                 ("common name", obj.common_name),
-                ("category", obj.category),
+                ("reference category", obj.category),
                 ("owner", obj.owner),
                 ("created", obj.created.strftime("%Y-%m-%d %H:%M UTC")),
-                ("id", obj.id),
             ],
+            "global_id": to_global_id("ObjectInstance", obj.id),
             "category": obj.category,
             "other": obj.other,
         },
         "same": [{"id": o.id, "name": object_label(o), "dataset": o.dataset} for o in same],
         "images": images,
-        "measurements": [measurement_row(m) for m in page.items],
+        "measurements": with_short_ids([measurement_row(m) for m in page.items]),
         "measurement_total": page.total_count,
         "next_after": page.end_cursor if page.has_next_page else None,
         "paged": bool(after),
@@ -436,7 +536,7 @@ def object_view(ex: Explorer, object_id: str, after: str | None) -> dict[str, An
                 "gripper": g.gripper,
                 "score": f"{g.score:.3f}",
                 "width": fmt(g.width, "m"),
-                "algorithm": g.algorithm.repository if g.algorithm else None,
+                "algorithm": canonical_algorithm(g.algorithm.repository) if g.algorithm else None,
                 "outcome": None
                 if g.outcome is None
                 else ("success" if g.outcome.success else "failure")
@@ -580,6 +680,7 @@ def _pose(label: str, pose: Any) -> dict[str, Any] | None:
 
 def measurement_view(ex: Explorer, measurement_id: str) -> dict[str, Any]:
     """A measurement: its sensor outputs plotted, its files, estimates, setup and poses."""
+    measurement_id = page_id(measurement_id, "Measurement", "/objects", "all objects")
     m = ex.store.get_measurement(measurement_id)
     if m is None:
         raise PageNotFound(
@@ -628,7 +729,8 @@ def measurement_view(ex: Explorer, measurement_id: str) -> dict[str, Any]:
                 "kind": e.kind,
                 "method": e.method,
                 "ground_truth": e.ground_truth,
-                "algorithm": f"{e.algorithm.repository} {e.algorithm.version or ''}".strip()
+                "algorithm": f"{canonical_algorithm(e.algorithm.repository)}"
+                f" {e.algorithm.version or ''}".strip()
                 if e.algorithm
                 else None,
                 "elements": [
@@ -668,11 +770,20 @@ def measurement_view(ex: Explorer, measurement_id: str) -> dict[str, Any]:
     ]
     return {
         "m": measurement_row(m),
-        "object": {"id": m.object_instance.id, "name": object_label(m.object_instance)},
+        "global_id": to_global_id("Measurement", m.id),
+        "object": {
+            "id": m.object_instance.id,
+            "global_id": to_global_id("ObjectInstance", m.object_instance.id),
+            "name": object_label(m.object_instance),
+        },
         "method": m.method,
         "upload_id": m.upload_id,
         "setup": [
-            {"type": el.type, "name": el.name, "parameters": el.parameters}
+            {
+                "type": el.type,
+                "name": canonical_algorithm(el.name) if el.type == "algorithm" else el.name,
+                "parameters": el.parameters,
+            }
             for el in m.setup.elements
         ],
         "outputs": outputs,

@@ -5,8 +5,10 @@ from __future__ import annotations
 from ipalm.graph.globalids import (
     ID_TYPES,
     NODE_TYPES,
+    any_id,
     decode_global_id,
     expect_global_id,
+    given_id,
     parse_global_id,
     store_id,
     to_global_id,
@@ -15,8 +17,10 @@ from ipalm.graph.globalids import (
 __all__ = [
     "ID_TYPES",
     "NODE_TYPES",
+    "any_id",
     "decode_global_id",
     "expect_global_id",
+    "given_id",
     "parse_global_id",
     "store_id",
     "to_global_id",

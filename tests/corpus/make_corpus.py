@@ -1270,6 +1270,46 @@ def newcomer_cli() -> None:
     )
 
 
+# -- newcomer-web (issue 22: ids, links) ---------------------------------------------------
+
+
+def newcomer_web() -> None:
+    """Requests of issue 22's web points that must be refused with their argument named."""
+    g = "newcomer-web"
+    measurement = "TWVhc3VyZW1lbnQ6MDEyMzQ1Njc4OWFiY2RlZjAxMjM0NTY3ODlhYg=="  # Measurement:0123...
+    for cid, query, field in [
+        ("node-truncated-id", '{ node(id: "18f2bcac") { id } }', "id"),
+        ("node-id-with-ellipsis", '{ node(id: "…85994a12") { id } }', "id"),
+        (
+            "belief-of-a-measurement",
+            f'{{ belief(objectInstance: "{measurement}", property: "mass") {{ instanceCount }} }}',
+            "objectInstance",
+        ),
+        (
+            "grasps-of-a-measurement",
+            f'{{ graspProposals(objectInstance: "{measurement}") {{ totalCount }} }}',
+            "objectInstance",
+        ),
+        (
+            "filter-object-is-a-measurement",
+            f'{{ measurements(filter: {{objectInstance: "{measurement}"}}) {{ totalCount }} }}',
+            "filter.objectInstance",
+        ),
+    ]:
+        request = {"kind": "graphql", "query": query}
+        case(g, cid, f"{cid}: names its argument", request, 200, "BAD_USER_INPUT", field)
+    good = "dataset,dataset_id,trial,mean,std,unit,time_s\nycb,011_banana,0,66,2,g,0.5\n"
+    for cid, algorithm in [
+        ("bench-pkg-of-another-package", "pkg:npm/left-pad@1.0.0#index.js"),
+        ("bench-pkg-ipalm-with-space", "pkg:pypi/ipalm@0.1.0#ipalm/sim/actions.py x"),
+        ("bench-pkg-ipalm-no-path", "pkg:pypi/ipalm@0.1.0"),
+    ]:
+        variables = {"setup": "lab", "algorithm": algorithm, "csv": good}
+        submit: dict[str, Any] = {"kind": "graphql", "query": SUBMIT_BENCHMARK}
+        submit["variables"] = variables
+        case(g, cid, f"submitBenchmark with {cid}", submit, 200, "BAD_USER_INPUT", "algorithm")
+
+
 def main() -> None:
     """Write every group to its JSONL file."""
     legacy_2022()
@@ -1289,6 +1329,8 @@ def main() -> None:
     hardening_accounts()
 
     newcomer_cli()
+
+    newcomer_web()
     total = 0
     for group, cases in CASES.items():
         with (HERE / f"{group}.jsonl").open("w", encoding="utf-8") as f:

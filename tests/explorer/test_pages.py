@@ -410,3 +410,171 @@ def test_an_unknown_task_is_a_404_with_a_way_back(client: TestClient, boards: Gr
 def test_a_store_without_tasks_says_how_to_seed_them(client: TestClient) -> None:
     html = client.get("/benchmark").text
     assert "There are no benchmark tasks yet" in html and "ipalm bench seed" in html
+
+
+def shown_ids(html: str) -> list[str]:
+    """The (possibly shortened) ids the measurement tables of a page show."""
+    return re.findall(
+        r'<a href="/measurements/[^"]+" title="[^"]+"><code>…([0-9a-f]+)</code>', html
+    )
+
+
+def test_every_page_id_is_copyable_distinct_and_taken_in_both_forms(
+    client: TestClient, browsed: Browsed, store: GraphStore
+) -> None:
+    """Issue 22: the ids a page shows are distinct, copyable, and work in the API and pages."""
+    from ipalm.graph.globalids import to_global_id
+
+    for path in ("/", f"/objects/{browsed.banana}", f"/objects/{browsed.sample}"):
+        html = client.get(path).text
+        shown = shown_ids(html)
+        assert shown and len(set(shown)) == len(shown), (path, shown)
+        full = re.findall(r'<a href="/measurements/([0-9a-f]+)" title="\1">', html)
+        assert len(full) == len(shown)
+        for short, whole in zip(shown, full, strict=True):
+            assert whole.endswith(short) and len(short) >= 8
+            assert f'data-copy="{whole}"' in html
+    gid = to_global_id("ObjectInstance", browsed.banana)
+    page = client.get(f"/objects/{browsed.banana}").text
+    assert f'<code class="id">{gid}</code>' in page and f'data-copy="{gid}"' in page
+    assert f'data-copy="{browsed.banana}"' in page
+    by_global = client.get(f"/objects/{gid}")
+    assert by_global.status_code == 200 and "<h1>banana</h1>" in by_global.text
+    mid = browsed.series_measurement
+    mgid = to_global_id("Measurement", mid)
+    measurement = client.get(f"/measurements/{mid}").text
+    assert f'data-copy="{mgid}"' in measurement and f'data-copy="{mid}"' in measurement
+    assert client.get(f"/measurements/{mgid}").status_code == 200
+    assert client.get(f"/measurements/{mgid}/series/0.csv").status_code == 200
+    wrong = client.get(f"/objects/{mgid}")
+    assert wrong.status_code == 404 and "not a ObjectInstance" in wrong.text
+    for value in (browsed.banana, gid):
+        answer = client.post(
+            "/graphql",
+            json={
+                "query": 'query($id: ID!) { belief(objectInstance: $id, property: "mass")'
+                " { measurementCount } objectInstance(id: $id) { commonName } }",
+                "variables": {"id": value},
+            },
+        ).json()
+        assert answer["data"]["objectInstance"] == {"commonName": "banana"}, answer
+    assert client.get("/static/copy.js").status_code == 200
+    assert '<script src="/static/copy.js"></script>' in page
+
+
+def test_the_reference_category_and_the_sensors_estimate_do_not_contradict(
+    client: TestClient, store: GraphStore, browsed: Browsed
+) -> None:
+    """Issue 22: the banana is a fruit; a vision estimate of "box" is shown as the sensors'
+    estimate beside the reference, never as a second, unlabelled category."""
+    labels = [c.name for c in store.categories()]
+    guess = [{"label": label, "p": 1.0 if label == "box" else 0.0} for label in labels]
+    doc = {
+        "upload_id": "banana-looks-like-a-box",
+        "object_instance": {
+            "dataset": "sim",
+            "dataset_id": "011_banana",
+            "common_name": "banana",
+            "category": "fruit",
+        },
+        "setup": [{"type": "camera", "name": "sim_d435"}],
+        "estimates": [{"property": "category", "probabilities": guess}],
+    }
+    result = store.write_measurement(doc, "alice")
+    (m,) = store.get_measurements([result.measurement_id])
+    assert m is not None
+    html = client.get(f"/objects/{m.object_instance.id}").text
+    assert "<dt>reference category</dt>" in html
+    assert "<dt>category</dt>" not in html
+    reference = re.search(r'<p class="reference">(.*?)</p>', html, re.S)
+    assert reference, "no reference line beside the category belief"
+    text = re.sub(r"<[^>]+>", "", reference.group(1))
+    assert text.startswith("Reference: fruit; estimated by sensors: box 1.00")
+    assert "(the mean of 1 classifier output)" in text
+    assert "The sensors disagree with the reference category" in text
+    assert "Belief, the reference category's instances updated" in html
+
+
+def test_ipalms_own_algorithms_are_named_truly_and_never_linked(
+    client: TestClient, boards: GraphStore
+) -> None:
+    """Issue 22: no page links to the invented github.com/ipalm/ipalm; an entry stored under
+    such an address by an older release shows the package URL it meant, as text."""
+    from ipalm.benchmark.service import submit_estimates
+    from ipalm.benchmark.tasks import BenchmarkTask
+
+    (record,) = [t for t in boards.benchmark_tasks() if t.name == "ycb-mass"]
+    task = BenchmarkTask.from_record(record)
+    o = task.objects[0]
+    old = "https://github.com/ipalm/ipalm/tree/v0.1.0/ipalm/sim/actions.py"
+    submit_estimates(
+        boards,
+        task,
+        [{"dataset": o.dataset, "dataset_id": o.dataset_id, "trial": 0, "mean": 0.1, "std": 0.1}],
+        setup="simulated lab, noise x1",
+        algorithm=old,
+        version="noise-x1",
+        modality="rgb",
+        owner=None,
+        source="simulation",
+        key="sim:old-release",
+    )
+    html = client.get("/benchmark/ycb-mass").text
+    assert "github.com/ipalm" not in html
+    assert 'title="pkg:pypi/ipalm@0.1.0#ipalm/sim/actions.py"' in html
+    assert 'title="pkg:pypi/ipalm@' in html and 'href="pkg:' not in html
+    assert '<span class="muted">noise-x1</span>' in html  # not "vnoise-x1"
+    assert '<span class="muted">v3</span>' in html  # the baseline's version 3
+    for path in ("/", "/benchmark", "/benchmark/ycb-material"):
+        assert "github.com/ipalm" not in client.get(path).text, path
+
+
+BROWSER_ACCEPT = "text/html,application/xhtml+xml,application/xml;q=0.9,*/*;q=0.8"
+
+
+def playground_config(html: str) -> dict[str, str]:
+    import json
+
+    block = re.search(r'<script type="application/json" id="ipalm-playground">(.*?)</script>', html)
+    assert block, "the playground has no example block"
+    config: dict[str, str] = json.loads(block.group(1))
+    return config
+
+
+def test_a_get_started_page_leads_from_the_home_page_to_a_first_query(
+    client: TestClient, browsed: Browsed
+) -> None:
+    """Issue 22: register, get a token, paste it into the headers, run the example."""
+    from urllib.parse import parse_qs, urlsplit
+
+    from ipalm.explorer.views import TOKEN_PLACEHOLDER
+    from ipalm.schema.playground import PLACEHOLDER
+
+    assert TOKEN_PLACEHOLDER == PLACEHOLDER
+    assert 'href="/get-started"' in client.get("/").text
+    page = client.get("/get-started")
+    assert page.status_code == 200
+    for step in ("step-register", "step-token", "step-headers", "step-run"):
+        assert f'id="{step}"' in page.text
+    links = re.findall(r'href="(/graphql\?query=[^"]+)"', page.text)
+    queries = [parse_qs(urlsplit(link.replace("&amp;", "&")).query)["query"][0] for link in links]
+    assert [q.split()[1] for q in queries] == ["Register", "Login"]
+    # The playground, from a browser, with or without ?query=: the page, prefilled.
+    for path in ["/graphql", *[link.replace("&amp;", "&") for link in links]]:
+        answer = client.get(path, headers={"Accept": BROWSER_ACCEPT})
+        assert answer.status_code == 200, path
+        assert answer.headers["content-type"].startswith("text/html"), path
+    config = playground_config(client.get("/graphql", headers={"Accept": BROWSER_ACCEPT}).text)
+    assert PLACEHOLDER in config["headers"] and '"Authorization"' in config["headers"]
+    example = config["defaultQuery"]
+    for part in ("prior(", f'belief(objectInstance: "{browsed.banana}"', "measurements(", "me {"):
+        assert part in example, part
+    assert example.startswith("#")  # commented
+    ran = client.post("/graphql", json={"query": example}).json()
+    assert "errors" not in ran, ran
+    assert ran["data"]["measurements"]["totalCount"] > 0 and ran["data"]["me"] is None
+    assert ran["data"]["belief"]["measurementCount"] >= 1
+    # A client that asks for JSON still gets the query run over GET.
+    run = client.get("/graphql?query={__typename}", headers={"Accept": "application/json"})
+    assert run.json() == {"data": {"__typename": "Query"}}
+    assert client.get("/graphql?query={__typename}").json() == {"data": {"__typename": "Query"}}
