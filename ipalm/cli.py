@@ -307,7 +307,10 @@ def _demo(args: argparse.Namespace) -> int:
         import ipalm.sim.lab  # noqa: F401
         from ipalm.demo import print_report, run_demo
     except ImportError as exc:
-        print(f"ipalm demo needs the sim extra (pip install 'ipalm[sim]'): {exc}", file=sys.stderr)
+        print(
+            f"ipalm demo needs the sim extra (pip install -e '.[sim]' in the repository): {exc}",
+            file=sys.stderr,
+        )
         return 1
     from ipalm.client import ClientError
     from ipalm.graph import StoreUnavailable
