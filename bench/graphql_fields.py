@@ -101,7 +101,7 @@ async def measure(url: str, files: str, fast: bool, repeat: int, one_id: str) ->
     calls = []
     for _ in range(repeat):
         start = time.process_time()
-        store.list_measurements(MeasurementFilter(), 50)
+        store.list_measurements(MeasurementFilter(), 50, series=False)  # as the page asks
         calls.append(time.process_time() - start)
     out["store"] = statistics.median(calls)
     store.close()
