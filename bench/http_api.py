@@ -5,8 +5,10 @@ times (after 20 warm-up requests each): (a) ``{ __typename }``; (b) a page of 50
 with estimates, setup, object, poses and sensor outputs (no raw values); (c) one elasticity
 measurement by id with its raw series (3 x 183 samples); (d) ``uploadMeasurement`` of one
 document, with its files as a multipart request; (e) ``uploadMeasurements`` of 50 documents.
-Latencies are of the request alone (client-side checks are not timed); rates are requests or
-documents over the summed latencies.
+For (b) and (c) the store call behind them is timed alone too, in this process, and printed
+beside the request (the GraphQL layer's share). Latencies are of the request alone
+(client-side checks are not timed); rates are requests or documents over the summed
+latencies.
 
     python bench/http_api.py [-n 2000] [--backends sqlite,neo4j]
 
@@ -37,7 +39,8 @@ import httpx
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from ipalm.graph import open_store
 from ipalm.graph.files import FileStore
-from ipalm.graph.store import UploadItem
+from ipalm.graph.globalids import expect_global_id
+from ipalm.graph.store import GraphStore, UploadItem
 from ipalm.schema import auth
 from ipalm.server.launch import serve
 from tests.samples import legacy_shaped_document, sample_files
@@ -186,8 +189,30 @@ def report(
     print(line.rstrip())
 
 
-def measure(base: str, token: str, factor: float) -> None:
-    """Time (a) to (e) against the service at ``base``; target times are ``factor`` x SQLite's."""
+def store_call_ms(call: Callable[[], Any], repeats: int = 100) -> float:
+    """The median milliseconds of ``call`` (a store read, in this process), after 5 warm-ups."""
+    times = []
+    for i in range(repeats + 5):
+        start = time.perf_counter()
+        call()
+        if i >= 5:
+            times.append((time.perf_counter() - start) * 1000)
+    return percentile(times, 0.5)
+
+
+def share(label: str, request_p50: float, store_p50: float) -> None:
+    """Print the store call's own time beside the request's, so the GraphQL layer's share shows."""
+    print(
+        f"      {label}: the store call alone {store_p50:.1f} ms,"
+        f" {request_p50 / store_p50:.1f} x of it for the request"
+    )
+
+
+def measure(base: str, token: str, factor: float, store: GraphStore) -> None:
+    """Time (a) to (e) against the service at ``base``; target times are ``factor`` x SQLite's.
+
+    ``store`` (the same store, opened in this process) times the store calls behind (b) and
+    (c) alone."""
     rng = random.Random(0)
     targets = {k: v * factor if k in "bc" else v / factor for k, v in TARGETS_SQLITE.items()}
     with httpx.Client(base_url=base, timeout=120.0) as client:
@@ -217,7 +242,15 @@ def measure(base: str, token: str, factor: float) -> None:
             assert len(data["measurements"]["edges"]) == 50
 
         pages = [request(client, PAGE, {"after": rng.choice(cursors)}) for _ in range(WARMUP + 200)]
-        report("(b) page of 50 measurements", timed(client, pages, full_page), p50, targets["b"])
+        page_times = timed(client, pages, full_page)
+        report("(b) page of 50 measurements", page_times, p50, targets["b"])
+        share(
+            "(b)",
+            percentile(page_times, 0.5),
+            store_call_ms(
+                lambda: store.list_measurements(None, 50, rng.choice(cursors), "created", False)
+            ),
+        )
 
         def raw_series(data: dict[str, Any]) -> None:
             outputs = data["measurement"]["sensorOutputs"]
@@ -226,6 +259,12 @@ def measure(base: str, token: str, factor: float) -> None:
         ones = [request(client, ONE, {"id": rng.choice(elasticity)}) for _ in range(WARMUP + 500)]
         times = timed(client, ones, raw_series)
         report("(c) one measurement with raw values", times, p50, targets["c"])
+        raw_ids = [expect_global_id(g, "Measurement") for g in elasticity]
+        share(
+            "(c)",
+            percentile(times, 0.5),
+            store_call_ms(lambda: store.get_measurements([rng.choice(raw_ids)])),
+        )
 
         docs = [legacy_shaped_document(i, seed=7) for i in range(WARMUP + 300)]
         uploads = [upload_request(client, token, d) for d in docs]
@@ -261,8 +300,10 @@ def run(backend: str, n: int) -> None:
         start = time.perf_counter()
         token = fill(url, files_dir, n)
         print(f"\n{backend}: {n} measurements written in {time.perf_counter() - start:.1f} s")
+        reader = open_store(url, files_dir)
+        stack.callback(reader.close)
         with serve(url, Path(files_dir)) as base:
-            measure(base, token, 1.0 if backend == "sqlite" else 2.0)
+            measure(base, token, 1.0 if backend == "sqlite" else 2.0, reader)
 
 
 def main() -> None:
