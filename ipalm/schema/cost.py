@@ -63,6 +63,11 @@ UNPAGED_LISTS = {
     "Query.properties": 20,
     "CategoricalEstimate.probabilities": 100,
     "Prior.probabilities": 200,
+    "Query.sensorModel": 3,
+    "SensorModel.labels": 200,
+    "SensorModel.columns": 200,
+    "ConfusionColumn.probabilities": 200,
+    "GoalGain.outcomes": 3,
 }
 UNPAGED_LIST = 10
 #: What one raw series, one free-form JSON object and one page of a connection (a store

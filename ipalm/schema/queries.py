@@ -16,6 +16,12 @@ from ipalm.schema.benchmark import (
     resolve_benchmark_tasks,
     resolve_leaderboard,
 )
+from ipalm.schema.exploration import (
+    NextActionsType,
+    SensorModelType,
+    resolve_next_actions,
+    resolve_sensor_model,
+)
 from ipalm.schema.grasps import GraspProposal, load_grasp_proposal, resolve_grasp_proposals
 from ipalm.schema.ids import NODE_TYPES, expect_global_id, parse_global_id
 from ipalm.schema.priors import (
@@ -273,6 +279,33 @@ class Query:
     ) -> Prior:
         """NOT_FOUND for an unknown material or property."""
         return await resolve_material_prior(info, material, property, setup)
+
+    @strawberry.field(
+        description="The sensor models of a setup's methods that estimated the property (one"
+        " per method, or of method only): a confusion matrix P(report | true label) for a"
+        " categorical property, the reading's noise for a continuous one (docs/exploration.md)."
+    )
+    async def sensor_model(
+        self, info: Ctx, setup: strawberry.ID, property: str, method: str | None = None
+    ) -> list[SensorModelType]:
+        """NOT_FOUND for an unknown setup or property."""
+        return await resolve_sensor_model(info, setup, property, method)
+
+    @strawberry.field(
+        description="The available actions (a setup's method that estimated the goal, or a CTU"
+        " lab action) ranked by expected information gain on the goal properties per second,"
+        " with the predicted belief after each and a stopping hint (docs/exploration.md)."
+    )
+    async def next_actions(
+        self,
+        info: Ctx,
+        object_instance: strawberry.ID,
+        goal: list[str],
+        actions: list[str] | None = None,
+        first: int = 20,
+    ) -> NextActionsType:
+        """NOT_FOUND for an unknown object, goal property or action."""
+        return await resolve_next_actions(info, object_instance, goal, actions, first)
 
     @strawberry.field(
         description="When the evidence behind prior(category, property) last changed (null:"
