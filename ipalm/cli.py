@@ -220,6 +220,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _store_arg(export)
 
+    explore = commands.add_parser("explore", help="which action next (docs/exploration.md)")
+    explore_commands = explore.add_subparsers(
+        dest="explore_command", metavar="ACTION", required=True
+    )
+    nxt = explore_commands.add_parser(
+        "next", help="rank the actions by expected information gain on a goal per second"
+    )
+    nxt.add_argument("object", help="an object instance id, or a YCB id such as 011_banana")
+    nxt.add_argument(
+        "--goal", required=True, help="goal properties, comma-separated (material,mass)"
+    )
+    nxt.add_argument("--actions", help="only these actions, comma-separated (ctu:density,...)")
+    nxt.add_argument("--first", type=int, default=20, help="how many to list (default 20)")
+    _store_arg(nxt)
+
     store = commands.add_parser("store", help="set up or inspect the store")
     store_commands = store.add_subparsers(dest="store_command", metavar="ACTION", required=True)
     setup = store_commands.add_parser("setup", help="create or migrate the schema (idempotent)")
@@ -368,6 +383,38 @@ def _priors(store: GraphStore, args: argparse.Namespace) -> int:
     return 0
 
 
+def _explore_next(store: GraphStore, args: argparse.Namespace) -> int:
+    from ipalm.graph.errors import NotFound
+    from ipalm.priors.exploration import ActionKey, next_actions, parse_action
+
+    (obj,) = store.get_object_instances([args.object])
+    if obj is None:
+        obj = store.find_object_instance(dataset="ycb", dataset_id=args.object)
+    if obj is None:
+        raise NotFound(f"no object instance {args.object!r} (an id or a YCB id)")
+    goal = [g.strip() for g in args.goal.split(",") if g.strip()]
+    actions = None
+    if args.actions:
+        actions = [ActionKey(*parse_action(a.strip())) for a in args.actions.split(",") if a]
+    result = next_actions(store, obj.id, goal, actions, args.first)
+    for state in result.goals:
+        print(f"{state.property}: {state.note}{' (reached)' if state.reached else ''}")
+    for i, a in enumerate(result.ranking, 1):
+        name = (
+            f"ctu:{a.action.method}"
+            if a.action.setup_id is None
+            else (f"{a.action.method}@{a.action.setup_id}")
+        )
+        vias = ", ".join(f"{g.property} {g.gain:.3f} ({g.via})" for g in a.goals)
+        print(
+            f"{i:2d}. {name}: {a.gain:.3f} nats in {a.cost_seconds:g} s"
+            f" = {a.gain_per_second:.4f} nats/s [{vias}]"
+        )
+    for note in result.notes:
+        print(f"note: {note}")
+    return 0
+
+
 def _show_priors(store: GraphStore, category: str) -> None:
     from ipalm.priors.lookup import category_prior
 
@@ -470,6 +517,8 @@ def _store_command(args: argparse.Namespace) -> int:
             )
         elif args.command == "priors":
             return _priors(store, args)
+        elif args.command == "explore":
+            return _explore_next(store, args)
         elif args.command == "grasp":
             from ipalm.grasping.pipeline import print_report, propose_for_object
 

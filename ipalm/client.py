@@ -74,6 +74,16 @@ PRIOR_FIELDS: Final = """category property element family parameters unit noData
   setupBiases { setupId factor logBias std instances }"""
 PRIOR_QUERY: Final = f"""query Prior($category: String!, $property: String!, $element: String) {{
   prior(category: $category, property: $property, element: $element) {{ {PRIOR_FIELDS} }} }}"""
+NEXT_ACTIONS_QUERY: Final = """query Next($object: ID!, $goal: [String!]!, $actions: [String!],
+  $first: Int!) {
+  nextActions(objectInstance: $object, goal: $goal, actions: $actions, first: $first) {
+    objectInstanceId goal stop notes
+    goals { property kind value threshold reached note }
+    ranking { action setupId method gain costSeconds gainPerSecond modelSources notes
+      goals { property gain via entropyBefore expectedEntropyAfter logStdBefore logStdAfter
+              cvBefore cvAfter outcomes { report probability topLabel topProbability } } }
+  }
+}"""
 BELIEF_QUERY: Final = f"""query Belief($object: ID!, $property: String!, $element: String) {{
   belief(objectInstance: $object, property: $property, element: $element) {{ {PRIOR_FIELDS} }}
 }}"""
@@ -601,6 +611,28 @@ class Client:
             {"object": object_instance_id, "property": property, "element": element},
         )
         return self._store(key, PriorResult.from_json(data["belief"]), False, started)
+
+    def next_actions(
+        self,
+        object_instance_id: str,
+        goal: Sequence[str],
+        actions: Sequence[str] | None = None,
+        first: int = 20,
+    ) -> dict[str, Any]:
+        """The actions ranked by expected information gain on ``goal`` per second (not
+        cached: every upload changes it); the ``nextActions`` answer as a dict
+        (``docs/exploration.md``). NotFoundError for an unknown object, goal or action."""
+        data = self.query(
+            NEXT_ACTIONS_QUERY,
+            {
+                "object": object_instance_id,
+                "goal": list(goal),
+                "actions": list(actions) if actions is not None else None,
+                "first": first,
+            },
+        )
+        found: dict[str, Any] = data["nextActions"]
+        return found
 
     def material_prior(self, material: str, property: str, setup: str | None = None) -> PriorResult:
         """A material's distribution of ``property`` (density, elasticity), optionally of the
