@@ -170,6 +170,7 @@ class _Goal:
     log_mean: float | None
     log_std: float | None
     median: float | None
+    note: str | None = None
 
 
 def _goal(store: _Reads, object_id: str, name: str, path: str) -> _Goal:
@@ -182,11 +183,13 @@ def _goal(store: _Reads, object_id: str, name: str, path: str) -> _Goal:
         labels = property_labels(store, prop)
         answer = _instance_belief(store, object_id, prop.name)
         p = {x.label: x.p for x in answer.probabilities}
+        note = None
         if answer.no_data or not p:
             vec = np.full(len(labels), 1.0 / len(labels))
+            note = f"{prop.name}: nothing known: a uniform belief over its {len(labels)} labels"
         else:
             vec = np.array([p.get(label, 0.0) for label in labels])
-        return _Goal(prop, None, labels, vec / vec.sum(), None, None, None)
+        return _Goal(prop, None, labels, vec / vec.sum(), None, None, None, note)
     if not prop.positive:
         raise DocumentError([FieldError(path, f"{prop.name} is not a positive quantity")])
     elements = prop.elements or (prop.name,)
@@ -320,7 +323,7 @@ def next_actions(
     if not goal:
         raise DocumentError([FieldError("goal", "name at least one property")])
     goals = [_goal(reads, object_id, name, f"goal[{i}]") for i, name in enumerate(goal)]
-    notes: list[str] = []
+    notes: list[str] = [g.note for g in goals if g.note]
     if len(goals) > 1:
         notes.append("the gains of the goal properties are summed (treated as independent)")
 
