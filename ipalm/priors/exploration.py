@@ -22,6 +22,7 @@ over the properties is not built yet). The cost is a declared default per method
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import cast
@@ -259,6 +260,28 @@ def _gaussian(goal: _Goal, noise: float, via: str) -> GoalGain:
     )
 
 
+#: Per store, its priors version and every material's density prior (log mean, log sd):
+#: 17 material priors cost most of a query, and they change only with the evidence.
+_DENSITY_CACHE: weakref.WeakKeyDictionary[
+    GraphStore, tuple[int, dict[str, tuple[float, float]]]
+] = weakref.WeakKeyDictionary()
+
+
+def _density_moments(store: _Reads) -> dict[str, tuple[float, float]]:
+    """Each material's density prior as a log-normal (materials without one left out)."""
+    version = store.store.priors_version()
+    hit = _DENSITY_CACHE.get(store.store)
+    if hit is not None and hit[0] == version:
+        return hit[1]
+    out = {}
+    for m in store.materials():
+        prior = _material_prior(store, m.name, "density")
+        if not prior.no_data and prior.log_mean is not None and prior.log_std is not None:
+            out[m.name] = (prior.log_mean, prior.log_std)
+    _DENSITY_CACHE[store.store] = (version, out)
+    return out
+
+
 def _density_gain(
     store: _Reads, goal: _Goal, noise_var: float, extra: tuple[float, float] | None, via: str
 ) -> tuple[GoalGain | None, str | None]:
@@ -267,13 +290,12 @@ def _density_gain(
     means = np.zeros(len(goal.labels))
     variances = np.zeros(len(goal.labels))
     known = np.zeros(len(goal.labels), dtype=bool)
+    moments = _density_moments(store)
     for j, label in enumerate(goal.labels):
-        if goal.belief[j] < MIN_BELIEF:
+        found = moments.get(label)
+        if goal.belief[j] < MIN_BELIEF or found is None:
             continue
-        prior = _material_prior(store, label, "density")
-        if prior.no_data or prior.log_mean is None or prior.log_std is None:
-            continue
-        means[j], variances[j], known[j] = prior.log_mean, prior.log_std**2, True
+        means[j], variances[j], known[j] = found[0], found[1] ** 2, True
     if not known.any():
         return None, "no material of the belief has a density prior: no gain through density"
     weights = goal.belief * known

@@ -856,13 +856,18 @@ def _label_intervals(
     from scipy import stats
 
     total = float(alpha.sum())
+    inner = (alpha > 0.0) & (total > alpha)
+    # one vectorised call: per label it was 0.6 ms, most of a belief's time
+    lows, highs = np.ones(len(alpha)), np.ones(len(alpha))
+    if inner.any():
+        a = alpha[inner]
+        lows[inner], highs[inner] = stats.beta.ppf([[0.05], [0.95]], a, total - a)
     out = []
-    for label, a in zip(labels, alpha, strict=True):
+    for i, (label, a) in enumerate(zip(labels, alpha, strict=True)):
         if a <= 0.0:
             out.append(LabelProbability(label, 0.0, 0.0, 0.0))
             continue
-        lo, hi = stats.beta.interval(0.9, a, total - a) if total > a else (1.0, 1.0)
-        out.append(LabelProbability(label, float(a / total), float(lo), float(hi)))
+        out.append(LabelProbability(label, float(a / total), float(lows[i]), float(highs[i])))
     return tuple(out)
 
 
