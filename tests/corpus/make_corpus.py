@@ -1270,6 +1270,115 @@ def newcomer_cli() -> None:
     )
 
 
+# -- explore (issue 24: sensorModel, nextActions) -------------------------------------------
+
+
+def explore() -> None:
+    """sensorModel and nextActions with an unknown object, setup, action, or a bad argument."""
+    import base64
+
+    g = "explore"
+
+    def gid(kind: str, raw: str) -> str:
+        return base64.b64encode(f"{kind}:{raw}".encode()).decode()
+
+    nxt = (
+        "query N($o: ID!, $goal: [String!]!, $actions: [String!], $first: Int!) {"
+        " nextActions(objectInstance: $o, goal: $goal, actions: $actions, first: $first)"
+        " { stop ranking { action gain } notes } }"
+    )
+    sensor = (
+        "query S($setup: ID!, $property: String!) { sensorModel(setup: $setup,"
+        " property: $property) { method source } }"
+    )
+    for cid, variables, code, field in [
+        (
+            "unknown-object",
+            {"o": gid("ObjectInstance", "nope-object"), "goal": ["material"], "first": 5},
+            "NOT_FOUND",
+            "nope-object",
+        ),
+        (
+            "object-id-of-a-setup",
+            {"o": gid("Setup", "x"), "goal": ["material"], "first": 5},
+            "BAD_USER_INPUT",
+            "objectInstance",
+        ),
+        (
+            "no-goal",
+            {"o": gid("ObjectInstance", "x"), "goal": [], "first": 5},
+            "BAD_USER_INPUT",
+            "goal",
+        ),
+        (
+            "first-0",
+            {"o": gid("ObjectInstance", "x"), "goal": ["material"], "first": 0},
+            "BAD_USER_INPUT",
+            "first",
+        ),
+        (
+            "first-too-many",
+            {"o": gid("ObjectInstance", "x"), "goal": ["material"], "first": 101},
+            "BAD_USER_INPUT",
+            "first",
+        ),
+        (
+            "action-without-setup",
+            {
+                "o": gid("ObjectInstance", "x"),
+                "goal": ["material"],
+                "actions": ["weigh"],
+                "first": 5,
+            },
+            "NOT_FOUND",
+            "actions[0]",
+        ),
+        (
+            "action-setup-not-a-setup",
+            {
+                "o": gid("ObjectInstance", "x"),
+                "goal": ["material"],
+                "actions": [f"weigh@{gid('ObjectInstance', 'x')}"],
+                "first": 5,
+            },
+            "BAD_USER_INPUT",
+            "actions[0]",
+        ),
+    ]:
+        case(
+            g,
+            cid,
+            f"nextActions with {cid}",
+            {"kind": "graphql", "query": nxt, "variables": variables},
+            200,
+            code,
+            field,
+        )
+    for cid, variables, code, field in [
+        (
+            "unknown-setup",
+            {"setup": gid("Setup", "nope-setup"), "property": "material"},
+            "NOT_FOUND",
+            "nope-setup",
+        ),
+        (
+            "setup-id-of-an-object",
+            {"setup": gid("ObjectInstance", "x"), "property": "mass"},
+            "BAD_USER_INPUT",
+            "setup",
+        ),
+    ]:
+        case(
+            g,
+            cid,
+            f"sensorModel with {cid}",
+            {"kind": "graphql", "query": sensor, "variables": variables},
+            200,
+            code,
+            field,
+        )
+
+
 def main() -> None:
     """Write every group to its JSONL file."""
     legacy_2022()
@@ -1289,6 +1398,8 @@ def main() -> None:
     hardening_accounts()
 
     newcomer_cli()
+
+    explore()
     total = 0
     for group, cases in CASES.items():
         with (HERE / f"{group}.jsonl").open("w", encoding="utf-8") as f:
