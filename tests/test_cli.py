@@ -84,3 +84,24 @@ def test_priors_show(tmp_path: Path) -> None:
     assert "(from P(material | mug))" in density and "kg/m^3" in density
     unknown = run_ipalm("priors", "show", "teapot", *common)
     assert unknown.returncode == 1 and "no category 'teapot'" in unknown.stderr
+
+
+def test_explore_next(tmp_path: Path) -> None:
+    common = ["--store", f"sqlite:///{tmp_path}/cli.db", "--files", str(tmp_path / "files")]
+    assert run_ipalm("seed", *common).returncode == 0
+    shown = run_ipalm("explore", "next", "011_banana", "--goal", "material", *common)
+    assert shown.returncode == 0, shown.stderr
+    lines = shown.stdout.splitlines()
+    assert lines[0].startswith("material: entropy ")
+    # the seeded store has no setup: the CTU lab's actions, ranked by gain per second
+    ranked = [line for line in lines if line[:3].strip().rstrip(".").isdigit()]
+    assert {line.split(":")[1].strip() for line in ranked} >= {"mat-vision", "density"}
+    restricted = run_ipalm(
+        "explore", "next", "011_banana", "--goal", "material", "--actions", "ctu:density", *common
+    )
+    assert restricted.returncode == 0, restricted.stderr
+    assert " 1. ctu:density: " in restricted.stdout and " 2. " not in restricted.stdout
+    unknown = run_ipalm("explore", "next", "011_banana", "--goal", "karma", *common)
+    assert unknown.returncode == 1 and "goal[0]: no property 'karma'" in unknown.stderr
+    missing = run_ipalm("explore", "next", "999_nothing", "--goal", "material", *common)
+    assert missing.returncode == 1 and "999_nothing" in missing.stderr

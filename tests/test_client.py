@@ -606,3 +606,22 @@ def test_concurrent_calls_share_one_entry() -> None:
             t.join()
     assert len(sent) == 1 and len(results) == 16_000
     assert all(r is first for r in results)
+
+
+def test_next_actions_through_the_client(served: Served) -> None:
+    from ipalm.client import NEXT_ACTIONS_QUERY
+
+    teacup = served.object_id("teacup 2")
+    with Client(served.base) as client:
+        got = client.next_actions(teacup, ["mass"], first=5)
+        raw = served.raw(
+            NEXT_ACTIONS_QUERY, {"object": teacup, "goal": ["mass"], "actions": None, "first": 5}
+        )["nextActions"]
+        assert got == raw
+        assert got["goal"] == ["mass"] and got["goals"][0]["kind"] == "cv"
+        methods = {a["method"] for a in got["ranking"]}
+        assert methods, got  # the scales that weighed the teacups
+        for a in got["ranking"]:
+            assert a["goals"][0]["via"] == "direct" and a["gain"] >= 0.0
+        with pytest.raises(NotFoundError, match="karma"):
+            client.next_actions(teacup, ["karma"])
