@@ -34,7 +34,13 @@ import numpy as np
 import numpy.typing as npt
 
 from ipalm.graph.errors import DocumentError, FieldError, NotFound
-from ipalm.graph.evidence import DEFAULT_REL_STD, ContinuousStat, LabelStat, hard_label_counts
+from ipalm.graph.evidence import (
+    DEFAULT_REL_STD,
+    MIN_REL_STD,
+    ContinuousStat,
+    LabelStat,
+    hard_label_counts,
+)
 from ipalm.graph.model import PropertyDef
 from ipalm.priors import reliability
 from ipalm.priors.lookup import _property, _Reads, setup_biases
@@ -326,6 +332,10 @@ def noise_model(
     if candidates:
         rel = max(candidates)
         source = "graph"
+        if rel < MIN_REL_STD:
+            # no reading is exact: a perfect one would have an infinite gain
+            notes.append(f"the log-sd {rel:.3g} is raised to the store's floor {MIN_REL_STD:g}")
+            rel = MIN_REL_STD
         if reported_rel is not None and checked is not None and checked > reported_rel:
             notes.append("the spread against other sources exceeds the reported std: it is used")
     elif ctu is not None and ctu.error is not None and CTU_PROPERTY.get(method) == prop.name:

@@ -1354,7 +1354,7 @@ def explore() -> None:
             code,
             field,
         )
-    for cid, variables, code, field in [
+    for cid, sensor_vars, code, field in [
         (
             "unknown-setup",
             {"setup": gid("Setup", "nope-setup"), "property": "material"},
@@ -1372,7 +1372,7 @@ def explore() -> None:
             g,
             cid,
             f"sensorModel with {cid}",
-            {"kind": "graphql", "query": sensor, "variables": variables},
+            {"kind": "graphql", "query": sensor, "variables": sensor_vars},
             200,
             code,
             field,

@@ -109,3 +109,22 @@ def test_an_action_of_another_setup_is_not_found(lab: GraphStore) -> None:
     oid = thing(lab)
     with pytest.raises(NotFound, match=r"actions\[0\].*weigh"):
         next_actions(lab, oid, ["volume"], [ActionKey(None, "weigh")])
+
+
+def test_a_noise_model_never_claims_a_perfect_reading() -> None:
+    from ipalm.graph.evidence import MIN_REL_STD, ContinuousStat
+    from ipalm.graph.model import PropertyDef
+    from ipalm.priors.sensors import noise_model
+
+    def row(oid: str, source: str, setup: str, x: float, assumed: int) -> ContinuousStat:
+        w = 1 / 0.25**2
+        return ContinuousStat(oid, "mass", "mass", source, setup, 1, w, w * x, 0, assumed)
+
+    mass = PropertyDef("mass", "continuous", "kg", True, ("mass",))
+    # no reported std, and the two setups agree exactly on both shared instances
+    mine = [row(f"o{i}", "setup a, method weigh", "a", 0.1 * i, 1) for i in range(2)]
+    others = [row(f"o{i}", "setup b, method weigh", "b", 0.1 * i, 0) for i in range(2)]
+    model = noise_model(None, mass, "a", "weigh", mine, mine + others)  # type: ignore[arg-type]
+    assert model.checked_rel_std == 0.0
+    assert model.rel_std is not None and model.rel_std >= MIN_REL_STD
+    assert math.isfinite(information.gaussian_gain(0.5, model.rel_std).gain)
