@@ -313,6 +313,9 @@ async def resolve_next_actions(
         raise DocumentError([FieldError("goal", "name at least one property")])
     if len(goal) > MAX_NAMES or (actions is not None and len(actions) > MAX_NAMES):
         raise DocumentError([FieldError("goal", f"at most {MAX_NAMES} goals and actions")])
+    for i, name in enumerate(goal):
+        if name in goal[:i]:
+            raise DocumentError([FieldError(f"goal[{i}]", f"{name!r} is named twice")])
     if not 1 <= first <= MAX_FIRST:
         raise DocumentError([FieldError("first", f"must be between 1 and {MAX_FIRST}")])
     keys = parse_actions(actions) if actions is not None else None

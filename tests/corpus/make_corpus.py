@@ -1311,6 +1311,12 @@ def explore() -> None:
             "goal",
         ),
         (
+            "goal-twice",
+            {"o": gid("ObjectInstance", "x"), "goal": ["material", "material"], "first": 5},
+            "BAD_USER_INPUT",
+            "goal[1]",
+        ),
+        (
             "first-0",
             {"o": gid("ObjectInstance", "x"), "goal": ["material"], "first": 0},
             "BAD_USER_INPUT",
