@@ -98,12 +98,15 @@ def main() -> int:
                 return response.status_code, response.content
 
             mint = token_minter(url, files)
-            schema = schemathesis.graphql.from_url(f"{base}/graphql")
-            probe = graphql_fuzz.Probe(schema, post, mint)
+            probe = graphql_fuzz.Probe(
+                post,
+                mint,
+                lambda config: schemathesis.graphql.from_url(f"{base}/graphql", config=config),
+            )
             print(
                 f"{len(probe.operations)} operations, {args.examples} examples per operation and"
                 f" mode (positive, negative), seed {args.seed}; {len(probe.known_ids)} known ids,"
-                f" {sum(map(len, probe.vocabulary))} known names"
+                f" {sum(map(len, probe.vocabulary.values()))} known names"
             )
             failed = False
             for title, minter in (("anonymous", None), (f"with a token of {USER}", mint)):

@@ -16,10 +16,11 @@ the ids the store holds (``collect_ids``), so the same store contents give the s
 
 from __future__ import annotations
 
+import copy
 import json
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,9 +30,12 @@ import schemathesis
 from hypothesis import HealthCheck, Phase, Verbosity
 from hypothesis import strategies as st
 from schemathesis import GenerationMode
+from schemathesis.config import SchemathesisConfig
 from schemathesis.graphql import nodes
 from schemathesis.graphql.loaders import get_introspection_query
 
+from ipalm.benchmark.submissions import scaled_truth_csv
+from ipalm.benchmark.tasks import ycb_tasks
 from ipalm.graph.globalids import ID_TYPES, to_global_id
 from tests.samples import legacy_shaped_document
 
@@ -123,12 +127,10 @@ def _paths(value: Any, prefix: tuple[str | int, ...] = ()) -> Iterator[tuple[str
 
 @st.composite
 def broken_documents(draw: st.DrawFn) -> dict[str, Any]:
-    """A valid sample upload document (``tests/samples``) with one value replaced or removed.
-
-    Its keys are GraphQL names, so it survives the trip through a literal; a key of a sensor
-    output's ``parameters`` that is not a name is dropped first.
-    """
-    document = _named_keys(legacy_shaped_document(draw(st.integers(0, 7)), object_count=4))
+    """A valid sample upload document (``tests/samples``) with one value replaced or removed
+    (its keys are GraphQL names, so it survives the trip through a literal)."""
+    # A copy: the sample documents share parts (the setup) with each other.
+    document = copy.deepcopy(legacy_shaped_document(draw(st.integers(0, 7)), object_count=4))
     paths = list(_paths(document))
     path = draw(st.sampled_from(paths))
     parent: Any = document
@@ -139,18 +141,6 @@ def broken_documents(draw: st.DrawFn) -> dict[str, Any]:
     else:
         parent[path[-1]] = draw(json_values())
     return document
-
-
-def _named_keys(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {
-            k: _named_keys(v)
-            for k, v in value.items()
-            if k and (k[0].isalpha() or k[0] == "_") and k.replace("_", "a").isalnum()
-        }
-    if isinstance(value, list):
-        return [_named_keys(v) for v in value]
-    return value
 
 
 def json_objects() -> st.SearchStrategy[graphql.ValueNode]:
@@ -224,11 +214,53 @@ def ids(known: Sequence[str]) -> st.SearchStrategy[graphql.ValueNode]:
     return st.one_of(*choices).map(nodes.String)
 
 
-def strings(vocabulary: Sequence[Sequence[str]]) -> st.SearchStrategy[graphql.ValueNode]:
+def submission_files() -> list[str]:
+    """A benchmark submission file of each continuous YCB task (40 objects, 10 % high)."""
+    return [
+        scaled_truth_csv(task, 1.1, 0.2, objects=40)
+        for task in ycb_tasks()
+        if task.kind == "continuous"
+    ]
+
+
+@st.composite
+def broken_submissions(draw: st.DrawFn) -> str:
+    """A submission file (``submission_files``) with one cell replaced, or cut short."""
+    lines = draw(st.sampled_from(submission_files())).splitlines()
+    row = draw(st.integers(0, len(lines) - 1))
+    cells = lines[row].split(",")
+    column = draw(st.integers(0, len(cells) - 1))
+    cells[column] = draw(
+        st.sampled_from(["", "nan", "inf", "-1", "1e400", "0", "ycb", "kg", "g", '"x'])
+        | st.text(max_size=8)
+        | st.floats().map(repr)
+    )
+    lines[row] = ",".join(cells)
+    if draw(st.booleans()):
+        lines = lines[: draw(st.integers(0, len(lines)))]
+    return "\n".join(lines) + "\n"
+
+
+BROKEN_SUBMISSIONS = (
+    "",
+    "dataset,dataset_id\n",
+    "dataset,dataset_id,trial,mean,std,unit,time_s\nycb,011_banana,0,1e400,,kg,\n",
+    "dataset,dataset_id,trial,mean,std,unit,time_s\nycb,011_banana,0,nan,-1,kg,0.5\n",
+    "dataset,dataset_id,trial,mean,std,unit,time_s\nycb,011_banana,x,0.1,0.1,furlong,inf\n",
+    '"\n,,,,,,,,,,,,,,,,\n\x00\n',
+)
+"""Submission files that must be refused, whole or row by row."""
+
+URLS = ("https://example.org/estimator", "http://127.0.0.1/a", "javascript:alert(1)", "ftp://x")
+"""Algorithm URLs of a submission, good and bad."""
+
+
+def strings(vocabulary: Mapping[str, Sequence[str]]) -> st.SearchStrategy[graphql.ValueNode]:
     """``String``: names the store holds, a group (categories, properties, tasks, ...) as
-    likely as any other, and any text."""
-    groups = [st.sampled_from(list(group)) for group in vocabulary if group]
-    return st.one_of(*groups, st.text(max_size=24)).map(nodes.String)
+    likely as any other, submission files, and any text."""
+    groups = [st.sampled_from(list(group)) for group in vocabulary.values() if group]
+    files = st.sampled_from(submission_files()) | broken_submissions()
+    return st.one_of(*groups, files, st.text(max_size=24)).map(nodes.String)
 
 
 def ints() -> st.SearchStrategy[graphql.ValueNode]:
@@ -241,7 +273,7 @@ CUSTOM_SCALARS = ("JSONObject", "Upload", "DateTime", "FloatArray")
 
 
 def scalar_strategies(
-    known_ids: Sequence[str], vocabulary: Sequence[Sequence[str]]
+    known_ids: Sequence[str], vocabulary: Mapping[str, Sequence[str]]
 ) -> dict[str, st.SearchStrategy[graphql.ValueNode]]:
     """The strategy of each custom scalar, and of ``ID``, ``String`` and ``Int`` (so that
     existing objects and names are hit, not only random ones)."""
@@ -256,19 +288,62 @@ def scalar_strategies(
     }
 
 
-def register_scalars(known_ids: Sequence[str], vocabulary: Sequence[Sequence[str]]) -> None:
+def register_scalars(known_ids: Sequence[str], vocabulary: Mapping[str, Sequence[str]]) -> None:
     """Register ``scalar_strategies`` with schemathesis (a process-wide registry)."""
     for name, strategy in scalar_strategies(known_ids, vocabulary).items():
         schemathesis.graphql.scalar(name, strategy)
 
 
-def load_schema(post: Post) -> Any:
+def load_schema(post: Post, config: SchemathesisConfig) -> Any:
     """The served schema, fetched by introspection through ``post`` and loaded by
     schemathesis (``schemathesis.graphql.from_dict``)."""
     status, body = post({"query": get_introspection_query()}, None)
     if status != 200:
         raise RuntimeError(f"introspection answered {status}: {body[:500]!r}")
-    return schemathesis.graphql.from_dict(json.loads(body))
+    return schemathesis.graphql.from_dict(json.loads(body), config=config)
+
+
+BINDINGS = {
+    "task": "tasks",
+    "modality": "modalities",
+    "algorithm": "urls",
+    "csv": "submissions",
+    "property": "properties",
+    "element": "elements",
+    "category": "categories",
+    "material": "materials",
+    "gripper": "grippers",
+    "orderBy": "metrics",
+    "username": "users",
+    "owner": "users",
+    "dataset": "datasets",
+    "datasetId": "datasetIds",
+    "setupElement": "setupElements",
+    "filter.category": "categories",
+    "filter.property": "properties",
+    "filter.dataset": "datasets",
+    "filter.owner": "users",
+    "filter.setupElement": "setupElements",
+}
+"""Arguments (of any field) whose value is, half of the time, a name of a vocabulary group."""
+
+BINDING_PROBABILITY = 0.5
+
+
+def schemathesis_config(vocabulary: Mapping[str, Sequence[str]]) -> SchemathesisConfig:
+    """Schemathesis's configuration: the ``BINDINGS`` of arguments to the vocabulary's groups
+    (its dictionaries), and the submission files as one more group."""
+    groups = {**vocabulary, "submissions": [*submission_files(), *BROKEN_SUBMISSIONS]}
+    return SchemathesisConfig.from_dict(
+        {
+            "dictionaries": {name: {"values": list(values)} for name, values in groups.items()},
+            "parameters": {
+                f"*.*.{argument}": {"dictionary": group, "probability": BINDING_PROBABILITY}
+                for argument, group in BINDINGS.items()
+                if group in groups
+            },
+        }
+    )
 
 
 ID_QUERY = """{
@@ -280,23 +355,26 @@ ID_QUERY = """{
 }"""
 
 
-VOCABULARY_QUERIES = (
-    "{ categories { name } }",
-    "{ materials { name } }",
-    "{ properties { name elements } }",
-    "{ benchmarkTasks { name property defaultMetric metrics { key } modalities { key } } }",
-    "{ setups(first: 20) { edges { node { elements { name type } } } } }",
-    "{ objectInstances(first: 50) { edges { node { dataset datasetId commonName } } } }",
-    "{ me { username } }",
-)
-"""One query per group of names (``collect_vocabulary``)."""
+VOCABULARY: dict[str, tuple[str, frozenset[str]]] = {
+    "categories": ("{ categories { name } }", frozenset({"name"})),
+    "materials": ("{ materials { name } }", frozenset({"name"})),
+    "properties": ("{ properties { name } }", frozenset({"name"})),
+    "elements": ("{ properties { elements } }", frozenset({"elements"})),
+    "tasks": ("{ benchmarkTasks { name } }", frozenset({"name"})),
+    "metrics": ("{ benchmarkTasks { metrics { key } } }", frozenset({"key"})),
+    "modalities": ("{ benchmarkTasks { modalities { key } } }", frozenset({"key"})),
+    "setupElements": ("{ setups(first: 20) { edges { node { elements { name type } } } } }",
+                      frozenset({"name", "type"})),
+    "datasets": ("{ objectInstances(first: 50) { edges { node { dataset } } } }",
+                 frozenset({"dataset"})),
+    "datasetIds": ("{ objectInstances(first: 50) { edges { node { datasetId } } } }",
+                   frozenset({"datasetId"})),
+    "users": ("{ me { username } }", frozenset({"username"})),
+}  # fmt: skip
+"""Each group of names the store holds: the query that lists them and the keys holding them."""
 
-VOCABULARY_KEYS = frozenset(
-    {"name", "elements", "key", "property", "defaultMetric", "type", "dataset", "datasetId"}
-    | {"commonName", "username"}
-)
-EXTRA_WORDS = ("robotiq_2f85", "ycb", "sample", "mass", "crps", "log_loss", "mae", "rgb")
-"""Words the vocabulary query does not answer with: a gripper, metrics, a modality."""
+EXTRA_WORDS = {"grippers": ["robotiq_2f85"], "urls": list(URLS)}
+"""Groups of names no query lists: a gripper, algorithm URLs."""
 
 
 def _strings(post: Post, query: str, token: str | None, keys: frozenset[str] | None) -> set[str]:
@@ -326,16 +404,14 @@ def collect_ids(post: Post, token: str | None) -> list[str]:
     return sorted(_strings(post, ID_QUERY, token, frozenset({"id"})))
 
 
-def collect_vocabulary(post: Post, token: str | None) -> list[list[str]]:
-    """The names the service answers with, in groups of one kind each (categories, materials,
-    properties and their elements, tasks with their metrics and modalities, setup elements,
-    objects, the user, a few more), each sorted."""
-    groups = []
-    for query in VOCABULARY_QUERIES:
-        found = _strings(post, query, token, VOCABULARY_KEYS)
-        if found:
-            groups.append(sorted(found))
-    return [*groups, sorted(EXTRA_WORDS)]
+def collect_vocabulary(post: Post, token: str | None) -> dict[str, list[str]]:
+    """The names the service answers with, by group (``VOCABULARY``), each sorted, and the
+    ``EXTRA_WORDS``; empty groups are left out."""
+    groups = {
+        group: sorted(_strings(post, query, token, keys))
+        for group, (query, keys) in VOCABULARY.items()
+    }
+    return {group: names for group, names in {**groups, **EXTRA_WORDS}.items() if names}
 
 
 @dataclass
@@ -438,10 +514,7 @@ def probe_operation(
             suppress_health_check=list(HealthCheck),
             verbosity=Verbosity.quiet,
         )(run)
-        try:
-            hypothesis.seed(seed)(run)()
-        except hypothesis.errors.Unsatisfiable:
-            pass  # nothing of this mode can be generated (negative, with no arguments)
+        hypothesis.seed(seed)(run)()
     return result
 
 
@@ -451,16 +524,17 @@ def operations(schema: Any) -> list[Any]:
 
 
 class Probe:
-    """The generated requests of one service: its schema (loaded by schemathesis), the ids and
-    names its store holds (found with a token of ``mint``'s user), the scalar strategies."""
+    """The generated requests of one service: the ids and names its store holds (found with a
+    token of ``mint``'s user), its schema loaded by schemathesis with the configuration that
+    binds arguments to those names, the scalar strategies."""
 
-    def __init__(self, schema: Any, post: Post, mint: Mint) -> None:
-        self.schema = schema
+    def __init__(self, post: Post, mint: Mint, load: Callable[[SchemathesisConfig], Any]) -> None:
         self.post = post
-        self.operations = operations(schema)
         token = mint()
         self.known_ids = collect_ids(post, token)
         self.vocabulary = collect_vocabulary(post, token)
+        self.schema = load(schemathesis_config(self.vocabulary))
+        self.operations = operations(self.schema)
         register_scalars(self.known_ids, self.vocabulary)
 
     def run(

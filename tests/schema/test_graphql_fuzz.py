@@ -68,7 +68,7 @@ def test_every_custom_scalar_has_a_strategy() -> None:
         and name not in graphql.specified_scalar_types
     }
     assert custom == set(graphql_fuzz.CUSTOM_SCALARS)
-    assert custom <= set(graphql_fuzz.scalar_strategies([], []))
+    assert custom <= set(graphql_fuzz.scalar_strategies([], {}))
 
 
 def test_generated_requests_get_no_server_error(
@@ -84,7 +84,7 @@ def test_generated_requests_get_no_server_error(
         fuzzed_store.create_token("alice", auth.token_hash(token), "graphql-fuzz")
         return token
 
-    probe = graphql_fuzz.Probe(graphql_fuzz.load_schema(post), post, mint)
+    probe = graphql_fuzz.Probe(post, mint, lambda config: graphql_fuzz.load_schema(post, config))
     assert probe.known_ids and len(probe.vocabulary) > 5
     for minter in (None, mint):
         results = probe.run(minter, EXAMPLES)
