@@ -4,10 +4,12 @@ Fills a temporary SQLite store with the explorer's test data (the reference data
 grasp proposals, the benchmark's tasks and three entries: ``tests/explorer_data.py``), creates
 a user with a token through the store API, starts ``ipalm serve`` on it, loads the schema with
 ``schemathesis.graphql.from_url`` and sends every query and mutation field ``--examples``
-generated requests per generation mode (positive, negative), anonymously and then with the
-token (``tests/graphql_fuzz.py``). Prints per operation the requests, HTTP 5xx answers,
-``INTERNAL_SERVER_ERROR`` errors and the time; exits 1 if there was any 5xx or internal error
-(the first failing requests and the server log's tracebacks are printed).
+generated requests per generation mode (positive, negative), each with its arguments as
+literals and again as variables, anonymously and then with the token
+(``tests/graphql_fuzz.py``). Prints per operation, as it is done, the requests, HTTP 5xx
+answers, ``INTERNAL_SERVER_ERROR`` errors, the time of the requests and the answers by first
+error code; exits 1 if there was any 5xx or internal error (the first failing requests and
+the server log's tracebacks are printed).
 
     python bench/graphql_fuzz.py [--examples 200] [--seed 20211] [--only Query.prior,...]
 """
@@ -61,20 +63,27 @@ def token_minter(url: str, files: Path) -> graphql_fuzz.Mint:
     return mint
 
 
-def print_results(title: str, results: list[graphql_fuzz.OperationResult]) -> None:
-    """One line per operation, then the totals."""
-    print(f"\n{title}")
-    print(f"{'operation':34} {'requests':>8} {'5xx':>5} {'internal':>8} {'time s':>7}  answers")
-    for r in results:
-        answers = ", ".join(f"{code} {n}" for code, n in r.outcomes.most_common())
-        print(
-            f"{r.label:34} {r.requests:8} {r.server_errors:5} {r.internal_errors:8}"
-            f" {r.seconds:7.2f}  {answers}"
-        )
+HEADER = f"{'operation':34} {'requests':>8} {'5xx':>5} {'internal':>8} {'time s':>7}  answers"
+
+
+def print_result(r: graphql_fuzz.OperationResult) -> None:
+    """One line: the operation's requests, 5xx, internal errors, time and answers by code."""
+    answers = ", ".join(f"{code} {n}" for code, n in r.outcomes.most_common())
+    print(
+        f"{r.label:34} {r.requests:8} {r.server_errors:5} {r.internal_errors:8}"
+        f" {r.seconds:7.2f}  {answers}",
+        flush=True,
+    )
+
+
+def print_totals(results: list[graphql_fuzz.OperationResult], seconds: float) -> None:
+    """The sums over the operations, and the wall time of the run."""
     print(
         f"{'total':34} {sum(r.requests for r in results):8}"
         f" {sum(r.server_errors for r in results):5}"
-        f" {sum(r.internal_errors for r in results):8} {sum(r.seconds for r in results):7.2f}"
+        f" {sum(r.internal_errors for r in results):8}"
+        f" {sum(r.seconds for r in results):7.2f}  (wall {seconds:.1f} s with generation)",
+        flush=True,
     )
 
 
@@ -110,9 +119,10 @@ def main() -> int:
             )
             failed = False
             for title, minter in (("anonymous", None), (f"with a token of {USER}", mint)):
+                print(f"\n{title}\n{HEADER}", flush=True)
                 started = time.perf_counter()
-                results = probe.run(minter, args.examples, args.seed, only)
-                print_results(f"{title} ({time.perf_counter() - started:.1f} s)", results)
+                results = probe.run(minter, args.examples, args.seed, only, print_result)
+                print_totals(results, time.perf_counter() - started)
                 for r in results:
                     for failure in r.failures:
                         print(f"\n{r.label}: {failure}")

@@ -472,6 +472,60 @@ class Credentials:
         self.token = self.mint()
 
 
+def with_variables(query: str, schema: graphql.GraphQLSchema) -> dict[str, Any] | None:
+    """The request of a one-field ``query`` with the field's arguments sent as variables of
+    their declared types instead of literals (a literal and a variable are parsed by different
+    code: ``parse_literal`` and ``parse_value``); None when it has no arguments to hoist."""
+    try:
+        document = graphql.parse(query)
+    except graphql.GraphQLError:
+        return None
+    definition = document.definitions[0]
+    if len(document.definitions) != 1 or not isinstance(
+        definition, graphql.OperationDefinitionNode
+    ):
+        return None
+    root = schema.get_root_type(definition.operation)
+    selection = definition.selection_set.selections[0]
+    if root is None or not isinstance(selection, graphql.FieldNode):
+        return None
+    field_ = root.fields.get(selection.name.value)
+    if field_ is None or not selection.arguments:
+        return None
+    variables: dict[str, Any] = {}
+    declarations = []
+    arguments = []
+    for argument in selection.arguments:
+        name = argument.name.value
+        declared = field_.args.get(name)
+        if declared is None or name in variables:
+            return None
+        variables[name] = graphql.value_from_ast_untyped(argument.value)
+        variable = graphql.VariableNode(name=graphql.NameNode(value=name))
+        declarations.append(
+            graphql.VariableDefinitionNode(
+                variable=variable, type=graphql.parse_type(str(declared.type))
+            )
+        )
+        arguments.append(graphql.ArgumentNode(name=argument.name, value=variable))
+    field_node = graphql.FieldNode(
+        alias=selection.alias,
+        name=selection.name,
+        arguments=tuple(arguments),
+        directives=selection.directives,
+        selection_set=selection.selection_set,
+    )
+    operation = graphql.OperationDefinitionNode(
+        operation=definition.operation,
+        name=definition.name,
+        variable_definitions=tuple(declarations),
+        directives=definition.directives,
+        selection_set=graphql.SelectionSetNode(selections=(field_node,)),
+    )
+    text = graphql.print_ast(graphql.DocumentNode(definitions=(operation,)))
+    return {"query": text, "variables": variables}
+
+
 def probe_operation(
     operation: Any,
     post: Post,
@@ -480,11 +534,11 @@ def probe_operation(
     seed: int,
     modes: Sequence[GenerationMode] = (GenerationMode.POSITIVE, GenerationMode.NEGATIVE),
 ) -> OperationResult:
-    """Send ``examples`` generated requests of each of ``modes`` to one operation."""
+    """Send ``examples`` generated requests of each of ``modes`` to one operation, each once
+    with its arguments as literals and once as variables (``with_variables``)."""
     result = OperationResult(operation.label)
 
-    def send(case: Any) -> None:
-        body = {"query": case.body}
+    def send_one(body: dict[str, Any]) -> None:
         started = time.perf_counter()
         status, answer = post(body, credentials.token)
         if status == 401 and credentials.mint is not None:
@@ -501,7 +555,13 @@ def probe_operation(
         if status >= 500:
             result.server_errors += 1
         if (status >= 500 or internal) and len(result.failures) < MAX_KEPT_FAILURES:
-            result.failures.append(f"HTTP {status}\n{case.body}\n{answer[:1000]!r}")
+            result.failures.append(f"HTTP {status}\n{json.dumps(body)}\n{answer[:1000]!r}")
+
+    def send(case: Any) -> None:
+        send_one({"query": case.body})
+        hoisted = with_variables(case.body, operation.schema.client_schema)
+        if hoisted is not None:
+            send_one(hoisted)
 
     for mode in modes:
         strategy = operation.as_strategy(generation_mode=mode)
@@ -538,13 +598,23 @@ class Probe:
         register_scalars(self.known_ids, self.vocabulary)
 
     def run(
-        self, mint: Mint | None, examples: int, seed: int = DEFAULT_SEED, only: Sequence[str] = ()
+        self,
+        mint: Mint | None,
+        examples: int,
+        seed: int = DEFAULT_SEED,
+        only: Sequence[str] = (),
+        report: Callable[[OperationResult], None] | None = None,
     ) -> list[OperationResult]:
         """Probe every operation (or those whose label is in ``only``), anonymously when
-        ``mint`` is None, else with the token it makes."""
+        ``mint`` is None, else with the token it makes; ``report`` gets each operation's result
+        as soon as it is done."""
         credentials = Credentials(mint)
-        return [
-            probe_operation(operation, self.post, credentials, examples, seed)
-            for operation in self.operations
-            if not only or operation.label in only
-        ]
+        results = []
+        for operation in self.operations:
+            if only and operation.label not in only:
+                continue
+            result = probe_operation(operation, self.post, credentials, examples, seed)
+            if report is not None:
+                report(result)
+            results.append(result)
+        return results
