@@ -618,8 +618,11 @@ def material_prior(
     ``tau0^2 = sigma0^2 w / (w + 1)`` between instances and a location prior
     ``N(mu0, sigma0^2 / (w + 1))``, so that with no instance the answer is the table's own
     distribution. Without one, the random-effects model of the instances. ``setup`` keeps only
-    that setup's estimates (elasticity is on a per-gripper scale).
+    that setup's estimates (elasticity is on a per-gripper scale); NotFound if there is no
+    such setup.
     """
+    if setup is not None and store.get_setups([setup]) == [None]:
+        raise NotFound(f"no setup {setup!r}")
     return _material_prior(_Reads(store), material, property_name, setup)
 
 

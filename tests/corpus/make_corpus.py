@@ -1226,6 +1226,33 @@ def hardening_accounts() -> None:
     )
 
 
+# -- schemathesis probe of /graphql (bench/graphql_fuzz.py) ----------------------------------
+
+
+def schemathesis_findings() -> None:
+    """Requests of the schemathesis probe's findings that must be refused."""
+    g = "schemathesis"
+    missing = "U2V0dXA6bm8tc3VjaC1zZXR1cA=="  # Setup:no-such-setup
+    case(
+        g,
+        "material-prior-unknown-setup",
+        "materialPrior of a setup that does not exist (was answered as if no setup was given)",
+        {
+            "kind": "graphql",
+            "query": (
+                f'{{ materialPrior(material: "wood", property: "density", setup: "{missing}")'
+                " { mean } }"
+            ),
+        },
+        200,
+        "NOT_FOUND",
+        "no setup 'no-such-setup'",
+    )
+
+
+# -- end of the schemathesis probe's block ---------------------------------------------------
+
+
 def main() -> None:
     """Write every group to its JSONL file."""
     legacy_2022()
@@ -1243,6 +1270,8 @@ def main() -> None:
     hardening_docs_store()
 
     hardening_accounts()
+
+    schemathesis_findings()
     total = 0
     for group, cases in CASES.items():
         with (HERE / f"{group}.jsonl").open("w", encoding="utf-8") as f:

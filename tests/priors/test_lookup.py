@@ -274,3 +274,19 @@ def test_removing_a_same_object_link_changes_the_priors_back(api: Api) -> None:
     assert (unlinked["instanceCount"], unlinked["measurementCount"]) == (5, 5)
     assert instance_belief(store, ids["mug 0 again"], "mass").measurement_count == 1
     assert not store.unmark_same_object(ids["mug 0"], ids["mug 0 again"])
+
+
+MATERIAL_PRIOR = """query($m: String!, $p: String!, $s: ID) {
+  materialPrior(material: $m, property: $p, setup: $s) { mean instanceCount } }"""
+
+
+def test_a_material_prior_of_a_setup_that_does_not_exist_is_not_found(
+    seeded: GraphStore,
+) -> None:
+    for api in make_api(seeded):
+        assert api.gql(MATERIAL_PRIOR, {"m": "wood", "p": "density"})["materialPrior"]["mean"] > 0
+        missing = to_global_id("Setup", "no-such-setup")
+        error = api.error(MATERIAL_PRIOR, {"m": "wood", "p": "density", "s": missing})
+        assert error["extensions"]["code"] == "NOT_FOUND"
+        assert error["message"] == "no setup 'no-such-setup'"
+        assert error["path"] == ["materialPrior"]
