@@ -12,6 +12,7 @@ error code; exits 1 if there was any 5xx or internal error (the first failing re
 the server log's tracebacks are printed).
 
     python bench/graphql_fuzz.py [--examples 200] [--seed 20211] [--only Query.prior,...]
+        [--auth both|anonymous|token]
 """
 
 from __future__ import annotations
@@ -93,6 +94,12 @@ def main() -> int:
     parser.add_argument("--examples", type=int, default=200, help="per operation and mode")
     parser.add_argument("--seed", type=int, default=graphql_fuzz.DEFAULT_SEED)
     parser.add_argument("--only", default="", help="comma-separated labels (Query.prior, ...)")
+    parser.add_argument(
+        "--auth",
+        choices=["both", "anonymous", "token"],
+        default="both",
+        help="anonymous requests, with a token, or both (one after the other)",
+    )
     args = parser.parse_args()
     only = [label for label in args.only.split(",") if label]
     with tempfile.TemporaryDirectory(prefix="ipalm-graphql-fuzz-") as scratch:
@@ -118,7 +125,10 @@ def main() -> int:
                 f" {sum(map(len, probe.vocabulary.values()))} known names"
             )
             failed = False
-            for title, minter in (("anonymous", None), (f"with a token of {USER}", mint)):
+            runs = [("anonymous", None), (f"with a token of {USER}", mint)]
+            if args.auth != "both":
+                runs = runs[:1] if args.auth == "anonymous" else runs[1:]
+            for title, minter in runs:
                 print(f"\n{title}\n{HEADER}", flush=True)
                 started = time.perf_counter()
                 results = probe.run(minter, args.examples, args.seed, only, print_result)
