@@ -71,6 +71,7 @@ def test_every_custom_scalar_has_a_strategy() -> None:
     assert custom <= set(graphql_fuzz.scalar_strategies([], {}))
 
 
+@pytest.mark.slow  # 20-30 s on SQLite alone, more on a busy machine
 def test_generated_requests_get_no_server_error(
     client: TestClient, fuzzed_store: GraphStore
 ) -> None:
