@@ -4,14 +4,17 @@
 Every query and mutation field of the served schema is one operation. For each, schemathesis
 (through hypothesis-graphql) generates whole documents: positive ones (valid GraphQL whose
 argument values are random, the custom scalars drawn from ``scalar_strategies``) and negative
-ones (arguments of the wrong type, missing required ones). Each is POSTed as JSON, anonymously
-or with a bearer token, and the probe counts per operation the requests, the HTTP 5xx answers
+ones (arguments of the wrong type, missing required ones); arguments such as ``task`` or
+``category`` often get a name the store holds (``BINDINGS``). Each is POSTed as JSON, once
+with literal arguments and once with them as variables (``with_variables``), anonymously or
+with a bearer token, and the probe counts per operation the requests, the HTTP 5xx answers
 and the errors coded ``INTERNAL_SERVER_ERROR``: the service must answer every one of them with
 a 2xx or 4xx and a coded error, never a 500 or an unexpected exception.
 
 Generation is reproducible: a fixed seed (``DEFAULT_SEED``), hypothesis's example database off,
 one bounded run of ``examples`` per operation and generation mode. The request bodies depend on
-the ids the store holds (``collect_ids``), so the same store contents give the same requests.
+the ids and names the store holds (``collect_ids``, ``collect_vocabulary``), so the same store
+contents give the same requests.
 """
 
 from __future__ import annotations
