@@ -18,6 +18,14 @@ JSONObject = NewType("JSONObject", dict[str, Any])
 """A free-form JSON object."""
 
 
+def _parse_float_array(value: object) -> tuple[float, ...]:
+    if not isinstance(value, list) or any(
+        isinstance(v, bool) or not isinstance(v, int | float) for v in value
+    ):
+        raise ValueError("must be a JSON array of numbers")
+    return tuple(float(v) for v in value)
+
+
 def _parse_object(value: object) -> dict[str, Any]:
     if not isinstance(value, dict):
         raise ValueError("must be a JSON object")
@@ -29,7 +37,7 @@ SCALARS: dict[object, ScalarDefinition] = {
         name="FloatArray",
         description="A series of numbers as one JSON array (raw sensor samples).",
         serialize=lambda value: value,
-        parse_value=lambda value: tuple(float(v) for v in value),
+        parse_value=_parse_float_array,
     ),
     JSONObject: strawberry.scalar(
         name="JSONObject",
