@@ -43,7 +43,8 @@ def example_query(object_id: str | None) -> str:
         "# Reading needs no token. Writing needs one: put it in the Headers tab below,\n"
         '# replacing the placeholder in {"Authorization": "Bearer ..."}; /get-started\n'
         "# says how to register and get a token. The Docs button lists every field.\n"
-        "query Example {\n"
+        # anonymous: GraphiQL would otherwise keep sending the name with a query typed over it
+        "{\n"
         "  # A category's prior: what a new mug probably weighs.\n"
         '  prior(category: "mug", property: "mass") {\n'
         "    median unit instanceCount quantiles { p value }\n"

@@ -59,10 +59,10 @@ def test_the_api_reads_samples_only_for_queries_that_select_them(
     mid = with_series(store)
     gid = to_global_id("Measurement", mid)
     calls: list[bool] = []
-    spy(monkeypatch, store, calls)
     reads: list[list[bool]] = []
     api: Api
     for api in make_api(store):
+        spy(monkeypatch, store, calls)  # after the app's start, whose warm-up reads both ways
         page = api.gql("{ measurements(first: 5) { edges { node { sensorOutputs { length } } } } }")
         lengths = [
             o["length"] for e in page["measurements"]["edges"] for o in e["node"]["sensorOutputs"]
