@@ -20,7 +20,8 @@ pytestmark = pytest.mark.slow  # load runs of bench/load.py
 def test_a_short_load_run_passes_its_count_check(backend: str) -> None:
     if backend == "neo4j" and not NEO4J_URI:
         pytest.skip("no Neo4j configured")
-    args = ["--seconds", "3", "--warmup", "1", "--clients", "6", "--workers", "2"]
+    # a fresh Neo4j plans each statement on its first use (up to 2 s): the warm-up absorbs it
+    args = ["--seconds", "5", "--warmup", "4", "--clients", "6", "--workers", "2"]
     args += ["--backend", backend]
     if backend == "neo4j":
         args += ["--neo4j-uri", str(NEO4J_URI)]
