@@ -25,6 +25,7 @@ UNDO: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     8: (("attempts",), ()),
     9: ((), ()),
     10: ((), ()),
+    11: (("content_version",), ()),
 }
 
 #: Per migration that changed a table in place: the SQL that puts the old table back.

@@ -847,6 +847,13 @@ class GraphStore(ABC):
         reference table. One cheap query."""
 
     @abstractmethod
+    def content_version(self) -> int:
+        """A counter that every committed write transaction increments, in that transaction,
+        whatever it wrote (an upload, an account, a token, a login attempt): it moves whenever
+        anything a query can read may have changed. One cheap query; the token of the GraphQL
+        response cache."""
+
+    @abstractmethod
     def put_reference_table(
         self, name: str, body: Mapping[str, Any], source: str, weight: float
     ) -> bool:

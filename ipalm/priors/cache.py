@@ -65,16 +65,25 @@ class PriorCache:
             self._token, self._checked = fresh, now
         return fresh
 
-    def peek(self, key: Hashable) -> object | None:
-        """The entry of ``key`` if it is known to be current without asking the store (the
-        counter was read less than ``version_ttl`` ago and this process wrote nothing since),
-        else None. Never blocks on I/O: safe on an event loop."""
+    def known_token(self) -> tuple[int, int] | None:
+        """The current token if it is known without asking the store (the counter was read
+        less than ``version_ttl`` ago and this process wrote nothing since), else None. Never
+        blocks on I/O: safe on an event loop."""
         local = self.store.local_writes
         now = self._clock()
         with self._lock:
             token = self._token
             if token is None or token[1] != local or now - self._checked >= self.version_ttl:
                 return None
+            return token
+
+    def peek(self, key: Hashable) -> object | None:
+        """The entry of ``key`` if it is known to be current without asking the store (see
+        ``known_token``), else None. Never blocks on I/O: safe on an event loop."""
+        token = self.known_token()
+        if token is None:
+            return None
+        with self._lock:
             entry = self._entries.get(key)
             if entry is None or entry[0] != token:
                 return None

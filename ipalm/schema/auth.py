@@ -18,6 +18,11 @@ TOKEN_PREFIX = "ipalm_"
 MIN_PASSWORD_LENGTH = 10
 MAX_PASSWORD_LENGTH = 1024
 
+#: The (type, field) pairs whose answer depends on who asks, beyond the cost budget: the
+#: viewer itself and a user's email (its owner and admins only). A query reading none of them
+#: has the same answer for every signed-in user (the GraphQL response cache relies on this).
+VIEWER_DEPENDENT_FIELDS = frozenset({("Query", "me"), ("User", "email")})
+
 _hasher = PasswordHasher()
 # A hash to verify against when the user does not exist, so that both cases take as long.
 _DUMMY_HASH = _hasher.hash("not a password of anyone")

@@ -43,6 +43,18 @@ class Settings:
     max_response_bytes: int = field(
         default_factory=lambda: _int_env("IPALM_MAX_RESPONSE_BYTES", 64 * 1024 * 1024)
     )
+    #: Bytes of encoded answers the GraphQL response cache of each server process holds
+    #: (``ipalm.server.response_cache``); 0 turns it off.
+    response_cache_bytes: int = field(
+        default_factory=lambda: _int_env("IPALM_RESPONSE_CACHE_BYTES", 64 * 1024 * 1024)
+    )
+    #: Whether answers that read a viewer-dependent field are cached too (per user, never
+    #: shared); off by default.
+    response_cache_private: bool = field(
+        default_factory=lambda: (
+            os.environ.get("IPALM_RESPONSE_CACHE_PRIVATE", "").lower() in ("1", "true", "yes", "on")
+        )
+    )
     login_max_failures: int = 5
     login_window_seconds: float = 900.0
     seed_on_empty: bool = True

@@ -47,6 +47,7 @@ from ipalm.server import accesslog, csrf, graphql_http, headers, hosts, jsonbody
 from ipalm.server.export_routes import export_actsel
 from ipalm.server.files_route import serve_file
 from ipalm.server.offloop import run_off_loop
+from ipalm.server.response_cache import Lookup, ResponseCache, request_operation
 from ipalm.server.responses import error_response
 
 log = logging.getLogger("ipalm.app")
@@ -160,6 +161,9 @@ class IpalmGraphQL(GraphQL[Context, None]):
         self.settings = settings
         self.priors = PriorCache(store)
         self.boards = BoardCache(store)
+        self.responses = ResponseCache(
+            store, settings.response_cache_bytes, settings.response_cache_private
+        )
         self._playground = playground_html()
         self.playground_csp = headers.playground_csp(self._playground)
 
@@ -191,7 +195,14 @@ class IpalmGraphQL(GraphQL[Context, None]):
             request.state.user = user
             request.state.token_hash = hashed
             try:
-                response = await self.run(request)
+                lookup = await self.cache_lookup(request, user)
+                if lookup is not None and lookup.body is not None:
+                    response = Response(lookup.body, media_type="application/json")
+                    response.headers["X-Ipalm-Cache"] = "hit"
+                else:
+                    response = await self.run(request)
+                    if lookup is not None:
+                        self.remember(request, lookup, response)
             except StrawberryHTTPException as exc:
                 response = http_error(request, exc)
             except jsonbody.JSONBodyError as exc:
@@ -205,6 +216,35 @@ class IpalmGraphQL(GraphQL[Context, None]):
             response.headers["Retry-After"] = "1"
         negotiate_media_type(request, response)
         await response(scope, receive, send)
+
+    async def cache_lookup(self, request: Request, user: UserRecord | None) -> Lookup | None:
+        """The request's entry in the response cache (None: the request is not cacheable)."""
+        if not self.responses.enabled or self.should_render_graphql_ide(request):
+            return None
+        operation = await request_operation(request)
+        if operation is None:
+            return None
+        graphql_schema = self.schema._schema  # type: ignore[attr-defined]
+        key = self.responses.key(graphql_schema, operation, user, self.settings.max_tokens)
+        if key is None:
+            return None
+        token = self.responses.known_token()
+        if token is None:
+            token = await store_call(self.store, self.responses.token)
+        return Lookup(key, token, self.responses.lookup(key, token))
+
+    def remember(self, request: Request, lookup: Lookup, response: Response) -> None:
+        """Keep ``response`` as the answer of ``lookup`` if it is a complete one (HTTP 200, a
+        JSON body with data and no errors)."""
+        body = getattr(response, "body", None)
+        kept = (
+            response.status_code == 200
+            and isinstance(body, bytes)
+            and body.startswith(b'{"data":')
+            and not getattr(request.state, "has_errors", False)
+            and self.responses.put(lookup.key, lookup.token, body)
+        )
+        response.headers["X-Ipalm-Cache"] = "miss" if kept else "bypass"
 
     async def authenticate(self, request: Request) -> tuple[UserRecord | None, str | None]:
         """The user of the request's bearer token and the token's hash (None, None if none).
@@ -348,6 +388,7 @@ class IpalmGraphQL(GraphQL[Context, None]):
             del data["data"]  # GraphQL-over-HTTP: a request error has no data
             request.state.request_error = True
         if result.errors:
+            request.state.has_errors = True
             data["errors"] = [format_error(e) for e in result.errors]
             if any(isinstance(e.original_error, StoreUnavailable) for e in result.errors):
                 request.state.store_unavailable = True
@@ -544,6 +585,7 @@ def create_app(
     app.state.settings = settings
     app.state.priors = graphql.priors
     app.state.boards = graphql.boards
+    app.state.responses = graphql.responses
     app.state.login_limiter = auth.LoginLimiter(
         settings.login_max_failures, settings.login_window_seconds
     )

@@ -524,6 +524,26 @@ def test_delete_removes_the_measurement_and_what_it_owns(store: GraphStore) -> N
     assert not store.delete_measurement(gone.measurement_id)
 
 
+def test_the_content_version_moves_with_every_write_and_only_then(store: GraphStore) -> None:
+    start = store.content_version()
+    written = store.write_measurement(full_document("v1"), "alice", FULL_FILES)
+    after_write = store.content_version()
+    assert after_write > start
+    store.get_measurement(written.measurement_id)
+    store.counts()
+    assert store.content_version() == after_write  # reads leave it
+    bad = legacy_shaped_document(1)
+    bad["setup"] = []
+    with pytest.raises(DocumentError):
+        store.write_measurement(bad, "alice")
+    assert store.content_version() == after_write  # a rolled-back write leaves it
+    assert store.delete_measurement(written.measurement_id)
+    after_delete = store.content_version()
+    assert after_delete > after_write
+    store.create_user("carol", "carol@example.org", "Lab", "hash")
+    assert store.content_version() > after_delete
+
+
 # -- vocabulary and users ------------------------------------------------------------------
 
 

@@ -45,7 +45,8 @@ def test_the_estimate_multiplies_pages_and_counts_aliases_and_fragments() -> Non
 
 @pytest.fixture
 def api(bare_store: GraphStore) -> Iterator[Api]:
-    yield from make_api(bare_store)
+    # without the response cache, whose version read would count as a round trip
+    yield from make_api(bare_store, response_cache_bytes=0)
 
 
 @pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)

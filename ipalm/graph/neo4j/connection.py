@@ -100,6 +100,7 @@ UNIQUE = [
     ("User", "email_key"),
     ("Attempts", "key"),
     ("SchemaVersion", "version"),
+    ("ContentVersion", "shard"),
 ]
 
 
@@ -157,6 +158,15 @@ def parse_url(url: str) -> tuple[str, tuple[str, str] | None, str]:
 #: until the commit, serialized every upload and took part in deadlocks with the locks that
 #: committing uploads take on the shared nodes they link to (their user, setup, elements).
 BUMP_PRIORS_VERSION = "CREATE (:PriorsChange)"
+
+#: ``content_version`` is the sum of the ContentVersion nodes' counters, one of which every
+#: write transaction increments as its last statement. Spread over shards, two transactions
+#: rarely wait for the same node; and since nothing is locked after it, the wait cannot take
+#: part in a deadlock (a transaction holding a shard only commits).
+CONTENT_VERSION_SHARDS = 64
+BUMP_CONTENT_VERSION = (
+    "MERGE (v:ContentVersion {shard: $shard}) ON CREATE SET v.n = 0 SET v.n = v.n + 1"
+)
 
 
 class Neo4jConnection(GraphStore):
@@ -219,11 +229,20 @@ class Neo4jConnection(GraphStore):
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
             raise self._unavailable(exc) from exc
 
-    def _write(self, work: Callable[[ManagedTransaction], T]) -> T:
+    def _write(self, work: Callable[[ManagedTransaction], T], counted: bool = True) -> T:
+        """Run ``work`` in a managed write transaction that also bumps ``content_version``
+        (``counted=False``: a schema statement, which Neo4j runs in a transaction of its own)."""
         self._check_if_down()
+
+        def work_counted(tx: ManagedTransaction) -> T:
+            result = work(tx)
+            shard = random.randrange(CONTENT_VERSION_SHARDS)
+            tx.run(BUMP_CONTENT_VERSION, shard=shard).consume()
+            return result
+
         try:
             with self._session(neo4j.WRITE_ACCESS) as session:
-                result = session.execute_write(work)
+                result = session.execute_write(work_counted if counted else work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
             raise self._unavailable(exc) from exc
         self.local_writes += 1
@@ -297,7 +316,7 @@ class Neo4jConnection(GraphStore):
             " FOR (n:Measurement) REQUIRE (n.owner_id, n.upload_id) IS UNIQUE"
         ]
         for statement in statements:
-            self._write(partial(self._run, query=statement))
+            self._write(partial(self._run, query=statement), counted=False)
         self._write(
             partial(
                 self._run,
@@ -373,6 +392,11 @@ class Neo4jConnection(GraphStore):
 
         self._write(work)
 
+    def content_version(self) -> int:
+        """The counter of committed write transactions (``GraphStore.content_version``)."""
+        rows = self._query("MATCH (v:ContentVersion) RETURN coalesce(sum(v.n), 0) AS n")
+        return int(rows[0]["n"])
+
     def counts(self) -> dict[str, int]:
         """How many nodes of each kind are stored (from the count store, in one query)."""
         columns = [f"COUNT {{ (:{label}) }} AS {name}" for name, label in COUNTED.items()]
@@ -388,8 +412,10 @@ class Neo4jConnection(GraphStore):
                 r["eid"]: canonical_json([sorted(r["labels"]), r["props"]])
                 for r in self._run(
                     tx,
-                    # The attempt counters are bookkeeping, not content (as in SQLite).
-                    "MATCH (n) WHERE NOT n:Attempts RETURN elementId(n) AS eid,"
+                    # The attempt counters and the write counter are bookkeeping, not
+                    # content (as in SQLite).
+                    "MATCH (n) WHERE NOT n:Attempts AND NOT n:ContentVersion"
+                    " RETURN elementId(n) AS eid,"
                     " labels(n) AS labels, properties(n) AS props",
                 )
             }

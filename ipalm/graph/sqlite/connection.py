@@ -196,7 +196,9 @@ class SQLiteConnection(GraphStore):
             self._conn().executemany(sql, rows)
 
     @contextlib.contextmanager
-    def _write(self) -> Iterator[sqlite3.Connection]:
+    def _write(self, counted: bool = True) -> Iterator[sqlite3.Connection]:
+        """A write transaction that also bumps ``content_version`` (``counted=False``: a
+        migration, which may run before that counter's table exists)."""
         conn = self._conn()
         # Threads of this process take turns on a lock before asking SQLite for its write
         # lock: SQLite's busy handler makes a waiting writer sleep in growing steps (up to
@@ -209,6 +211,8 @@ class SQLiteConnection(GraphStore):
                 raise StoreUnavailable(f"the SQLite store is not writable: {exc}") from exc
             try:
                 yield conn
+                if counted:
+                    conn.execute("UPDATE content_version SET n = n + 1")
             except BaseException:
                 conn.execute("ROLLBACK")
                 raise
@@ -283,7 +287,7 @@ class SQLiteConnection(GraphStore):
             if keys_off:
                 self._conn().execute("PRAGMA foreign_keys=OFF")
             try:
-                with self._write() as conn:
+                with self._write(counted=False) as conn:
                     current = conn.execute(
                         "SELECT coalesce(max(version), 0) FROM schema_version"
                     ).fetchone()[0]
@@ -312,6 +316,10 @@ class SQLiteConnection(GraphStore):
         if migrated_to_priors and self._q("SELECT 1 FROM measurements LIMIT 1"):
             # Measurements written before version 3 had no statistics: compute them now.
             self.rebuild_priors()
+
+    def content_version(self) -> int:
+        """The counter of committed write transactions (``GraphStore.content_version``)."""
+        return int(self._q("SELECT n FROM content_version")[0][0])
 
     def counts(self) -> dict[str, int]:
         """How many rows of each kind are stored."""
