@@ -5,6 +5,10 @@ times (after 20 warm-up requests each): (a) ``{ __typename }``; (b) a page of 50
 with estimates, setup, object, poses and sensor outputs (no raw values); (c) one elasticity
 measurement by id with its raw series (3 x 183 samples); (d) ``uploadMeasurement`` of one
 document, with its files as a multipart request; (e) ``uploadMeasurements`` of 50 documents.
+(a) to (e) run with the GraphQL response cache off, so every read reaches the store; then (f)
+repeats the pages of (b) on a server with the cache on (the default): each page once (a miss,
+kept), then the same pages again, answered from memory (every response's ``X-Ipalm-Cache``
+header is checked).
 For (b) and (c) the store call behind them is timed alone too, in this process, and printed
 beside the request (the GraphQL layer's share). Latencies are of the request alone
 (client-side checks are not timed); rates are requests or documents over the summed
@@ -208,8 +212,9 @@ def share(label: str, request_p50: float, store_p50: float) -> None:
     )
 
 
-def measure(base: str, token: str, factor: float, store: GraphStore) -> None:
+def measure(base: str, token: str, factor: float, store: GraphStore) -> float:
     """Time (a) to (e) against the service at ``base``; target times are ``factor`` x SQLite's.
+    Returns the p50 of (b).
 
     ``store`` (the same store, opened in this process) times the store calls behind (b) and
     (c) alone."""
@@ -243,6 +248,7 @@ def measure(base: str, token: str, factor: float, store: GraphStore) -> None:
 
         pages = [request(client, PAGE, {"after": rng.choice(cursors)}) for _ in range(WARMUP + 200)]
         page_times = timed(client, pages, full_page)
+        page_p50 = percentile(page_times, 0.5)
         report("(b) page of 50 measurements", page_times, p50, targets["b"])
         share(
             "(b)",
@@ -281,6 +287,39 @@ def measure(base: str, token: str, factor: float, store: GraphStore) -> None:
         ]
         times = timed(client, batches, lambda d: check_written(d["uploadMeasurements"], 50))
         report("(e) uploadMeasurements, 50 documents", times, p50, targets["e"], 50)
+    return page_p50
+
+
+def measure_cached(base: str, uncached_page_p50: float, rounds: int = 20) -> None:
+    """Time (f): the pages of (b), first each once (misses, kept), then ``rounds`` times each
+    from the response cache; print both beside (b)'s uncached p50."""
+    with httpx.Client(base_url=base, timeout=120.0) as client:
+        cursors: list[str | None] = [None]
+        while True:
+            page = data_of(client.send(request(client, WALK, {"after": cursors[-1]})))
+            info = page["measurements"]["pageInfo"]
+            if not info["hasNextPage"]:
+                break
+            cursors.append(info["endCursor"])
+
+        def send(after: str | None, expected: str) -> float:
+            req = request(client, PAGE, {"after": after})
+            start = time.perf_counter()
+            response = client.send(req)
+            elapsed = (time.perf_counter() - start) * 1000
+            assert response.headers.get("x-ipalm-cache") == expected, response.headers
+            assert len(data_of(response)["measurements"]["edges"]) >= 1
+            return elapsed
+
+        misses = [send(after, "miss") for after in cursors]
+        hits = [send(after, "hit") for _ in range(rounds) for after in cursors]
+        miss_p50, hit_p50 = percentile(misses, 0.5), percentile(hits, 0.5)
+        print(
+            f"  (f) the pages of (b), response cache on: first read (miss) p50 {miss_p50:6.1f} ms,"
+            f" repeated (hit) p50 {hit_p50:5.2f} ms  p95 {percentile(hits, 0.95):5.2f} ms"
+            f"  ({uncached_page_p50 / hit_p50:.0f} x faster than (b) uncached,"
+            f" {len(cursors)} pages x {rounds})"
+        )
 
 
 def run(backend: str, n: int) -> None:
@@ -302,8 +341,14 @@ def run(backend: str, n: int) -> None:
         print(f"\n{backend}: {n} measurements written in {time.perf_counter() - start:.1f} s")
         reader = open_store(url, files_dir)
         stack.callback(reader.close)
+        os.environ["IPALM_RESPONSE_CACHE_BYTES"] = "0"
+        try:
+            with serve(url, Path(files_dir)) as base:
+                page_p50 = measure(base, token, 1.0 if backend == "sqlite" else 2.0, reader)
+        finally:
+            del os.environ["IPALM_RESPONSE_CACHE_BYTES"]
         with serve(url, Path(files_dir)) as base:
-            measure(base, token, 1.0 if backend == "sqlite" else 2.0, reader)
+            measure_cached(base, page_p50)
 
 
 def main() -> None:

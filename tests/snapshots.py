@@ -60,7 +60,9 @@ def dump_graph(driver: Driver) -> GraphDump:
     nodes: dict[tuple[str, ...], list[dict[str, Any]]] = defaultdict(list)
     relationships: dict[str, list[dict[str, Any]]] = defaultdict(list)
     records, _, _ = driver.execute_query(
-        "MATCH (n) RETURN elementId(n) AS key, labels(n) AS labels, properties(n) AS props"
+        # the content version is not content: a restored store keeps (and moves on) its own
+        "MATCH (n) WHERE NOT n:ContentVersion"
+        " RETURN elementId(n) AS key, labels(n) AS labels, properties(n) AS props"
     )
     for r in records:
         nodes[tuple(sorted(r["labels"]))].append({"key": r["key"], "props": r["props"]})

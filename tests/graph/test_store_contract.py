@@ -544,6 +544,18 @@ def test_the_content_version_moves_with_every_write_and_only_then(store: GraphSt
     assert store.content_version() > after_delete
 
 
+@pytest.mark.parametrize("bare_store", ["neo4j"], indirect=True)
+def test_dropping_a_neo4j_store_moves_its_content_version_on(bare_store: GraphStore) -> None:
+    from ipalm.graph.neo4j import Neo4jStore
+
+    assert isinstance(bare_store, Neo4jStore)
+    bare_store.create_user("dora", "dora@example.org", "Lab", "hash")
+    before = bare_store.content_version()
+    bare_store.drop_everything()
+    # a cache of answers read before the drop never meets its version number again
+    assert bare_store.content_version() > before
+
+
 # -- vocabulary and users ------------------------------------------------------------------
 
 

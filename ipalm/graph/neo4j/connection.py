@@ -452,9 +452,13 @@ class Neo4jConnection(GraphStore):
             session.run(
                 "MATCH ()-[r]->() CALL (r) { DELETE r } IN TRANSACTIONS OF 5000 ROWS"
             ).consume()
+            # The content version stays and moves on: a cache of answers read before the drop
+            # must not meet the same version number again.
             session.run(
-                "MATCH (n) CALL (n) { DETACH DELETE n } IN TRANSACTIONS OF 2000 ROWS"
+                "MATCH (n) WHERE NOT n:ContentVersion"
+                " CALL (n) { DETACH DELETE n } IN TRANSACTIONS OF 2000 ROWS"
             ).consume()
+            session.run(BUMP_CONTENT_VERSION, shard=0).consume()
             if clear_query_plans:
                 session.run("CALL db.clearQueryCaches()").consume()
 
