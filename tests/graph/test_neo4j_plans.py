@@ -1,0 +1,120 @@
+"""The Neo4j statements of a page, a measurement's detail and an upload find their nodes
+through indexes: every statement the store sends for them is planned with ``EXPLAIN`` on a real
+server, and no plan scans every node, or every node of a label that grows with the data; and
+the statements are parameterised, so that another document reuses the same plans."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from neo4j import Session
+from neo4j._sync.work.transaction import TransactionBase
+
+from ipalm.graph.model import MeasurementFilter
+from ipalm.graph.neo4j import Neo4jStore
+from ipalm.graph.store import GraphStore, UploadItem
+from tests.samples import legacy_shaped_document, sample_files
+
+pytestmark = pytest.mark.parametrize("bare_store", ["neo4j"], indirect=True)
+
+#: Labels of the reference vocabulary: tens of nodes, read whole when the vocabulary is loaded.
+VOCABULARY_LABELS = {"Property", "Category", "Material"}
+
+Statement = tuple[str, dict[str, Any]]
+
+
+@pytest.fixture
+def sent(monkeypatch: pytest.MonkeyPatch) -> Iterator[list[Statement]]:
+    """Every statement the driver sends to the server (auto-commit or in a transaction)."""
+    statements: list[Statement] = []
+    session_run, transaction_run = Session.run, TransactionBase.run
+
+    def in_session(self: Session, query: Any, parameters: Any = None, **kwargs: Any) -> Any:
+        statements.append((str(query), {**(parameters or {}), **kwargs}))
+        return session_run(self, query, parameters, **kwargs)
+
+    def in_transaction(self: Any, query: Any, parameters: Any = None, **kwargs: Any) -> Any:
+        statements.append((str(query), {**(parameters or {}), **kwargs}))
+        return transaction_run(self, query, parameters, **kwargs)
+
+    monkeypatch.setattr(Session, "run", in_session)
+    monkeypatch.setattr(TransactionBase, "run", in_transaction)
+    yield statements
+
+
+def operators(plan: dict[str, Any]) -> Iterator[tuple[str, str]]:
+    """(operator, details) of every operator of an ``EXPLAIN`` plan, depth first."""
+    yield plan["operatorType"].split("@")[0], str(plan.get("args", {}).get("Details", ""))
+    for child in plan.get("children", []):
+        yield from operators(child)
+
+
+def scans(store: Neo4jStore, statement: Statement) -> list[str]:
+    """The operators of the statement's plan that read nodes without an index seek, except
+    label scans of the vocabulary and the ordered index scan of a page by creation time."""
+    query, parameters = statement
+    with store._driver.session(database=store.database) as session:
+        plan = session.run("EXPLAIN " + query, parameters).consume().plan
+    assert plan is not None, query
+    found = []
+    for operator, details in operators(plan):
+        if operator == "AllNodesScan":
+            found.append(f"{operator} {details}")
+        elif operator == "NodeByLabelScan" and details.split(":")[-1] not in VOCABULARY_LABELS:
+            found.append(f"{operator} {details}")
+        elif "Scan" in operator and operator != "NodeByLabelScan":
+            # a page in creation order walks the index in order and stops after `first`
+            if "Measurement(created)" not in details:
+                found.append(f"{operator} {details}")
+    return found
+
+
+def check(store: Neo4jStore, statements: list[Statement], what: str) -> None:
+    """Plan every statement sent; fail naming the ones that scan."""
+    assert statements, f"{what}: no statement was sent"
+    bad = {q[:120]: s for q, p in statements if (s := scans(store, (q, p)))}
+    assert bad == {}, f"{what}: statements that scan: {bad}"
+
+
+def test_the_hot_statements_seek_through_indexes(
+    bare_store: GraphStore, sent: list[Statement]
+) -> None:
+    store = bare_store
+    assert isinstance(store, Neo4jStore)
+    store.create_user("alice", "alice@example.org", "Lab")
+    # the check sees a scan where there is one: no index holds a measurement's method
+    unindexed = ("MATCH (m:Measurement {method: $method}) RETURN m.id", {"method": "weigh"})
+    assert scans(store, unindexed) == ["NodeByLabelScan m:Measurement"]
+    docs = [legacy_shaped_document(i, object_count=20) for i in range(60)]
+    sent.clear()
+    store.write_measurements([UploadItem(d, sample_files(d)) for d in docs], "alice")
+    check(store, list(sent), "the first uploads (new objects, setups and algorithms)")
+
+    sent.clear()
+    texts = []
+    for i in range(3):
+        doc = legacy_shaped_document(200 + 4 * i, object_count=20)  # the same kind each
+        start = len(sent)
+        store.write_measurement(doc, "alice", sample_files(doc))
+        texts.append([q for q, _ in sent[start:]])
+    check(store, list(sent), "uploads to known objects and setups")
+    # parameterised: other documents send the same statement texts (one plan each, reused)
+    assert texts[0] == texts[1] == texts[2]
+
+    sent.clear()
+    page = store.list_measurements(None, 50, None, "created", False)
+    store.list_measurements(None, 50, page.end_cursor, "-created", True)
+    for where in (
+        MeasurementFilter(category="mug"),
+        MeasurementFilter(property="mass", owner="alice"),
+        MeasurementFilter(object_instance=page.items[0].object_instance.id),
+    ):
+        store.list_measurements(where, 50, None, "-created", False)
+    check(store, list(sent), "pages of measurements")
+
+    sent.clear()
+    store.get_measurements([m.id for m in page.items[:3]], True)
+    store.get_measurements([page.items[0].id], False)
+    check(store, list(sent), "measurements by id")
