@@ -60,14 +60,18 @@ def scans(store: Neo4jStore, statement: Statement) -> list[str]:
     assert plan is not None, query
     found = []
     for operator, details in operators(plan):
-        if operator == "AllNodesScan":
+        label = details.split(":")[-1]
+        if (
+            operator == "AllNodesScan"
+            or (operator == "NodeByLabelScan" and label not in VOCABULARY_LABELS)
+            # a page in creation order walks this index in order and stops after `first`
+            or (
+                "Scan" in operator
+                and operator != "NodeByLabelScan"
+                and "Measurement(created)" not in details
+            )
+        ):
             found.append(f"{operator} {details}")
-        elif operator == "NodeByLabelScan" and details.split(":")[-1] not in VOCABULARY_LABELS:
-            found.append(f"{operator} {details}")
-        elif "Scan" in operator and operator != "NodeByLabelScan":
-            # a page in creation order walks the index in order and stops after `first`
-            if "Measurement(created)" not in details:
-                found.append(f"{operator} {details}")
     return found
 
 
