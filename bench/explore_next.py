@@ -70,7 +70,7 @@ def main() -> None:
             next_actions(store, oid, goal)
             times.append((time.perf_counter() - started) * 1000)
         print(f"direct: median {statistics.median(times):.1f} ms, max {max(times):.1f} ms")
-        app = create_app(Settings(seed_on_empty=False), store=store)
+        app = create_app(Settings(seed_on_empty=False, response_cache_bytes=0), store=store)
         http: list[float] = []
         with TestClient(app) as client:
             variables: dict[str, Any] = {"o": to_global_id("ObjectInstance", oid), "goal": goal}

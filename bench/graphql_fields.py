@@ -90,7 +90,7 @@ async def measure(url: str, files: str, fast: bool, repeat: int, one_id: str) ->
         FastExecutionContext if fast else StrawberryGraphQLCoreExecutionContext,
     )
     store = open_store(url, files)
-    app = create_app(Settings(seed_on_empty=False), store=store)
+    app = create_app(Settings(seed_on_empty=False, response_cache_bytes=0), store=store)
     transport = httpx.ASGITransport(app=app)
     out: dict[str, Any] = {}
     async with httpx.AsyncClient(transport=transport, base_url="http://127.0.0.1") as client:
