@@ -12,10 +12,17 @@ if TYPE_CHECKING:
 @lru_cache(maxsize=1)
 def unit_registry() -> pint.UnitRegistry[float]:
     """pint's unit registry, built on first use (importing pint and building it take about
-    0.4 s, which a command that converts no unit should not wait for)."""
+    0.4 s, which a command that converts no unit should not wait for).
+
+    pint keeps its parsed definition files in the user's cache directory (``:auto:``), which
+    makes building the registry about ten times faster from the second process on; where that
+    directory cannot be written, the registry is built without it."""
     import pint
 
-    return pint.UnitRegistry(autoconvert_offset_to_baseunit=False)
+    try:
+        return pint.UnitRegistry(autoconvert_offset_to_baseunit=False, cache_folder=":auto:")
+    except OSError:
+        return pint.UnitRegistry(autoconvert_offset_to_baseunit=False)
 
 
 class UnitError(ValueError):

@@ -199,18 +199,16 @@ def load_legacy_json(path: Path | str) -> JsonObject:
     return value
 
 
-def find_files_beside(document_path: Path | str) -> FilesBeside:
-    """Every regular file in the document's folder and its subfolders, keyed by base name.
+#: Every regular file of a folder tree by base name: each resolved target with the path found.
+FolderListing = dict[str, dict[Path, Path]]
 
-    Symbolic links are not followed out of the folder (a linked file is kept only if it lies
-    inside it; linked folders are not entered); the document itself is left out. A base name
-    shared by several files is kept by neither, and listed in the result's ``ambiguous``.
-    """
-    document_path = Path(document_path)
-    folder = document_path.parent
+
+def list_folder(folder: Path | str) -> FolderListing:
+    """Every regular file in ``folder`` and its subfolders, by base name (``find_files_beside``
+    rules: symbolic links are not followed out of the folder, linked folders not entered)."""
+    folder = Path(folder)
     root = folder.resolve()
-    document = document_path.resolve()
-    found: dict[str, dict[Path, Path]] = {}
+    found: FolderListing = {}
     for dirpath, dirnames, filenames in os.walk(folder, followlinks=False):
         dirnames.sort()
         for name in sorted(filenames):
@@ -219,9 +217,30 @@ def find_files_beside(document_path: Path | str) -> FilesBeside:
                 target = candidate.resolve(strict=True)
             except (OSError, RuntimeError):
                 continue
-            if not target.is_relative_to(root) or not target.is_file() or target == document:
+            if not target.is_relative_to(root) or not target.is_file():
                 continue
             found.setdefault(name, {}).setdefault(target, candidate)
+    return found
+
+
+def find_files_beside(
+    document_path: Path | str, listing: FolderListing | None = None
+) -> FilesBeside:
+    """Every regular file in the document's folder and its subfolders, keyed by base name.
+
+    Symbolic links are not followed out of the folder (a linked file is kept only if it lies
+    inside it; linked folders are not entered); the document itself is left out. A base name
+    shared by several files is kept by neither, and listed in the result's ``ambiguous``.
+    ``listing`` is ``list_folder`` of the document's folder when the caller has it already
+    (many documents in one folder are then not listed again each).
+    """
+    document_path = Path(document_path)
+    if listing is None:
+        listing = list_folder(document_path.parent)
+    document = document_path.resolve()
+    found = {
+        name: {t: c for t, c in paths.items() if t != document} for name, paths in listing.items()
+    }
     files = {name: next(iter(paths.values())) for name, paths in found.items() if len(paths) == 1}
     ambiguous = {name: list(paths.values()) for name, paths in found.items() if len(paths) > 1}
     return FilesBeside(files, ambiguous)

@@ -20,7 +20,13 @@ from typing import Any
 from ipalm.graph.documents import BUNDLE_VERSION
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.ingest.formatting import experiment_folders, format_experiments
-from ipalm.ingest.legacy import convert_legacy, find_files_beside, load_legacy_json
+from ipalm.ingest.legacy import (
+    FolderListing,
+    convert_legacy,
+    find_files_beside,
+    list_folder,
+    load_legacy_json,
+)
 from ipalm.ingest.uploader import Outcome, PreparedDocument, rejected_locally
 
 
@@ -92,6 +98,7 @@ def prepare(paths: Iterable[Path], *, skip_invalid_estimates: bool = False) -> P
             folders.append(path)
         else:
             files.append(path)
+    listings: dict[Path, FolderListing] = {}  # each folder listed once for its documents
     for path in files:
         try:
             if not path.is_file():
@@ -100,8 +107,13 @@ def prepare(paths: Iterable[Path], *, skip_invalid_estimates: bool = False) -> P
             if "ipalm_upload" in data:
                 prepared.documents.append(read_bundle(path, data))
             else:
+                folder = path.parent.resolve()
+                if folder not in listings:
+                    listings[folder] = list_folder(path.parent)
                 conversion = convert_legacy(
-                    data, find_files_beside(path), skip_invalid_estimates=skip_invalid_estimates
+                    data,
+                    find_files_beside(path, listings[folder]),
+                    skip_invalid_estimates=skip_invalid_estimates,
                 )
                 prepared.documents.append(
                     PreparedDocument(
