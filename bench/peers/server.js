@@ -1,7 +1,7 @@
 // The peer of bench/peers.py: @neo4j/graphql 7 behind Apollo Server 4, over the Neo4j graph
 // that ipalm stores (docs/store.md "The graph in each backend", ipalm/graph/neo4j/rows.py).
 // Env: NEO4J_URI (bolt URI, no auth), NEO4J_USER / NEO4J_PASSWORD (optional),
-// PEER_PORT (the port to listen on, 127.0.0.1). Prints "listening <url>" once ready.
+// NEO4J_DATABASE (optional, default the server's), PEER_PORT (the port to listen on, 127.0.0.1). Prints "listening <url>" once ready.
 import { ApolloServer } from "@apollo/server";
 import { startStandaloneServer } from "@apollo/server/standalone";
 import { Neo4jGraphQL } from "@neo4j/graphql";
@@ -125,8 +125,10 @@ await driver.verifyConnectivity();
 
 const neoSchema = new Neo4jGraphQL({ typeDefs, driver });
 const server = new ApolloServer({ schema: await neoSchema.getSchema() });
+const database = process.env.NEO4J_DATABASE || undefined;
 const { url } = await startStandaloneServer(server, {
   listen: { host: "127.0.0.1", port },
+  context: async () => ({ sessionConfig: { database } }),
 });
 console.log(`listening ${url}`);
 
