@@ -10,21 +10,33 @@ request to both, interleaved (the order within a pair alternates), and times: (a
 (object with category and file, setup elements, estimates with their property, elements and
 label probabilities, sensor outputs with sensor, length and file, poses, image), the same
 data selected in both schemas (the peer pages by offset, in the same order: created, id);
-(c) one elasticity measurement by id with its raw series (3 x 183 samples). After the
-warm-up requests every pair of answers is normalised to the same plain structure (ids, names,
-numbers; setup elements sorted, the rest in their stored order) and checked equal (outside
-the timed span). Target (issue 23): ipalm's page p50 <= 0.6 x the peer's.
+(c) one elasticity measurement by id with its raw series (3 x 183 samples). Every pair of
+answers (warm-up ones included) is normalised to the same plain structure (ids, names,
+numbers; setup elements sorted, the rest in their stored order) and checked equal, outside
+the timed span. Target (issue 23): ipalm's page p50 <= 0.6 x the peer's.
 
     python bench/peers.py [-n 400] [--runs 200]
 
 Neo4j: the server named by IPALM_TEST_NEO4J_URI (its data is deleted!), else one started with
 tools/neo4j (see bench/store_ingest.py). The peer needs ``npm ci --prefix bench/peers``.
 
-Measured 2026-12-24 on the 2-core machine while 3 other agents ran tests (loaded: only the
-ratios count), ``IPALM_TEST_NEO4J_URI=bolt://127.0.0.1:45001 python bench/peers.py``
-(n 400, 200 runs; the Neo4j of tools/neo4j, its test JIT settings):
+Measured 2026-12-24 on the 2-core machine while 3 other agents ran tests (heavily loaded,
+load average 10-14, so only the ratios count: ``{ __typename }`` alone took ~12 ms, against
+~3.5 ms in issue 23's run), ``IPALM_TEST_NEO4J_URI=bolt://127.0.0.1:45001 python
+bench/peers.py`` (n 400, 200 timed runs each, 20 warm-up; one Neo4j started with
+``tools/neo4j/neo4j_server.py start``, its test JIT settings; @neo4j/graphql 7.6.8, Apollo
+Server 4.13.0, neo4j-driver 6.3.0, Node 20), the last of three runs in a row:
 
-    FIGURES
+    every one of the 860 pairs of answers was equal
+    operation (ms)           ipalm p50    p95  peer p50    p95 ipalm/peer  target
+    (a) { __typename }            11.8   24.1      12.6   26.6       0.93
+    (b) page of 50, nested       175.1  322.7     239.9  402.6       0.73  <= 0.6 MISSED
+    (c) one, raw series           24.1   47.2      32.4   59.7       0.74
+
+The two runs before it (p50 ms, ipalm / peer): (a) 14.7 / 14.1 and 13.0 / 12.4; (b) 202.0 /
+291.1 (0.69) and 165.6 / 227.9 (0.73); (c) 42.9 / 55.5 (0.77) and 44.9 / 57.1 (0.79). The
+first page holds 572 label probabilities. On the page ipalm is 0.69-0.73 x the peer (issue
+23 reported 1.08 when it was filed): the target 0.6 is missed.
 """
 
 from __future__ import annotations
@@ -400,27 +412,27 @@ def measure(base: str, endpoint: str, runs: int) -> list[tuple[str, list[float],
             )
             for g in ids
         ]
-        results.append(
-            ("(c) one measurement, raw series", *interleaved(client, pairs, same_detail))
-        )
+        results.append(("(c) one, raw series", *interleaved(client, pairs, same_detail)))
+    checked = sum(WARMUP + len(ours) for _, ours, _ in results)
+    print(f"  every one of the {checked} pairs of answers was equal")
     return results
 
 
 def table(results: list[tuple[str, list[float], list[float]]]) -> None:
     """Print operation, p50/p95 of each system, the ratio ipalm / peer and the target."""
     print(
-        f"  {'operation':<32} {'ipalm p50':>9} {'p95':>7}  {'peer p50':>9} {'p95':>7}"
-        f"  {'ipalm/peer':>10}  target"
+        f"  {'operation (ms)':<24} {'ipalm p50':>9} {'p95':>6} {'peer p50':>9} {'p95':>6}"
+        f" {'ipalm/peer':>10}  target"
     )
     for label, ours, theirs in results:
         a, b = percentile(ours, 0.5), percentile(theirs, 0.5)
         ratio = a / b
         target = ""
         if label.startswith("(b)"):
-            target = f"<= {PAGE_TARGET}  {'ok' if ratio <= PAGE_TARGET else 'MISSED'}"
+            target = f"<= {PAGE_TARGET} {'ok' if ratio <= PAGE_TARGET else 'MISSED'}"
         print(
-            f"  {label:<32} {a:6.1f} ms {percentile(ours, 0.95):4.1f} ms"
-            f"  {b:6.1f} ms {percentile(theirs, 0.95):4.1f} ms  {ratio:10.2f}  {target}".rstrip()
+            f"  {label:<24} {a:9.1f} {percentile(ours, 0.95):6.1f} {b:9.1f}"
+            f" {percentile(theirs, 0.95):6.1f} {ratio:10.2f}  {target}".rstrip()
         )
 
 
