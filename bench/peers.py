@@ -36,7 +36,10 @@ Server 4.13.0, neo4j-driver 6.3.0, Node 20), the last of three runs in a row:
 The two runs before it (p50 ms, ipalm / peer): (a) 14.7 / 14.1 and 13.0 / 12.4; (b) 202.0 /
 291.1 (0.69) and 165.6 / 227.9 (0.73); (c) 42.9 / 55.5 (0.77) and 44.9 / 57.1 (0.79). The
 first page holds 572 label probabilities. On the page ipalm is 0.69-0.73 x the peer (issue
-23 reported 1.08 when it was filed): the target 0.6 is missed.
+23 reported 1.08 when it was filed): the target 0.6 is missed. A fourth run without
+IPALM_TEST_NEO4J_URI (a Neo4j started for the run with the full JIT, as bench/store_ingest.py
+does) gave the same ratios: (a) 10.0 / 9.4 ms (1.06), (b) 191.6 / 261.7 ms (0.73), (c)
+56.0 / 71.3 ms (0.79), all 860 pairs equal.
 """
 
 from __future__ import annotations
