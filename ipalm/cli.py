@@ -241,7 +241,109 @@ def build_parser() -> argparse.ArgumentParser:
     _store_arg(setup)
     stats = store_commands.add_parser("stats", help="print how many nodes of each kind exist")
     _store_arg(stats)
+    copy = store_commands.add_parser(
+        "copy", help="copy everything of one store into another, of any backend (no archive)"
+    )
+    copy.add_argument("source", help="the store URL to copy from")
+    copy.add_argument("target", help="the store URL to copy into (empty or populated)")
+    copy.add_argument("--source-files", help="file store of the source (default: $IPALM_FILES)")
+    copy.add_argument("--target-files", help="file store of the target (default: $IPALM_FILES)")
+    _map_user_arg(copy)
+
+    dump = commands.add_parser("dump", help="write the store's content to a portable archive")
+    dump.add_argument("archive", type=Path, help="the archive to write (.tar, or .tar.gz)")
+    dump.add_argument(
+        "--dataset",
+        action="append",
+        default=[],
+        help="only the objects and measurements of this dataset (repeatable)",
+    )
+    dump.add_argument(
+        "--since",
+        help="only measurements, grasp proposals and submissions created at or after this"
+        " ISO 8601 time (with its time zone)",
+    )
+    _store_arg(dump)
+    load = commands.add_parser(
+        "load", help="load an archive of ipalm dump into the store (idempotent, resumable)"
+    )
+    load.add_argument("archive", type=Path, help="the archive to load")
+    _map_user_arg(load)
+    _store_arg(load)
     return parser
+
+
+def _map_user_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--map-user",
+        action="append",
+        default=[],
+        metavar="OLD=NEW",
+        help="store what OLD owns in the archive as NEW's, an existing user (repeatable);"
+        " other missing users are created inactive",
+    )
+
+
+def _user_map(pairs: Sequence[str]) -> dict[str, str]:
+    mapping = {}
+    for pair in pairs:
+        old, sep, new = pair.partition("=")
+        if not sep or not old or not new:
+            raise ValueError(f"--map-user {pair!r}: give OLD=NEW")
+        mapping[old] = new
+    return mapping
+
+
+def _portable(args: argparse.Namespace) -> int:
+    """``ipalm dump``, ``ipalm load`` and ``ipalm store copy``."""
+    from contextlib import ExitStack
+
+    from rich.progress import Progress
+
+    from ipalm.graph import open_store
+    from ipalm.graph.archive import dump_to_path, load_archive
+    from ipalm.graph.portable import Chunk, DumpFilter, copy_store, iter_chunks
+    from ipalm.graph.timestamps import check_time
+
+    with ExitStack() as stack:
+        progress = stack.enter_context(Progress(disable=not sys.stderr.isatty(), transient=True))
+        task = progress.add_task("entities", total=None)
+
+        def advance(chunk: Chunk) -> None:
+            progress.update(task, description=chunk.kind)
+            progress.advance(task, len(chunk.lines))
+
+        if args.command == "store":
+            source = stack.enter_context(open_store(args.source, args.source_files))
+            target = stack.enter_context(open_store(args.target, args.target_files))
+            for store in (source, target):
+                store.check_reachable()
+                store.setup()
+            report = copy_store(source, target, _user_map(args.map_user), advance)
+        else:
+            store = stack.enter_context(open_store(args.store, args.files))
+            store.check_reachable()
+            store.setup()
+            if args.command == "load":
+                report = load_archive(store, args.archive, _user_map(args.map_user), advance)
+            else:
+                from datetime import datetime
+
+                since = None
+                if args.since is not None:
+                    since = check_time(datetime.fromisoformat(args.since), "--since")
+                    if since is None or since.tzinfo is None:
+                        raise ValueError("--since needs a time zone, as in 2026-01-01T00:00:00Z")
+                where = DumpFilter(tuple(args.dataset), since)
+                manifest = dump_to_path(
+                    args.archive, iter_chunks(store, where), store.files, where, advance
+                )
+                counts = ", ".join(f"{k} {n}" for k, n in manifest["counts"].items() if n)
+                print(f"wrote {args.archive}: {counts}")
+                return 0
+    for line in report.lines():
+        print(line)
+    return 0
 
 
 def _serve(args: argparse.Namespace) -> int:
@@ -582,6 +684,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stdout.write(schema_sdl())
         return 0
     try:
+        if args.command in ("dump", "load") or getattr(args, "store_command", None) == "copy":
+            return _portable(args)
         return _store_command(args)
     except StoreUnavailable as exc:
         print(f"ipalm {args.command}: {_one_line(exc)}; {STORE_HINT}", file=sys.stderr)

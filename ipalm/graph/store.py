@@ -258,6 +258,10 @@ class GraphStore(ABC):
         """Users by username, in the order asked (None where unknown), in one round trip."""
 
     @abstractmethod
+    def users(self) -> list[UserRecord]:
+        """Every user, sorted by username (one query): what ``ipalm dump`` writes of them."""
+
+    @abstractmethod
     def set_user_active(self, username: str, active: bool) -> None:
         """Activate or deactivate an account (NotFound if none); a deactivated account's
         tokens stop working at once."""
@@ -876,6 +880,18 @@ class GraphStore(ABC):
             h.update(line.encode("utf-8"))
             h.update(b"\n")
         return h.hexdigest()
+
+    def logical_digest(self) -> str:
+        """A SHA-256 over the store's content as ``ipalm dump`` writes it, the same on every
+        backend: the entities with the store's own surrogate ids replaced by stable identities
+        and without the times a load assigns anew (see ``ipalm.graph.portable``).
+
+        Two stores of any backends have equal logical digests when ``ipalm store copy`` made
+        one from the other; ``digest`` compares the backend's rows or nodes themselves.
+        """
+        from ipalm.graph.portable import logical_digest
+
+        return logical_digest(self)
 
 
 __all__ = [

@@ -69,6 +69,11 @@ class Neo4jAccounts(Neo4jConnection):
         found = {r["u"]["username"]: user_record(r["u"]) for r in rows}
         return [found.get(u) for u in usernames]
 
+    def users(self) -> list[UserRecord]:
+        """Every user, sorted by username, in one query."""
+        rows = self._query("MATCH (u:User) RETURN u {.*} AS u ORDER BY u.username")
+        return [user_record(r["u"]) for r in rows]
+
     def set_user_active(self, username: str, active: bool) -> None:
         """Activate or deactivate an account; a deactivated account's tokens stop working."""
         rows = self._write(

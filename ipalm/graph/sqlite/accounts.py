@@ -69,6 +69,10 @@ class SQLiteAccounts(SQLiteConnection):
                 found[r[1]] = self._user_record(r)
         return [found.get(u) for u in usernames]
 
+    def users(self) -> list[UserRecord]:
+        """Every user, sorted by username, in one query."""
+        return [self._user_record(r) for r in self._q(f"{self._USER_SELECT} ORDER BY username")]
+
     def set_user_active(self, username: str, active: bool) -> None:
         """Activate or deactivate an account; a deactivated account's tokens stop working."""
         with self._write() as conn:

@@ -1,0 +1,339 @@
+"""The ``ipalm dump`` archive: a tar of entity chunks (JSON Lines), files by hash, a manifest.
+
+Members, in this order (see docs/store.md, "Archives"):
+
+- ``format.json``: the format's name and version, first, so that a reader refuses an archive
+  it cannot read before anything else;
+- ``entities/NNNNNN-<kind>.jsonl``: one chunk of entities of one kind (``portable.KINDS`` order),
+  one canonical JSON object a line; each ``files/<sha256>`` a chunk refers to comes before it;
+- ``manifest.json``, last: format version, ipalm version, the filters, counts per kind, and the
+  SHA-256 of every other member, in member order.
+
+Written as a stream (a pipe works), deterministically: fixed order, mtime 0, uid/gid 0, no
+user names; a ``.gz`` or ``.tgz`` name is gzip-compressed with a zero gzip timestamp.
+Reading checks everything first (``ArchiveReader.verify``) and only then yields the chunks.
+"""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+import io
+import json
+import re
+import tarfile
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import ExitStack
+from pathlib import Path
+from typing import IO, Any, BinaryIO, cast
+
+from ipalm import __version__
+from ipalm.graph.files import FileStore
+from ipalm.graph.normalize import canonical_json
+from ipalm.graph.portable import KINDS, Chunk, DumpFilter, Loader, LoadError, LoadReport
+from ipalm.graph.store import GraphStore
+from ipalm.graph.timestamps import format_time
+
+FORMAT = "ipalm-archive"
+#: The version this ipalm writes and the newest it reads.
+FORMAT_VERSION = 1
+FORMAT_MEMBER = "format.json"
+MANIFEST_MEMBER = "manifest.json"
+#: Largest entity chunk member read (a page of measurements with long inline series).
+MAX_CHUNK_BYTES = 1 << 30
+MAX_MANIFEST_BYTES = 256 << 20
+
+_CHUNK_NAME = re.compile(r"^entities/(\d{6})-([a-z_]+)\.jsonl$")
+_FILE_NAME = re.compile(r"^files/([0-9a-f]{64})$")
+
+
+class ArchiveError(LoadError):
+    """An archive is refused; the message names the member at fault."""
+
+
+def _info(name: str, size: int) -> tarfile.TarInfo:
+    info = tarfile.TarInfo(name)
+    info.size = size
+    info.mtime = 0
+    info.mode = 0o644
+    info.uid = info.gid = 0
+    info.uname = info.gname = ""
+    return info
+
+
+def _is_gzip(path: Path) -> bool:
+    return path.suffix in (".gz", ".tgz")
+
+
+def write_archive(
+    out: BinaryIO,
+    chunks: Iterable[Chunk],
+    files: FileStore,
+    where: DumpFilter | None = None,
+    progress: Callable[[Chunk], None] | None = None,
+) -> dict[str, Any]:
+    """Write the chunks and the files they refer to as an archive to ``out`` (a stream);
+    the manifest written. Memory: one chunk at a time, plus the hashes of the files written."""
+    where = where or DumpFilter()
+    members: dict[str, str] = {}
+    counts: Counter[str] = Counter()
+    written: set[str] = set()
+    with tarfile.open(fileobj=out, mode="w|", format=tarfile.PAX_FORMAT) as tar:
+
+        def add(name: str, data: bytes) -> None:
+            tar.addfile(_info(name, len(data)), io.BytesIO(data))
+            members[name] = hashlib.sha256(data).hexdigest()
+
+        add(
+            FORMAT_MEMBER,
+            canonical_json({"format": FORMAT, "format_version": FORMAT_VERSION}).encode(),
+        )
+        for index, chunk in enumerate(chunks):
+            for record in chunk.files:
+                if record.sha256 in written:
+                    continue
+                path = files.path_for(record.sha256)
+                name = f"files/{record.sha256}"
+                with path.open("rb") as blob:
+                    tar.addfile(_info(name, path.stat().st_size), blob)
+                members[name] = record.sha256
+                written.add(record.sha256)
+            body = "".join(canonical_json(line) + "\n" for line in chunk.lines).encode()
+            add(f"entities/{index:06d}-{chunk.kind}.jsonl", body)
+            counts[chunk.kind] += len(chunk.lines)
+            if progress is not None:
+                progress(chunk)
+        manifest = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "ipalm_version": __version__,
+            "filters": {
+                "datasets": list(where.datasets),
+                "since": format_time(where.since) if where.since else None,
+            },
+            "counts": {kind: counts.get(kind, 0) for kind in KINDS} | {"files": len(written)},
+            "members": members,
+        }
+        add(MANIFEST_MEMBER, (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode())
+    return manifest
+
+
+def dump_to_path(
+    path: Path,
+    chunks: Iterable[Chunk],
+    files: FileStore,
+    where: DumpFilter | None = None,
+    progress: Callable[[Chunk], None] | None = None,
+) -> dict[str, Any]:
+    """Write an archive to a file (gzip for a ``.gz``/``.tgz`` name); the manifest.
+
+    The archive is written beside its name and renamed into place once complete, so that a
+    dump that fails leaves no half archive under that name.
+    """
+    partial = path.with_name(path.name + ".partial")
+    with ExitStack() as stack:
+        raw = stack.enter_context(partial.open("wb"))
+        out: BinaryIO | gzip.GzipFile = raw
+        if _is_gzip(path):
+            out = stack.enter_context(gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0))
+        manifest = write_archive(cast(BinaryIO, out), chunks, files, where, progress)
+    partial.replace(path)
+    return manifest
+
+
+def _check_name(name: str) -> None:
+    if name.startswith("/") or "\\" in name or any(p in ("..", "") for p in name.split("/")):
+        raise ArchiveError(f"member {name!r}: a path that leaves the archive's folder")
+    if name in (FORMAT_MEMBER, MANIFEST_MEMBER):
+        return
+    if not (_CHUNK_NAME.match(name) or _FILE_NAME.match(name)):
+        raise ArchiveError(f"member {name!r}: not a member of an ipalm archive")
+
+
+class ArchiveReader:
+    """Reads an archive file in two streaming passes: ``verify`` checks every member, the
+    manifest and (through ``check``) every entity, writing nothing; ``chunks`` then yields
+    the entity chunks, storing each file member in a file store on the way."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.manifest: dict[str, Any] | None = None
+
+    def _members(self) -> Iterator[tuple[tarfile.TarInfo, IO[bytes]]]:
+        try:
+            with tarfile.open(self.path, mode="r|*") as tar:
+                for info in tar:
+                    _check_name(info.name)
+                    if not info.isreg():
+                        raise ArchiveError(f"member {info.name!r}: not a regular file")
+                    handle = tar.extractfile(info)
+                    assert handle is not None
+                    yield info, handle
+        except (tarfile.TarError, EOFError, OSError, gzip.BadGzipFile) as exc:
+            raise ArchiveError(f"{self.path}: truncated or not an ipalm archive ({exc})") from None
+
+    @staticmethod
+    def _read(info: tarfile.TarInfo, handle: IO[bytes], cap: int) -> bytes:
+        if info.size > cap:
+            raise ArchiveError(f"member {info.name!r}: {info.size} bytes, more than {cap}")
+        data = handle.read()
+        if len(data) != info.size:
+            raise ArchiveError(f"member {info.name!r}: truncated")
+        return data
+
+    @staticmethod
+    def _hash_stream(info: tarfile.TarInfo, handle: IO[bytes], sink: Any = None) -> str:
+        h = hashlib.sha256()
+        size = 0
+        while block := handle.read(1 << 20):
+            h.update(block)
+            size += len(block)
+            if sink is not None:
+                sink.write(block)
+        if size != info.size:
+            raise ArchiveError(f"member {info.name!r}: truncated")
+        return h.hexdigest()
+
+    @staticmethod
+    def _format(data: bytes, name: str) -> dict[str, Any]:
+        try:
+            value = json.loads(data)
+        except ValueError:
+            raise ArchiveError(f"member {name!r}: not JSON") from None
+        if not isinstance(value, dict) or value.get("format") != FORMAT:
+            raise ArchiveError(f"member {name!r}: not the format of an ipalm archive")
+        version = value.get("format_version")
+        if not isinstance(version, int) or isinstance(version, bool):
+            raise ArchiveError(f"member {name!r}: no format_version")
+        if version > FORMAT_VERSION:
+            raise ArchiveError(
+                f"member {name!r}: archive format version {version} is newer than this ipalm"
+                f" ({__version__}) reads (up to {FORMAT_VERSION}): load it with a newer ipalm"
+            )
+        if version < 1:
+            raise ArchiveError(f"member {name!r}: unknown archive format version {version}")
+        return value
+
+    @staticmethod
+    def _chunk(name: str, data: bytes) -> Chunk:
+        match = _CHUNK_NAME.match(name)
+        assert match is not None
+        lines = []
+        for n, text in enumerate(data.decode("utf-8", errors="strict").splitlines(), 1):
+            try:
+                lines.append(json.loads(text))
+            except ValueError:
+                raise ArchiveError(f"member {name!r} line {n}: not JSON") from None
+        return Chunk(match.group(2), lines)
+
+    def verify(self, check: Callable[[Chunk, str], None], max_file_bytes: int) -> dict[str, Any]:
+        """Check the whole archive without writing anything; its manifest.
+
+        Every member's SHA-256 against the manifest (and a file's against its name), no
+        member missing from it or left out of it, and ``check(chunk, member name)`` on every
+        entity chunk, in order. ArchiveError (or ``check``'s LoadError) names the member.
+        """
+        seen: dict[str, str] = {}
+        counts: Counter[str] = Counter()
+        manifest: dict[str, Any] | None = None
+        for info, handle in self._members():
+            name = info.name
+            if manifest is not None:
+                raise ArchiveError(f"member {name!r}: after {MANIFEST_MEMBER}")
+            if name in seen:
+                raise ArchiveError(f"member {name!r}: twice in the archive")
+            if not seen and name != FORMAT_MEMBER:
+                raise ArchiveError(
+                    f"member {name!r}: the archive does not start with {FORMAT_MEMBER}"
+                )
+            if name == FORMAT_MEMBER:
+                data = self._read(info, handle, 1 << 16)
+                self._format(data, name)
+                seen[name] = hashlib.sha256(data).hexdigest()
+            elif name == MANIFEST_MEMBER:
+                manifest = self._format(self._read(info, handle, MAX_MANIFEST_BYTES), name)
+            elif name.startswith("files/"):
+                if info.size > max_file_bytes:
+                    raise ArchiveError(
+                        f"member {name!r}: {info.size} bytes, more than the file store's limit"
+                        f" of {max_file_bytes}"
+                    )
+                digest = self._hash_stream(info, handle)
+                if digest != name.removeprefix("files/"):
+                    raise ArchiveError(f"member {name!r}: its content's SHA-256 is {digest}")
+                seen[name] = digest
+            else:
+                data = self._read(info, handle, MAX_CHUNK_BYTES)
+                seen[name] = hashlib.sha256(data).hexdigest()
+                chunk = self._chunk(name, data)
+                counts[chunk.kind] += len(chunk.lines)
+                check(chunk, name)
+        if manifest is None:
+            last = next(reversed(seen), None) if seen else None
+            raise ArchiveError(
+                f"{self.path}: truncated: no {MANIFEST_MEMBER} (last member read: {last!r})"
+            )
+        listed = manifest.get("members")
+        if not isinstance(listed, dict):
+            raise ArchiveError(f"member {MANIFEST_MEMBER!r}: no members")
+        for name, digest in seen.items():
+            if name not in listed:
+                raise ArchiveError(f"member {name!r}: not in the manifest")
+            if listed[name] != digest:
+                raise ArchiveError(
+                    f"member {name!r}: SHA-256 {digest}, the manifest says {listed[name]}"
+                )
+        for name in listed:
+            if name not in seen:
+                raise ArchiveError(f"member {name!r}: in the manifest but not in the archive")
+        stated = manifest.get("counts") or {}
+        for kind, n in counts.items():
+            if stated.get(kind) != n:
+                raise ArchiveError(
+                    f"member {MANIFEST_MEMBER!r}: counts {kind} {stated.get(kind)}, the archive"
+                    f" holds {n}"
+                )
+        self.manifest = manifest
+        return manifest
+
+    def chunks(self, files: FileStore) -> Iterator[tuple[str, Chunk]]:
+        """The entity chunks with their member names, after ``verify``; each file member is
+        stored in ``files`` (unless there) before the chunks after it. A member that changed
+        since ``verify`` is refused."""
+        assert self.manifest is not None, "verify first"
+        listed: dict[str, str] = self.manifest["members"]
+        for info, handle in self._members():
+            name = info.name
+            if name in (FORMAT_MEMBER, MANIFEST_MEMBER):
+                continue
+            if name.startswith("files/"):
+                sha = name.removeprefix("files/")
+                if files.exists(sha):
+                    continue
+                blob = files.put(cast(BinaryIO, handle))
+                if blob.sha256 != listed.get(name):
+                    raise ArchiveError(f"member {name!r}: changed since it was checked")
+                continue
+            data = self._read(info, handle, MAX_CHUNK_BYTES)
+            if hashlib.sha256(data).hexdigest() != listed.get(name):
+                raise ArchiveError(f"member {name!r}: changed since it was checked")
+            yield name, self._chunk(name, data)
+
+
+def load_archive(
+    store: GraphStore,
+    path: Path,
+    map_user: dict[str, str] | None = None,
+    progress: Callable[[Chunk], None] | None = None,
+) -> LoadReport:
+    """Load an archive into ``store``: check all of it first (nothing is written if any
+    member, checksum or entity is wrong), then write it chunk by chunk (see ``Loader``)."""
+    loader = Loader(store, map_user)
+    reader = ArchiveReader(path)
+    reader.verify(loader.check, store.files.max_bytes)
+    for _, chunk in reader.chunks(store.files):
+        loader.load(chunk)
+        if progress is not None:
+            progress(chunk)
+    return loader.finish()
