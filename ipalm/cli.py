@@ -301,8 +301,8 @@ def _portable(args: argparse.Namespace) -> int:
     from rich.progress import Progress
 
     from ipalm.graph import open_store
-    from ipalm.graph.archive import dump_to_path, load_archive
-    from ipalm.graph.portable import Chunk, DumpFilter, copy_store, iter_chunks
+    from ipalm.graph.archive import dump_store, load_archive
+    from ipalm.graph.portable import Chunk, DumpFilter, copy_store
     from ipalm.graph.timestamps import check_time
 
     with ExitStack() as stack:
@@ -332,12 +332,8 @@ def _portable(args: argparse.Namespace) -> int:
                 since = None
                 if args.since is not None:
                     since = check_time(datetime.fromisoformat(args.since), "--since")
-                    if since is None or since.tzinfo is None:
-                        raise ValueError("--since needs a time zone, as in 2026-01-01T00:00:00Z")
                 where = DumpFilter(tuple(args.dataset), since)
-                manifest = dump_to_path(
-                    args.archive, iter_chunks(store, where), store.files, where, advance
-                )
+                manifest = dump_store(store, args.archive, where, advance)
                 counts = ", ".join(f"{k} {n}" for k, n in manifest["counts"].items() if n)
                 print(f"wrote {args.archive}: {counts}")
                 return 0

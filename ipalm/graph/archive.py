@@ -22,6 +22,7 @@ import io
 import json
 import re
 import tarfile
+import zlib
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import ExitStack
@@ -31,7 +32,16 @@ from typing import IO, Any, BinaryIO, cast
 from ipalm import __version__
 from ipalm.graph.files import FileStore
 from ipalm.graph.normalize import canonical_json
-from ipalm.graph.portable import KINDS, Chunk, DumpFilter, Loader, LoadError, LoadReport
+from ipalm.graph.paging import MAX_PAGE_SIZE
+from ipalm.graph.portable import (
+    KINDS,
+    Chunk,
+    DumpFilter,
+    Loader,
+    LoadError,
+    LoadReport,
+    iter_chunks,
+)
 from ipalm.graph.store import GraphStore
 from ipalm.graph.timestamps import format_time
 
@@ -50,6 +60,36 @@ _FILE_NAME = re.compile(r"^files/([0-9a-f]{64})$")
 
 class ArchiveError(LoadError):
     """An archive is refused; the message names the member at fault."""
+
+
+_READ_ERRORS = (tarfile.TarError, EOFError, OSError, gzip.BadGzipFile, zlib.error)
+
+
+class _Checked(io.RawIOBase):
+    """A member's stream whose read errors (a truncated or corrupt archive) are an
+    ArchiveError naming the member."""
+
+    def __init__(self, handle: IO[bytes], name: str) -> None:
+        super().__init__()
+        self._handle = handle
+        self._name = name
+
+    def readable(self) -> bool:
+        """A member is read, never written."""
+        return True
+
+    def read(self, size: int | None = -1) -> bytes:
+        """Up to ``size`` bytes (all that is left by default)."""
+        try:
+            return self._handle.read(-1 if size is None else size)
+        except _READ_ERRORS as exc:
+            raise ArchiveError(f"member {self._name!r}: truncated or corrupt ({exc})") from None
+
+    def readinto(self, buffer: Any) -> int:
+        """Read into a buffer (what ``shutil.copyfileobj`` and ``io`` wrappers call)."""
+        data = self.read(len(buffer))
+        buffer[: len(data)] = data
+        return len(data)
 
 
 def _info(name: str, size: int) -> tarfile.TarInfo:
@@ -142,6 +182,18 @@ def dump_to_path(
     return manifest
 
 
+def dump_store(
+    store: GraphStore,
+    path: Path,
+    where: DumpFilter | None = None,
+    progress: Callable[[Chunk], None] | None = None,
+    page: int = MAX_PAGE_SIZE,
+) -> dict[str, Any]:
+    """``ipalm dump``: write what ``where`` keeps of ``store`` (all by default) with its
+    files as an archive at ``path``, ``page`` entities a chunk; the manifest written."""
+    return dump_to_path(path, iter_chunks(store, where, page), store.files, where, progress)
+
+
 def _check_name(name: str) -> None:
     if name.startswith("/") or "\\" in name or any(p in ("..", "") for p in name.split("/")):
         raise ArchiveError(f"member {name!r}: a path that leaves the archive's folder")
@@ -161,17 +213,22 @@ class ArchiveReader:
         self.manifest: dict[str, Any] | None = None
 
     def _members(self) -> Iterator[tuple[tarfile.TarInfo, IO[bytes]]]:
+        last: str | None = None
         try:
             with tarfile.open(self.path, mode="r|*") as tar:
                 for info in tar:
+                    last = info.name
                     _check_name(info.name)
                     if not info.isreg():
                         raise ArchiveError(f"member {info.name!r}: not a regular file")
                     handle = tar.extractfile(info)
                     assert handle is not None
-                    yield info, handle
-        except (tarfile.TarError, EOFError, OSError, gzip.BadGzipFile) as exc:
-            raise ArchiveError(f"{self.path}: truncated or not an ipalm archive ({exc})") from None
+                    yield info, cast(IO[bytes], _Checked(handle, info.name))
+        except _READ_ERRORS as exc:
+            after = f" after member {last!r}" if last else ""
+            raise ArchiveError(
+                f"{self.path}: truncated{after} or not an ipalm archive ({exc})"
+            ) from None
 
     @staticmethod
     def _read(info: tarfile.TarInfo, handle: IO[bytes], cap: int) -> bytes:

@@ -849,7 +849,7 @@ class Loader:
 
     def _load_categories(self, lines: list[JsonObject]) -> None:
         stored = {c.name: set(c.parents) for c in self.store.categories()}
-        for line in lines:
+        for line in parents_first(lines, lambda line: line["parents"]):
             if line["name"] in stored and set(line["parents"]) <= stored[line["name"]]:
                 self._count("categories", False)
                 continue
@@ -860,7 +860,7 @@ class Loader:
 
     def _load_materials(self, lines: list[JsonObject]) -> None:
         stored = {m.name: m.parent for m in self.store.materials()}
-        for line in lines:
+        for line in parents_first(lines, lambda line: [line["parent"]] if line["parent"] else []):
             if line["name"] in stored and stored[line["name"]] == line["parent"]:
                 self._count("materials", False)
                 continue
@@ -1083,6 +1083,29 @@ class Loader:
             if not page.has_next_page:
                 return found
             after = page.end_cursor
+
+
+def parents_first(
+    lines: Sequence[JsonObject], parents: Callable[[JsonObject], Sequence[str]]
+) -> list[JsonObject]:
+    """Vocabulary entities ordered so that each comes after its parents in ``lines``, so
+    that a load stores each parent as the archive has it (who introduced it) rather than as
+    the bare parent its child's upsert would make."""
+    by_name = {line["name"]: line for line in lines}
+    ordered: list[JsonObject] = []
+    done: set[str] = set()
+
+    def visit(name: str, path: frozenset[str]) -> None:
+        if name in done or name not in by_name or name in path:
+            return
+        for parent in parents(by_name[name]):
+            visit(parent, path | {name})
+        done.add(name)
+        ordered.append(by_name[name])
+
+    for line in lines:
+        visit(line["name"], frozenset())
+    return ordered
 
 
 def json_identity(key: str) -> dict[str, str | None]:
