@@ -44,10 +44,9 @@ def lab_store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GraphStore]:
 def priors_of(store: GraphStore) -> dict[tuple[str, str], list[float]]:
     """Every category's prior of each measured property, as its quantiles or probabilities."""
     page = store.list_measurements(MeasurementFilter(), first=500)
-    categories = sorted({m.object_instance.category for m in page.items} - {None})
+    categories = sorted({c for m in page.items if (c := m.object_instance.category)})
     out: dict[tuple[str, str], list[float]] = {}
     for category in categories:
-        assert category is not None
         for prop in ("mass", "density", "elasticity"):
             answer = category_prior(store, category, prop)
             out[(category, prop)] = [v for _, v in answer.quantiles]
