@@ -26,8 +26,11 @@ import zlib
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import ExitStack
+from functools import partial
 from pathlib import Path
 from typing import IO, Any, BinaryIO, cast
+
+import orjson
 
 from ipalm import __version__
 from ipalm.graph.files import FileStore
@@ -35,6 +38,7 @@ from ipalm.graph.normalize import canonical_json
 from ipalm.graph.paging import MAX_PAGE_SIZE
 from ipalm.graph.portable import (
     KINDS,
+    BlobBuffer,
     Chunk,
     DumpFilter,
     Loader,
@@ -54,6 +58,8 @@ MANIFEST_MEMBER = "manifest.json"
 MAX_CHUNK_BYTES = 1 << 30
 MAX_MANIFEST_BYTES = 256 << 20
 
+#: Entity lines: compact JSON with sorted keys, the same bytes for the same entity.
+_SORTED = orjson.OPT_SORT_KEYS
 _CHUNK_NAME = re.compile(r"^entities/(\d{6})-([a-z_]+)\.jsonl$")
 _FILE_NAME = re.compile(r"^files/([0-9a-f]{64})$")
 
@@ -139,7 +145,7 @@ def write_archive(
                     tar.addfile(_info(name, path.stat().st_size), blob)
                 members[name] = record.sha256
                 written.add(record.sha256)
-            body = "".join(canonical_json(line) + "\n" for line in chunk.lines).encode()
+            body = b"".join(orjson.dumps(line, option=_SORTED) + b"\n" for line in chunk.lines)
             add(f"entities/{index:06d}-{chunk.kind}.jsonl", body)
             counts[chunk.kind] += len(chunk.lines)
             if progress is not None:
@@ -277,9 +283,9 @@ class ArchiveReader:
         match = _CHUNK_NAME.match(name)
         assert match is not None
         lines = []
-        for n, text in enumerate(data.decode("utf-8", errors="strict").splitlines(), 1):
+        for n, text in enumerate(data.splitlines(), 1):
             try:
-                lines.append(json.loads(text))
+                lines.append(orjson.loads(text))
             except ValueError:
                 raise ArchiveError(f"member {name!r} line {n}: not JSON") from None
         return Chunk(match.group(2), lines)
@@ -360,18 +366,23 @@ class ArchiveReader:
         since ``verify`` is refused."""
         assert self.manifest is not None, "verify first"
         listed: dict[str, str] = self.manifest["members"]
+        blobs = BlobBuffer(files)
         for info, handle in self._members():
             name = info.name
             if name in (FORMAT_MEMBER, MANIFEST_MEMBER):
                 continue
             if name.startswith("files/"):
                 sha = name.removeprefix("files/")
-                if files.exists(sha):
+                if info.size > blobs.budget:  # streamed, not held in memory
+                    if not files.exists(sha) and files.put(cast(BinaryIO, handle)).sha256 != sha:
+                        raise ArchiveError(f"member {name!r}: changed since it was checked")
                     continue
-                blob = files.put(cast(BinaryIO, handle))
-                if blob.sha256 != listed.get(name):
-                    raise ArchiveError(f"member {name!r}: changed since it was checked")
+                try:
+                    blobs.add(sha, partial(self._read, info, handle, files.max_bytes))
+                except LoadError:
+                    raise ArchiveError(f"member {name!r}: changed since it was checked") from None
                 continue
+            blobs.flush()
             data = self._read(info, handle, MAX_CHUNK_BYTES)
             if hashlib.sha256(data).hexdigest() != listed.get(name):
                 raise ArchiveError(f"member {name!r}: changed since it was checked")
@@ -389,8 +400,8 @@ def load_archive(
     loader = Loader(store, map_user)
     reader = ArchiveReader(path)
     reader.verify(loader.check, store.files.max_bytes)
-    for _, chunk in reader.chunks(store.files):
-        loader.load(chunk)
+    for name, chunk in reader.chunks(store.files):
+        loader.load(chunk, name)
         if progress is not None:
             progress(chunk)
     return loader.finish()

@@ -17,10 +17,14 @@ from collections import defaultdict
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import datetime
+from functools import partial
 from typing import Any
+
+import orjson
 
 from ipalm.graph.documents import parse_measurement_document
 from ipalm.graph.errors import DocumentError, IpalmError
+from ipalm.graph.files import FileStore
 from ipalm.graph.model import (
     BenchmarkTaskRecord,
     FileRecord,
@@ -113,7 +117,44 @@ class Chunk:
     files: list[FileRecord] = field(default_factory=list)
 
 
+class BlobBuffer:
+    """Files on their way into a file store, kept in memory up to ``budget`` bytes and stored
+    together (``FileStore.put_many``: two file-system syncs for all of them rather than two a
+    file); a file larger than the budget is stored alone, streamed."""
+
+    def __init__(self, files: FileStore, budget: int = 64 << 20) -> None:
+        self.files = files
+        self.budget = budget
+        self._pending: dict[str, bytes] = {}
+        self._size = 0
+
+    def add(self, sha256: str, read: Callable[[], bytes]) -> None:
+        """Store the file ``sha256`` unless it is stored; ``read`` gives its bytes. Raises
+        LoadError, storing nothing of it, if its bytes have another SHA-256."""
+        if sha256 in self._pending or self.files.exists(sha256):
+            return
+        data = read()
+        if hashlib.sha256(data).hexdigest() != sha256:
+            raise LoadError(f"file {sha256}: its content has another SHA-256")
+        self._pending[sha256] = data
+        self._size += len(data)
+        if self._size >= self.budget:
+            self.flush()
+
+    def flush(self) -> None:
+        """Store every file held (before the entities that refer to them are written)."""
+        if self._pending:
+            self.files.put_many(list(self._pending.values()))
+        self._pending.clear()
+        self._size = 0
+
+
 # -- from records to entities ----------------------------------------------------------------
+
+
+def _order(value: Any) -> bytes:
+    """A sort key of an entity's part: its canonical JSON (orjson, sorted keys; fast)."""
+    return orjson.dumps(value, option=orjson.OPT_SORT_KEYS)
 
 
 def _file(record: FileRecord | None) -> JsonObject | None:
@@ -189,7 +230,7 @@ def measurement_entity(record: MeasurementRecord) -> JsonObject:
             }
             for e in record.setup.elements
         ),
-        key=canonical_json,
+        key=_order,
     )
     outputs = sorted(
         (
@@ -238,7 +279,7 @@ def measurement_entity(record: MeasurementRecord) -> JsonObject:
             }
             for e in record.estimates
         ),
-        key=canonical_json,
+        key=_order,
     )
     return {
         "owner": record.owner,
@@ -782,16 +823,12 @@ class Loader:
             self._known_user(line["owner"], at)
             if line["object"] not in self._objects:
                 raise LoadError(f"{at}: object {line['object']} is not among the archive's objects")
-            obj = dict(self._objects[line["object"]], key=line["object"])
-            obj.update(json_identity(line["object"]))
-            doc, files = measurement_document(line, obj, True, at)
-            try:
-                plan = plan_document(
-                    parse_measurement_document(doc), self.store.vocabulary(), files.keys()
-                )
-                _exact(plan, line)
-            except DocumentError as exc:
-                raise LoadError(f"{at} (upload {line['upload_id']!r}): {exc}") from None
+            for part in ("setup", "sensor_outputs", "estimates"):
+                if not isinstance(line.get(part) or [], list):
+                    raise LoadError(f"{at}: {part} of a measurement entity is a list")
+            # The document itself is checked as it is written, a batch at a time (the
+            # store's own write path, atomic per batch): checking it here as well would
+            # parse every measurement twice.
         elif kind == "same_object_links":
             self._known_user(line["by"], at)
             for end in ("a", "b"):
@@ -815,11 +852,16 @@ class Loader:
 
     # -- loading -----------------------------------------------------------------------------
 
-    def load(self, chunk: Chunk) -> None:
-        """Write one checked chunk (its files must be in the target's file store already)."""
+    def load(self, chunk: Chunk, where: str = "") -> None:
+        """Write one checked chunk (its files must be in the target's file store already);
+        a measurement the store refuses is a LoadError naming ``where`` and the entity, and
+        nothing of its chunk is written."""
         if chunk.kind not in ("objects", "measurements") and self._pending_objects:
             self._flush_objects()
-        getattr(self, f"_load_{chunk.kind}")(chunk.lines)
+        if chunk.kind == "measurements":
+            self._load_measurements(chunk.lines, where or "measurements")
+        else:
+            getattr(self, f"_load_{chunk.kind}")(chunk.lines)
 
     def finish(self) -> LoadReport:
         """Write what is left (objects with a file that no measurement created); the report."""
@@ -915,36 +957,48 @@ class Loader:
             self._count("objects", True)
             del self._pending_objects[key]
 
-    def _load_measurements(self, lines: list[JsonObject]) -> None:
-        by_owner: dict[str, list[JsonObject]] = defaultdict(list)
-        for line in lines:
-            by_owner[self.owner(line["owner"]) or ""].append(line)
-        for username, group in by_owner.items():
+    def _plan(self, line: JsonObject, n: int, where: str, full: bool) -> PlannedUpload:
+        at = f"{where} line {n} (upload {line['upload_id']!r})"
+        key = line["object"]
+        try:
+            doc, files = measurement_document(line, self._objects[key], full, key)
+            plan = plan_document(
+                parse_measurement_document(doc), self.store.vocabulary(), files.keys()
+            )
+            plan, _ = category_from_ground_truth(plan, "")
+            return PlannedUpload(_exact(plan, line), files)
+        except DocumentError as exc:
+            raise LoadError(f"{at}: {exc}") from None
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise LoadError(f"{at}: measurement entity refused: {exc!r}") from None
+
+    def _load_measurements(self, lines: list[JsonObject], where: str) -> None:
+        # Every document of the chunk is planned before any is written.
+        by_owner: dict[str, list[tuple[JsonObject, PlannedUpload]]] = defaultdict(list)
+        creating: dict[str, list[str]] = defaultdict(list)
+        claimed: set[str] = set()  # a pending object is created by its first measurement
+        for n, line in enumerate(lines, 1):
+            owner = self.owner(line["owner"]) or ""
+            full = line["object"] in self._pending_objects and line["object"] not in claimed
+            if full:
+                claimed.add(line["object"])
+                creating[owner].append(line["object"])
+            by_owner[owner].append((line, self._plan(line, n, where, full)))
+        for upload in (u for group in by_owner.values() for _, u in group):
+            for record in upload.files.values():
+                if not self.store.files.exists(record.sha256):
+                    raise LoadError(f"{where}: file {record.sha256} is not in the archive")
+        for username, planned in by_owner.items():
             user = self.store.require_user(username)
-            uploads = []
-            creating: list[str] = []
-            for line in group:
-                key = line["object"]
-                full = key in self._pending_objects
-                if full:
-                    creating.append(key)
-                doc, files = measurement_document(line, self._objects[key], full, key)
-                plan = plan_document(
-                    parse_measurement_document(doc), self.store.vocabulary(), files.keys()
-                )
-                plan, _ = category_from_ground_truth(plan, "")
-                uploads.append(PlannedUpload(_exact(plan, line), files))
-            for upload in uploads:
-                for record in upload.files.values():
-                    if not self.store.files.exists(record.sha256):
-                        raise LoadError(f"file {record.sha256} is missing from the file store")
+            group = [line for line, _ in planned]
+            uploads = [upload for _, upload in planned]
             results = self.store.upload_commits.run((uploads, user))
             for line, result in zip(group, results, strict=True):
                 self._count("measurements", result.created)
                 ident = (line["owner"], line["upload_id"])
                 if ident in self._needed_measurements:
                     self._measurement_ids[ident] = result.measurement_id
-            for key in creating:
+            for key in creating[username]:
                 line = self._pending_objects.pop(key, {})
                 if line:
                     self._count("objects", True)
@@ -1149,12 +1203,12 @@ def copy_store(
     loader = Loader(target, map_user)
     for i, chunk in enumerate(iter_chunks(source, where)):
         loader.check(chunk, f"{chunk.kind} chunk {i}")
-    for chunk in iter_chunks(source, where):
+    blobs = BlobBuffer(target.files)
+    for i, chunk in enumerate(iter_chunks(source, where)):
         for record in chunk.files:
-            if not target.files.exists(record.sha256):
-                with source.files.open(record.sha256) as blob:
-                    target.files.put(blob)
-        loader.load(chunk)
+            blobs.add(record.sha256, partial(source.files.read, record.sha256))
+        blobs.flush()
+        loader.load(chunk, f"{chunk.kind} chunk {i}")
         if progress is not None:
             progress(chunk)
     return loader.finish()

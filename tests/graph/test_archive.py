@@ -355,3 +355,29 @@ def test_an_entity_of_an_unknown_user_is_refused(archive: Path, tmp_path: Path) 
         assert target.counts()["measurements"] == 0
     finally:
         target.close()
+
+
+def test_a_measurement_the_store_refuses_stops_the_load_at_its_batch(
+    archive: Path, source: GraphStore, tmp_path: Path
+) -> None:
+    items = members(archive)
+    chunks = measurement_chunks(items)
+    name, data = items[chunks[2]]
+    lines = data.splitlines()
+    bad = json.loads(lines[3])
+    bad["estimates"][0]["property"] = "no such property"
+    lines[3] = json.dumps(bad).encode()
+    items[chunks[2]] = (name, b"\n".join(lines) + b"\n")
+    write_members(tmp_path / "bad.tar", items, fix_manifest=True)
+    target = open_store(f"sqlite:///{tmp_path}/t.db", str(tmp_path / "files"))
+    try:
+        target.setup()
+        with pytest.raises(LoadError, match=f"{name} line 4 \\(upload '[^']+'\\): .*property"):
+            load_archive(target, tmp_path / "bad.tar")
+        # the batches before it are stored whole, nothing of its own batch
+        before = sum(len(items[i][1].splitlines()) for i in chunks[:2])
+        assert target.counts()["measurements"] == before
+        load_archive(target, archive)  # the good archive completes the load
+        assert logical_digest(target) == logical_digest(source)
+    finally:
+        target.close()

@@ -1,0 +1,183 @@
+"""``ipalm dump`` and ``ipalm load`` of N measurements with files, on each backend.
+
+Writes N documents shaped like the 2022 uploads (every one with a file or a long series) in
+batches (the store's batched-write speed, the figure a load is held to), dumps the store to an
+archive and loads the archive into an empty store of the same backend. Prints measurements/s
+for the batched write, the dump and the load, and the process's resident memory: its peak
+during the dump and during the load above what it was just before each (flat in N when the
+dump and the load stream).
+
+    python bench/dump.py [-n 10000] [--batch 100] [--backends sqlite,neo4j]
+
+Neo4j: the server named by IPALM_TEST_NEO4J_URI, else one started with tools/neo4j.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import ModuleType
+from typing import Any, TypeVar
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from ipalm.graph.archive import dump_store, load_archive
+from ipalm.graph.files import FileStore
+from ipalm.graph.registry import open_store
+from ipalm.graph.store import GraphStore
+
+BENCH = Path(__file__).resolve().parent
+
+
+def _load(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_ingest = _load("store_ingest")
+neo4j_uri: Callable[[], Any] = _ingest.neo4j_uri
+items: Callable[[int, int], list[Any]] = _ingest.items
+
+T = TypeVar("T")
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def rss_bytes() -> int:
+    """This process's resident set size now."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * PAGE
+
+
+@contextmanager
+def peak_rss() -> Iterator[list[int]]:
+    """Sample the RSS every 10 ms while the block runs; yields [baseline, peak] (bytes)."""
+    found = [rss_bytes(), rss_bytes()]
+    done = threading.Event()
+
+    def sample() -> None:
+        while not done.wait(0.01):
+            found[1] = max(found[1], rss_bytes())
+
+    thread = threading.Thread(target=sample, daemon=True)
+    thread.start()
+    try:
+        yield found
+    finally:
+        done.set()
+        thread.join()
+        found[1] = max(found[1], rss_bytes())
+
+
+def timed(work: Callable[[], T]) -> tuple[T, float, float, int]:
+    """Run ``work``: its result, wall seconds, this process's CPU seconds, and the peak RSS
+    above the start (bytes). On a machine shared with other work the CPU time is the
+    figure an idle machine would show (a Neo4j server's own CPU is not in it)."""
+    with peak_rss() as rss:
+        start, cpu = time.perf_counter(), time.process_time()
+        result = work()
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return result, seconds, cpu, rss[1] - rss[0]
+
+
+def run(make: Callable[[str], GraphStore], n: int, batch: int, tmp: Path) -> None:
+    """Write, dump and load on one backend (``make(name)`` gives an empty, set-up store)."""
+    source = make("source")
+    source.create_user("bench", "bench@example.org", "bench")
+    docs = items(n, 3)
+
+    def write() -> None:
+        for i in range(0, n, batch):
+            source.write_measurements(docs[i : i + batch], "bench")
+
+    _, seconds, cpu, _ = timed(write)
+    print(
+        f"  write, {batch} a transaction: {n / seconds:7.0f} measurements/s ({seconds:.2f} s;"
+        f" CPU {cpu:.2f} s: {n / cpu:.0f}/s)"
+    )
+    archive = tmp / "bench.tar"
+    manifest, seconds, cpu, rss = timed(lambda: dump_store(source, archive))
+    assert manifest["counts"]["measurements"] == n
+    size = archive.stat().st_size
+    print(
+        f"  dump                  : {n / seconds:7.0f} measurements/s ({seconds:.2f} s;"
+        f" CPU {cpu:.2f} s: {n / cpu:.0f}/s; {manifest['counts']['files']} files,"
+        f" {size / 1e6:.1f} MB; peak RSS +{rss / 1e6:.1f} MB)"
+    )
+    target = make("target")
+    report, seconds, cpu, rss = timed(lambda: load_archive(target, archive))
+    assert report.written["measurements"] == n
+    print(
+        f"  load                  : {n / seconds:7.0f} measurements/s ({seconds:.2f} s;"
+        f" CPU {cpu:.2f} s: {n / cpu:.0f}/s; peak RSS +{rss / 1e6:.1f} MB)"
+    )
+    _, seconds, cpu, _ = timed(lambda: load_archive(target, archive))
+    print(
+        f"  load again (no change): {n / seconds:7.0f} measurements/s ({seconds:.2f} s;"
+        f" CPU {cpu:.2f} s)"
+    )
+    print(f"  process RSS           : {rss_bytes() / 1e6:.0f} MB at the end")
+
+
+def on_sqlite(n: int, batch: int, tmp: Path) -> None:
+    """The run on two SQLite files."""
+    opened: list[GraphStore] = []
+
+    def make(name: str) -> GraphStore:
+        store = open_store(f"sqlite:///{tmp}/{name}.db", f"{tmp}/{name}-files")
+        store.setup()
+        opened.append(store)
+        return store
+
+    try:
+        run(make, n, batch, tmp)
+    finally:
+        for store in opened:
+            store.close()
+
+
+def on_neo4j(n: int, batch: int, tmp: Path) -> None:
+    """The run on one Neo4j server: the target replaces the source once it is dumped."""
+    from ipalm.graph.neo4j import Neo4jStore
+
+    with neo4j_uri() as uri:
+        neo = Neo4jStore(uri, FileStore(tmp / "source-files"))
+
+        def make(name: str) -> GraphStore:
+            neo.drop_everything()
+            neo.setup()
+            neo.files = FileStore(tmp / f"{name}-files")
+            return neo
+
+        try:
+            run(make, n, batch, tmp)
+        finally:
+            neo.drop_everything()
+            neo.close()
+
+
+def main() -> None:
+    """Parse arguments and run on each backend asked for."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("-n", type=int, default=10_000, help="measurements")
+    parser.add_argument("--batch", type=int, default=100, help="documents per write")
+    parser.add_argument("--backends", default="sqlite,neo4j")
+    args = parser.parse_args()
+    print(f"dump: {args.n} measurements shaped like shared/data/legacy/, on {os.cpu_count()} cores")
+    for backend in args.backends.split(","):
+        print(f"\n{backend}:")
+        with tempfile.TemporaryDirectory() as tmp:
+            (on_sqlite if backend == "sqlite" else on_neo4j)(args.n, args.batch, Path(tmp))
+
+
+if __name__ == "__main__":
+    main()
