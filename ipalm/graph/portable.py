@@ -40,7 +40,12 @@ from ipalm.graph.model import (
     SubmissionRecord,
     UserRecord,
 )
-from ipalm.graph.normalize import MeasurementPlan, canonical_json, identity_key
+from ipalm.graph.normalize import (
+    MeasurementPlan,
+    canonical_json,
+    identity_key,
+    plan_object_instance,
+)
 from ipalm.graph.normalize import plan_measurement as plan_document
 from ipalm.graph.paging import MAX_PAGE_SIZE
 from ipalm.graph.store import GraphStore, PlannedUpload
@@ -928,19 +933,27 @@ class Loader:
             self._count("reference_tables", created)
 
     def _load_objects(self, lines: list[JsonObject]) -> None:
+        vocabulary = self.store.vocabulary()
+        users: dict[str, UserRecord] = {}
         for line in lines:
             self._objects[line["key"]] = line
-            existing = self._find(line["key"])
-            if existing is not None:
-                self._count("objects", False)
-                self._created_objects.add(line["key"])
-            elif line.get("file"):
-                # Only an upload attaches a file to an object: its first measurement does.
-                self._pending_objects[line["key"]] = line
-            else:
-                self.store.upsert_object_instance(_ref(line, True), self.owner(line["owner"]) or "")
-                self._created_objects.add(line["key"])
-                self._count("objects", True)
+            if line.get("file"):
+                if self._find(line["key"]) is not None:
+                    self._count("objects", False)
+                    self._created_objects.add(line["key"])
+                else:
+                    # Only an upload attaches a file to an object: its first measurement does.
+                    self._pending_objects[line["key"]] = line
+                continue
+            owner = self.owner(line["owner"]) or ""
+            if owner not in users:
+                users[owner] = self.store.require_user(owner)
+            # find or create in one transaction (what ``upsert_object_instance`` does, without
+            # its reads before and after)
+            spec = plan_object_instance(_ref(line, True), vocabulary)
+            _, existed, _ = self.store._upsert_object(spec, users[owner])
+            self._created_objects.add(line["key"])
+            self._count("objects", not existed)
 
     def _find(self, key: str) -> ObjectInstanceRecord | None:
         return self.store.find_object_instance(**json_identity(key))
