@@ -20,6 +20,7 @@ import gzip
 import hashlib
 import io
 import json
+import os
 import re
 import tarfile
 import zlib
@@ -178,12 +179,20 @@ def dump_to_path(
     dump that fails leaves no half archive under that name.
     """
     partial = path.with_name(path.name + ".partial")
-    with ExitStack() as stack:
-        raw = stack.enter_context(partial.open("wb"))
-        out: BinaryIO | gzip.GzipFile = raw
-        if _is_gzip(path):
-            out = stack.enter_context(gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0))
-        manifest = write_archive(cast(BinaryIO, out), chunks, files, where, progress)
+    try:
+        with ExitStack() as stack:
+            raw = stack.enter_context(partial.open("wb"))
+            out: BinaryIO | gzip.GzipFile = raw
+            if _is_gzip(path):
+                out = stack.enter_context(
+                    gzip.GzipFile(filename="", mode="wb", fileobj=raw, mtime=0)
+                )
+            manifest = write_archive(cast(BinaryIO, out), chunks, files, where, progress)
+        with partial.open("rb") as written:  # durable before it takes the name
+            os.fsync(written.fileno())
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
     partial.replace(path)
     return manifest
 

@@ -381,3 +381,13 @@ def test_a_measurement_the_store_refuses_stops_the_load_at_its_batch(
         assert logical_digest(target) == logical_digest(source)
     finally:
         target.close()
+
+
+def test_a_dump_that_fails_leaves_no_archive(source: GraphStore, tmp_path: Path) -> None:
+    def fail(chunk: Chunk) -> None:
+        if chunk.kind == "measurements":
+            raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError):
+        dump_store(source, tmp_path / "x.tar.gz", progress=fail)
+    assert list(tmp_path.iterdir()) == []
