@@ -480,6 +480,8 @@ def _proposal_chunks(
     store: GraphStore, objects: Mapping[str, str], where: DumpFilter, page: int
 ) -> Iterator[Chunk]:
     lines: list[JsonObject] = []
+    if not store.counts().get("graspProposals"):
+        return  # one query rather than one per object
     for object_id, key in objects.items():
         after = None
         while True:
