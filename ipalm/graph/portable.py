@@ -1231,12 +1231,12 @@ def copy_store(
 
 __all__ = [
     "KINDS",
+    "BlobBuffer",
     "Chunk",
     "DumpFilter",
     "LoadError",
     "LoadReport",
     "Loader",
-    "UserRecord",
     "copy_store",
     "iter_chunks",
     "logical_digest",
