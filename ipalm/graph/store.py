@@ -32,6 +32,7 @@ from ipalm.graph.evidence import (
     record_delta,
 )
 from ipalm.graph.files import FileStore
+from ipalm.graph.grippers import GripperRecord, GripperSpec
 from ipalm.graph.group_commit import GroupCommit
 from ipalm.graph.model import (
     BenchmarkTaskRecord,
@@ -123,6 +124,7 @@ COUNTED_KINDS = (
     "referenceTables",
     "benchmarkTasks",
     "submissions",
+    "grippers",
     "sameObjectLinks",
 )
 
@@ -687,6 +689,32 @@ class GraphStore(ABC):
         user: UserRecord,
     ) -> GraspProposalRecord:
         """The backend's half of ``record_grasp_outcome``: check and write in one transaction."""
+
+    # -- the gripper registry --------------------------------------------------------------
+
+    def upsert_gripper(self, spec: GripperSpec, by: str | UserRecord) -> tuple[GripperRecord, bool]:
+        """Create the gripper ``spec`` names, owned by ``by``, or replace its spec (its owner or
+        an admin only; only an admin changes a built-in one). Returns the stored record and
+        whether it was created. Forbidden for someone else's gripper, Conflict beyond
+        ``MAX_GRIPPERS``, NotFound for an unknown user; the check and the write are one
+        transaction."""
+        user = by if isinstance(by, UserRecord) else self.require_user(by)
+        return self._upsert_gripper(spec, user, utc_now())
+
+    @abstractmethod
+    def _upsert_gripper(
+        self, spec: GripperSpec, user: UserRecord, now: datetime
+    ) -> tuple[GripperRecord, bool]:
+        """The backend's half of ``upsert_gripper``: check (``check_gripper_change``) and write
+        in one transaction."""
+
+    @abstractmethod
+    def grippers(self) -> list[GripperRecord]:
+        """Every registered gripper, by name (one round trip)."""
+
+    @abstractmethod
+    def gripper(self, name: str) -> GripperRecord | None:
+        """The gripper of that name, if registered."""
 
     # -- the benchmark ---------------------------------------------------------------------
 

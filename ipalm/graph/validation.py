@@ -19,6 +19,7 @@ from ipalm.graph.evidence import (
     EstimateFacts,
     hard_label,
 )
+from ipalm.graph.grippers import MAX_GRIPPERS
 from ipalm.graph.model import (
     AlgorithmRecord,
     GraspOutcome,
@@ -41,6 +42,17 @@ def check_may_change(owner: str | None, user: UserRecord, what: str) -> None:
     """Forbidden unless ``user`` owns the ``what`` (owned by ``owner``) or is an admin."""
     if not user.is_admin and (owner is None or owner != user.username):
         raise Forbidden(f"only the {what}'s owner or an admin may change it")
+
+
+def check_gripper_change(
+    name: str, exists: bool, owner: str | None, count: int, user: UserRecord
+) -> None:
+    """Forbidden unless ``user`` may change the gripper ``name`` (its owner or an admin; a
+    built-in one, owned by nobody, only an admin); Conflict for a new one beyond the cap."""
+    if exists:
+        check_may_change(owner, user, f"gripper {name!r}")
+    elif count >= MAX_GRIPPERS:
+        raise Conflict(f"the registry already holds {MAX_GRIPPERS} grippers, its limit")
 
 
 def check_outcome_may_be_recorded(

@@ -25,6 +25,7 @@ from neo4j.exceptions import (
 from ipalm.graph.errors import StoreUnavailable
 from ipalm.graph.evidence import EvidenceDelta
 from ipalm.graph.files import FileStore
+from ipalm.graph.grippers import builtin_grippers
 from ipalm.graph.model import (
     UserRecord,
     builtin_properties,
@@ -89,6 +90,7 @@ UNIQUE = [
     ("ReferenceTable", "name"),
     ("PriorsVersion", "id"),
     ("GraspProposal", "id"),
+    ("Gripper", "name"),
     ("BenchmarkTask", "id"),
     ("BenchmarkTask", "name"),
     ("Submission", "id"),
@@ -137,6 +139,7 @@ COUNTED = {
     "referenceTables": "ReferenceTable",
     "benchmarkTasks": "BenchmarkTask",
     "submissions": "Submission",
+    "grippers": "Gripper",
 }
 
 
@@ -334,6 +337,20 @@ class Neo4jConnection(GraphStore):
                 props=props,
                 version=SCHEMA_VERSION,
                 now=format_time(utc_now()),
+            )
+        )
+        now = format_time(utc_now())
+        self._write(
+            lambda tx: self._run(
+                tx,
+                "UNWIND $grippers AS g MERGE (n:Gripper {name: g.name})"
+                " ON CREATE SET n.spec = g.spec, n.builtin = true, n.created = $now,"
+                " n.updated = $now",
+                grippers=[
+                    {"name": g.name, "spec": canonical_json(g.to_json())}
+                    for g in builtin_grippers()
+                ],
+                now=now,
             )
         )
         self._vocabulary = None

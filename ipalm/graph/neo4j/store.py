@@ -5,6 +5,7 @@ from __future__ import annotations
 from ipalm.graph.neo4j.accounts import Neo4jAccounts
 from ipalm.graph.neo4j.benchmark import Neo4jBenchmark
 from ipalm.graph.neo4j.grasps import Neo4jGrasps
+from ipalm.graph.neo4j.grippers import Neo4jGrippers
 from ipalm.graph.neo4j.measurements import Neo4jMeasurements
 from ipalm.graph.neo4j.objects import Neo4jObjects
 from ipalm.graph.neo4j.statistics import Neo4jStatistics
@@ -18,6 +19,7 @@ class Neo4jStore(
     Neo4jObjects,
     Neo4jMeasurements,
     Neo4jGrasps,
+    Neo4jGrippers,
     Neo4jBenchmark,
     Neo4jStatistics,
 ):

@@ -29,6 +29,7 @@ except ImportError:  # Windows: writers of different processes meet in SQLite's 
 
 from ipalm.graph.errors import StoreUnavailable
 from ipalm.graph.files import FileStore
+from ipalm.graph.grippers import builtin_grippers
 from ipalm.graph.model import builtin_properties
 from ipalm.graph.normalize import canonical_json
 from ipalm.graph.store import GraphStore
@@ -64,6 +65,7 @@ CONTENT_TABLES = (
     "benchmark_tasks",
     "submissions",
     "scores",
+    "grippers",
 )
 
 
@@ -88,6 +90,7 @@ COUNTED = {
     "referenceTables": "reference_tables",
     "benchmarkTasks": "benchmark_tasks",
     "submissions": "submissions",
+    "grippers": "grippers",
     "sameObjectLinks": "same_object",
 }
 
@@ -307,6 +310,12 @@ class SQLiteConnection(GraphStore):
             self._many(
                 "INSERT OR IGNORE INTO properties VALUES (?, ?)",
                 [(p.name, canonical_json(p.to_json())) for p in builtin_properties()],
+            )
+            now = format_time(utc_now())
+            self._many(
+                "INSERT OR IGNORE INTO grippers (name, spec, builtin, owner_id, created, updated)"
+                " VALUES (?, ?, 1, NULL, ?, ?)",
+                [(g.name, canonical_json(g.to_json()), now, now) for g in builtin_grippers()],
             )
         self._vocabulary = None
         if migrated_to_priors and self._q("SELECT 1 FROM measurements LIMIT 1"):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from ipalm.graph.sqlite.accounts import SQLiteAccounts
 from ipalm.graph.sqlite.benchmark import SQLiteBenchmark
 from ipalm.graph.sqlite.grasps import SQLiteGrasps
+from ipalm.graph.sqlite.grippers import SQLiteGrippers
 from ipalm.graph.sqlite.measurements import SQLiteMeasurements
 from ipalm.graph.sqlite.objects import SQLiteObjects
 from ipalm.graph.sqlite.statistics import SQLiteStatistics
@@ -17,6 +18,7 @@ class SQLiteStore(
     SQLiteObjects,
     SQLiteMeasurements,
     SQLiteGrasps,
+    SQLiteGrippers,
     SQLiteBenchmark,
     SQLiteStatistics,
 ):
