@@ -25,6 +25,7 @@ UNDO: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     8: (("attempts",), ()),
     9: ((), ()),
     10: ((), ()),
+    12: (("grippers",), ()),
 }
 
 #: Per migration that changed a table in place: the SQL that puts the old table back.
@@ -83,11 +84,14 @@ def downgrade(path: Path, version: int) -> None:
     """Undo every migration above ``version`` in the SQLite file at ``path``."""
     with sqlite3.connect(path) as conn:
         latest = conn.execute("SELECT max(version) FROM schema_version").fetchone()[0]
-        missing = [v for v in range(version + 1, latest + 1) if v not in UNDO]
+        applied = {v for (v,) in conn.execute("SELECT version FROM schema_version")}
+        missing = [v for v in range(version + 1, latest + 1) if v in applied and v not in UNDO]
         if missing:
             raise ValueError(f"no undo step for migration(s) {missing}: add them to UNDO")
         conn.execute("PRAGMA foreign_keys = OFF")
         for v in range(latest, version, -1):
+            if v not in applied:
+                continue
             created, dropped = UNDO[v]
             if v in UNDO_SQL:
                 conn.executescript(UNDO_SQL[v])

@@ -10,6 +10,7 @@ import pytest
 from ipalm.graph.errors import StoreUnavailable
 from ipalm.graph.registry import open_store
 from ipalm.graph.sqlite import SQLiteStore, sqlite_path
+from ipalm.graph.sqlite.connection import migrations
 from tests.sqlite_versions import latest_version
 
 
@@ -22,7 +23,9 @@ def test_migrations_are_recorded_and_applied_once(tmp_path: Path) -> None:
     assert store.schema_version() == latest_version()
     store.close()
     with sqlite3.connect(tmp_path / "a.db") as conn:
-        assert conn.execute("SELECT count(*) FROM schema_version").fetchone() == (latest_version(),)
+        # every migration shipped is recorded once (their numbers need not be contiguous)
+        recorded = [v for (v,) in conn.execute("SELECT version FROM schema_version ORDER BY 1")]
+        assert recorded == [v for v, _ in migrations()]
         assert conn.execute("PRAGMA journal_mode").fetchone() == ("wal",)
 
 

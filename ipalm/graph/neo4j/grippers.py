@@ -75,8 +75,8 @@ class Neo4jGrippers(Neo4jConnection):
 
     def grippers(self) -> list[GripperRecord]:
         """Every registered gripper, by name."""
-        rows = self._query("MATCH (g:Gripper) WITH g ORDER BY g.name" + _RETURN)
-        return [_record(r) for r in rows]
+        rows = self._query("MATCH (g:Gripper) WITH g" + _RETURN)
+        return sorted((_record(r) for r in rows), key=lambda g: g.name)
 
     def gripper(self, name: str) -> GripperRecord | None:
         """The gripper of that name, if registered."""

@@ -1,4 +1,4 @@
--- Version 11: the gripper registry. One row per parallel-jaw gripper, by name: its spec as
+-- Version 12: the gripper registry. One row per parallel-jaw gripper, by name: its spec as
 -- canonical JSON (stroke, pads, finger depth, palm, forces, pad friction and the sources of the
 -- values; ipalm.graph.grippers.GripperSpec), whether it ships with ipalm (then it has no owner
 -- and only an admin changes it), its owner, and when it was created and last changed. The
