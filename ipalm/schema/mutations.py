@@ -28,6 +28,7 @@ from ipalm.schema.benchmark import (
 )
 from ipalm.schema.errors import Forbidden, RateLimited, Unauthenticated
 from ipalm.schema.grasps import GraspProposal, resolve_record_grasp_outcome
+from ipalm.schema.grippers import GripperInput, UpsertGripperPayload, resolve_upsert_gripper
 from ipalm.schema.ids import store_id, to_global_id
 from ipalm.schema.scalars import JSONObject
 from ipalm.schema.types import (
@@ -444,6 +445,14 @@ class Mutation:
         return await resolve_record_grasp_outcome(
             info, proposal, success, lifted_height, reason, measurement
         )
+
+    @strawberry.mutation(
+        description="Register a parallel-jaw gripper, or change one (its owner or an admin;"
+        " a built-in one an admin only)."
+    )
+    async def upsert_gripper(self, info: Ctx, input: GripperInput) -> UpsertGripperPayload:
+        """BAD_USER_INPUT naming each bad field; FORBIDDEN for someone else's gripper."""
+        return await resolve_upsert_gripper(info, input)
 
 
 def _write_acceptable(

@@ -23,6 +23,7 @@ from ipalm.schema.exploration import (
     resolve_sensor_model,
 )
 from ipalm.schema.grasps import GraspProposal, load_grasp_proposal, resolve_grasp_proposals
+from ipalm.schema.grippers import Gripper, resolve_gripper, resolve_grippers
 from ipalm.schema.ids import NODE_TYPES, any_id, given_id
 from ipalm.schema.priors import (
     Prior,
@@ -349,6 +350,16 @@ class Query:
     ) -> Connection[GraspProposal]:
         """NOT_FOUND for an unknown object instance."""
         return await resolve_grasp_proposals(info, object_instance, gripper, first, after)
+
+    @strawberry.field(description="Every registered parallel-jaw gripper, by name.")
+    async def grippers(self, info: Ctx) -> list[Gripper]:
+        """The gripper registry."""
+        return await resolve_grippers(info)
+
+    @strawberry.field(description="The registered gripper of that name (null if none).")
+    async def gripper(self, info: Ctx, name: str) -> Gripper | None:
+        """One gripper of the registry."""
+        return await resolve_gripper(info, name)
 
     @strawberry.field(description="The signed-in user (null when anonymous).")
     def me(self, info: Ctx) -> User | None:
