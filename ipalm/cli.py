@@ -96,10 +96,31 @@ def build_parser() -> argparse.ArgumentParser:
     grasp = commands.add_parser("grasp", help="grasp proposals from simulated depth views")
     grasp_commands = grasp.add_subparsers(dest="grasp_command", metavar="ACTION", required=True)
     propose = grasp_commands.add_parser(
-        "propose", help="propose grasps of an object and store them in the graph"
+        "propose",
+        help="propose grasps of an object (simulated views) and store them in the graph, or"
+        " of the object in a lab's files (--depth or --point-cloud; JSON on stdout)",
     )
-    propose.add_argument("object", help="an object instance id, or a YCB id such as 005")
-    propose.add_argument("--gripper", default="robotiq_2f85", choices=("robotiq_2f85",))
+    propose.add_argument(
+        "object",
+        nargs="?",
+        help="an object instance id, or a YCB id such as 005 (with files: optional; its mass"
+        " belief sets the grip force and the proposals are stored with it)",
+    )
+    propose.add_argument(
+        "--gripper", default="robotiq_2f85", help="a registered gripper (default robotiq_2f85)"
+    )
+    propose.add_argument(
+        "--depth", type=Path, help="a depth image: 16-bit PNG (sensor units) or .npy (metres)"
+    )
+    propose.add_argument(
+        "--intrinsics", type=Path, help="JSON {fx, fy, cx, cy, width, height, depth_scale}"
+    )
+    propose.add_argument("--mask", type=Path, help="the object's mask (PNG or .npy)")
+    propose.add_argument("--bbox", help="the object's box in pixels: x0,y0,x1,y1")
+    propose.add_argument(
+        "--camera-pose", type=Path, help='JSON {"world_from_camera": 4x4} or position+quaternion'
+    )
+    propose.add_argument("--point-cloud", type=Path, help="a PLY or PCD point cloud (metres)")
     propose.add_argument("--views", type=int, default=1, help="depth views fused (default 1)")
     propose.add_argument("--scorer", default="learned", choices=("learned", "geometric", "random"))
     propose.add_argument("--keep", type=int, default=20, help="proposals stored (default 20)")
@@ -522,9 +543,13 @@ def _store_command(args: argparse.Namespace) -> int:
             return _priors(store, args)
         elif args.command == "explore":
             return _explore_next(store, args)
+        elif args.command == "grasp" and (args.depth or args.point_cloud):
+            return _grasp_from_files(store, args)
         elif args.command == "grasp":
             from ipalm.grasping.pipeline import print_report, propose_for_object
 
+            if args.object is None:
+                raise ValueError("name an object, or give --depth or --point-cloud")
             report = propose_for_object(
                 store,
                 args.object,
@@ -535,6 +560,7 @@ def _store_command(args: argparse.Namespace) -> int:
                 keep=args.keep,
                 evaluate=args.evaluate,
                 top_k=args.top_k,
+                gripper=args.gripper,
             )
             print_report(report)
             return 0 if report.reason is None else 1
@@ -543,6 +569,64 @@ def _store_command(args: argparse.Namespace) -> int:
             store.create_token(args.name, auth.token_hash(token), args.label)
             print(token)
     return 0
+
+
+#: The command line's option of each argument ``proposeGrasps`` names in its errors.
+GRASP_FILE_OPTIONS = {
+    "depth": "--depth",
+    "intrinsics": "--intrinsics",
+    "mask": "--mask",
+    "bbox": "--bbox",
+    "cameraPose": "--camera-pose",
+    "pointCloud": "--point-cloud",
+    "gripper": "--gripper",
+    "scorer": "--scorer",
+    "keep": "--keep",
+    "objectInstance": "OBJECT",
+}
+
+
+def _grasp_from_files(store: GraphStore, args: argparse.Namespace) -> int:
+    """``ipalm grasp propose --depth ...``: the lab-file proposals as JSON on stdout."""
+    from ipalm.graph.errors import DocumentError, FieldError
+    from ipalm.grasping.labproposals import LabInput, propose_from_files
+
+    def read(path: Path | None, option: str) -> bytes | None:
+        if path is None:
+            return None
+        try:
+            return path.read_bytes()
+        except OSError as exc:
+            raise DocumentError(
+                [FieldError(option, f"cannot read {path}: {exc.strerror}")]
+            ) from None
+
+    lab = LabInput(
+        depth=read(args.depth, "depth"),
+        intrinsics=read(args.intrinsics, "intrinsics"),
+        mask=read(args.mask, "mask"),
+        bbox=args.bbox,
+        camera_pose=read(args.camera_pose, "cameraPose"),
+        point_cloud=read(args.point_cloud, "pointCloud"),
+    )
+    try:
+        answer = propose_from_files(
+            store,
+            lab,
+            gripper=args.gripper,
+            scorer=args.scorer,
+            seed=args.seed,
+            keep=args.keep,
+            object_ref=args.object,
+            owner=args.user if args.object is not None else None,
+        )
+    except DocumentError as exc:
+        for e in exc.errors:
+            head, dot, rest = e.path.partition(".")
+            print(f"{GRASP_FILE_OPTIONS.get(head, head)}{dot}{rest}: {e.message}", file=sys.stderr)
+        return 2
+    print(json.dumps(answer.to_json(), indent=2))
+    return 0 if answer.reason is None else 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:

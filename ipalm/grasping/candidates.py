@@ -54,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from ipalm.graph.grippers import GripperSpec
 from ipalm.grasping.cloud import ObjectCloud
 
 __all__ = [
@@ -207,12 +208,16 @@ def grip_force_for(
 
 @dataclass(frozen=True)
 class GripperGeometry:
-    """The parallel jaw's geometry in its tool frame (defaults: ``ipalm.sim.gripper``'s 2F-85).
+    """The parallel jaw's geometry in its tool frame, and its force limits (defaults:
+    ``ipalm.sim.gripper``'s 2F-85, which is the registry's ``robotiq_2f85``; ``from_spec``
+    builds one from any registered gripper).
 
     Pads: ``pad_width`` along x, ``pad_thickness`` outward along y from the inner face,
     ``pad_length`` along z centred on the TCP. Proximal phalanges: ``proximal_length`` above
     the pads (towards the palm), recessed ``proximal_recess`` outward, as thick as a pad. Palm:
     ``palm_size`` (x, y, z), its underside ``pad_length / 2 + proximal_length`` behind the TCP.
+    Forces (N per jaw): ``min_force`` the smallest the jaws can grip with, ``holding_force``
+    the largest a planner may ask them to hold (``force_limits``).
     """
 
     stroke: float = 0.085
@@ -222,6 +227,33 @@ class GripperGeometry:
     proximal_length: float = 0.020
     proximal_recess: float = 0.010
     palm_size: tuple[float, float, float] = (0.075, 0.150, 0.060)
+    name: str = "robotiq_2f85"
+    min_force: float = MIN_GRIP_FORCE
+    holding_force: float = MAX_GRIP_FORCE
+
+    @classmethod
+    def from_spec(cls, spec: GripperSpec) -> GripperGeometry:
+        """The geometry of a registered gripper: its stroke, pads (``pad_height_m`` is the
+        pad's length along the approach), fingers (the proximal part is ``finger_depth_m``
+        less the pad, rounded to the nanometre), palm and forces; pad thickness and recess are
+        the simulated model's."""
+        x, y, z = spec.palm_size_m
+        return cls(
+            stroke=spec.stroke_m,
+            pad_width=spec.pad_width_m,
+            pad_length=spec.pad_height_m,
+            proximal_length=round(spec.finger_depth_m - spec.pad_height_m, 9),
+            palm_size=(x, y, z),
+            name=spec.name,
+            min_force=spec.min_force_n if spec.min_force_n is not None else 0.0,
+            holding_force=spec.holding_force_n,
+        )
+
+    def force_limits(self) -> tuple[float, float]:
+        """The range ``grip_force_for`` clamps to for this gripper: from its minimum force to
+        its holding force, capped at ``SIM_MAX_GRIP_FORCE`` (what the simulation holds)."""
+        high = min(self.holding_force, SIM_MAX_GRIP_FORCE)
+        return min(self.min_force, high), high
 
     @property
     def finger_depth(self) -> float:

@@ -50,6 +50,7 @@ __all__ = [
     "View",
     "build_cloud",
     "cloud_from_points",
+    "cloud_from_scan",
     "fit_table_plane",
     "object_frame",
     "orient_normals",
@@ -524,7 +525,7 @@ def build_cloud(
     than ``min_points`` points).
     """
     cfg = config or CloudConfig()
-    o3d = open3d()
+    open3d()  # imported before the clock starts
     t0 = time.perf_counter()
     timings: dict[str, float] = {}
     frame_list: list[FrameLike] = list(frames) if isinstance(frames, Sequence) else [frames]
@@ -540,7 +541,43 @@ def build_cloud(
     if len(pts) == 0:
         timings["total"] = time.perf_counter() - t0
         return _empty(views, "no depth pixels within range of the cameras", timings)
+    return _segment(pts, views, cfg, centre, timings, t0)
 
+
+def cloud_from_scan(
+    points: np.ndarray,
+    config: CloudConfig | None = None,
+    *,
+    target: Sequence[float] | np.ndarray | None = None,
+) -> ObjectCloud:
+    """The object's cloud from a scanned point cloud (world frame, e.g. a PLY of a depth
+    camera), segmented as ``build_cloud`` segments back-projected views: crop around
+    ``target``, table plane, voxels, clusters, outliers, normals (away from the centroid:
+    there are no views, so no space is known to be unseen)."""
+    cfg = config or CloudConfig()
+    t0 = time.perf_counter()
+    timings: dict[str, float] = {}
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    centre = None if target is None else np.asarray(target, dtype=np.float64).reshape(3)
+    if centre is not None and len(pts):
+        pts = pts[np.sum((pts - centre) ** 2, axis=1) <= cfg.crop_radius**2]
+    if len(pts) == 0:
+        return _empty((), "no finite points in the scan (within the crop)", timings)
+    return _segment(pts, (), cfg, centre, timings, t0)
+
+
+def _segment(
+    pts: np.ndarray,
+    views: tuple[View, ...],
+    cfg: CloudConfig,
+    centre: np.ndarray | None,
+    timings: dict[str, float],
+    t0: float,
+) -> ObjectCloud:
+    """Steps 2-6 of the module docstring on merged world points: table, voxels, clusters,
+    outliers, normals, the object frame."""
+    o3d = open3d()
     t = time.perf_counter()
     rng = np.random.default_rng(cfg.seed)
     sample = pts if len(pts) <= cfg.plane_sample else pts[rng.choice(len(pts), cfg.plane_sample)]

@@ -62,6 +62,7 @@ __all__ = [
     "DEFAULT_N_POINTS",
     "EXCLUDED_FEATURES",
     "FORMAT",
+    "GRIPPER_FEATURES",
     "SCALAR_FEATURES",
     "GraspDataset",
     "SceneResult",
@@ -102,6 +103,19 @@ sampler's features (``candidates.FEATURES``) except ``EXCLUDED_FEATURES``, with
 jaws' ``opening`` (m) and ``log_region_points``, log(1 + the number of cloud points in the
 closing region). A trained model stores its own list and is given exactly those."""
 
+GRIPPER_FEATURES: tuple[str, ...] = (
+    "gripper_stroke",
+    "gripper_pad_width",
+    "gripper_pad_length",
+    "gripper_finger_depth",
+    "opening_fraction",
+)
+"""Scalars that describe the gripper a candidate was sampled for (from the registry, through
+``GraspCandidates.config.gripper``): its stroke, pad width and length, finger depth (m) and
+the jaws' opening as a fraction of the stroke. ``scalar_features`` computes them for a model
+whose feature list names them; the shipped model, trained on the 2F-85 alone (where they are
+constants), does not. One model for every gripper learns through them (docs/grasping.md)."""
+
 Progress = Callable[[str], None]
 
 
@@ -123,9 +137,20 @@ def scalar_features(
     if len(counts) != k:
         raise ValueError(f"{len(counts)} region counts for {k} candidates")
     raw = {v: n for n, v in _LOGGED.items()}
+    g = candidates.config.gripper
+    constants = {
+        "gripper_stroke": g.stroke,
+        "gripper_pad_width": g.pad_width,
+        "gripper_pad_length": g.pad_length,
+        "gripper_finger_depth": g.finger_depth,
+    }
     out = np.zeros((k, len(names)), dtype=np.float64)
     for j, name in enumerate(names):
-        if name == "width":
+        if name in constants:
+            col = np.full(k, constants[name], dtype=np.float64)
+        elif name == "opening_fraction":
+            col = np.asarray(candidates.opening, dtype=np.float64) / g.stroke
+        elif name == "width":
             col = np.asarray(candidates.width, dtype=np.float64)
         elif name == "opening":
             col = np.asarray(candidates.opening, dtype=np.float64)
@@ -479,9 +504,16 @@ def label_scene(
         labels = np.zeros(len(chosen), dtype=np.uint8)
         stages = []
         try:
+            geometry = chosen.config.gripper
+            low, high = geometry.force_limits()
             for i, cand in enumerate(chosen):
-                force = grip_force_for(props, com_offset_m=cand.features["com_distance"])
-                outcome = execute(scene, body, cand, grip_force=force)
+                force = grip_force_for(
+                    props,
+                    com_offset_m=cand.features["com_distance"],
+                    min_force=low,
+                    max_force=high,
+                )
+                outcome = execute(scene, body, cand, grip_force=force, geometry=geometry)
                 p.restoreState(state, physicsClientId=scene.client)
                 labels[i] = 1 if outcome.success else 0
                 stages.append(outcome.stage)

@@ -159,11 +159,20 @@ def evaluate_scene(
         state = p.saveState(physicsClientId=scene.client)
         t = time.perf_counter()
         try:
+            geometry = candidates.config.gripper
+            low, high = geometry.force_limits()
             for index in sorted({i for top in tops.values() for i in top}):
                 candidate = candidates[index]
-                force = grip_force_for(props, com_offset_m=candidate.features["com_distance"])
+                force = grip_force_for(
+                    props,
+                    com_offset_m=candidate.features["com_distance"],
+                    min_force=low,
+                    max_force=high,
+                )
                 p.restoreState(state, physicsClientId=scene.client)
-                held[index] = execute(scene, body, candidate, grip_force=force).success
+                held[index] = execute(
+                    scene, body, candidate, grip_force=force, geometry=geometry
+                ).success
         finally:
             p.removeState(state, physicsClientId=scene.client)
         result.seconds["execution"] = time.perf_counter() - t

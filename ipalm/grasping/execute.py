@@ -32,8 +32,8 @@ import numpy as np
 import numpy.typing as npt
 import pybullet as p
 
-from ipalm.grasping.candidates import Candidate
-from ipalm.sim.gripper import JAW_TRAVEL, STROKE, Gripper
+from ipalm.grasping.candidates import Candidate, GripperGeometry
+from ipalm.sim.gripper import Gripper, Jaw
 from ipalm.sim.scene import Scene
 
 __all__ = ["ExecutionConfig", "Outcome", "ShakeProfile", "execute"]
@@ -139,10 +139,13 @@ def execute(
     *,
     grip_force: float,
     config: ExecutionConfig | None = None,
+    geometry: GripperGeometry | None = None,
 ) -> Outcome:
     """Try ``candidate`` on ``body`` with a fresh simulated gripper (see the module docstring).
 
-    ``grip_force`` is the force per jaw (N), e.g. ``candidates.grip_force_for(properties)``.
+    ``grip_force`` is the force per jaw (N), e.g. ``candidates.grip_force_for(properties)``;
+    ``geometry`` the gripper the candidate was sampled for (its ``GraspCandidates.config
+    .gripper``; default the 2F-85), simulated with that stroke, pads, fingers and palm.
     Never raises for a failed grasp: the ``Outcome`` says where and why it failed.
     """
     cfg = config or ExecutionConfig()
@@ -156,7 +159,8 @@ def execute(
     approach = np.asarray(candidate.approach, dtype=np.float64)
     closing = np.asarray(candidate.closing, dtype=np.float64)
     pre = pos - cfg.pregrasp * approach
-    gripper = Gripper(scene, tuple(pre), orn)
+    jaw = Jaw.like(geometry or GripperGeometry())
+    gripper = Gripper(scene, tuple(pre), orn, jaw=jaw)
     width_closed: float | None = None
     touching = (False, False)
 
@@ -178,7 +182,7 @@ def execute(
 
     shift = 0.0
     # 1. pre-grasp: pre-open the jaws to the candidate's opening, check for contact
-    travel = min(max((STROKE - candidate.opening) / 2, 0.0), JAW_TRAVEL)
+    travel = min(max((jaw.stroke - candidate.opening) / 2, 0.0), jaw.travel)
     for joint in (gripper.LEFT, gripper.RIGHT):
         p.resetJointState(gripper.body, joint, travel, physicsClientId=scene.client)
         p.setJointMotorControl2(

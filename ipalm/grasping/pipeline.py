@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from ipalm.graph.algorithms import ipalm_version, own_algorithm
-from ipalm.graph.errors import NotFound
+from ipalm.graph.errors import DocumentError, FieldError, NotFound
 from ipalm.graph.model import AlgorithmRecord, GraspOutcome, GraspProposalInput
 from ipalm.graph.store import GraphStore
 from ipalm.priors.seed import ycb_dataset_id
@@ -60,6 +60,18 @@ class ProposeReport:
     assumed: dict[str, Any] = field(default_factory=dict)
     outcomes: list[tuple[str, bool, str | None]] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
+
+
+def registered_gripper(store: GraphStore, name: str, path: str = "gripper") -> Any:
+    """The ``GripperGeometry`` of the registry's gripper ``name``; DocumentError at ``path``
+    naming the registered ones when there is none of that name."""
+    from ipalm.grasping.candidates import GripperGeometry
+
+    record = store.gripper(name)
+    if record is None:
+        known = [g.name for g in store.grippers()]
+        raise DocumentError([FieldError(path, f"unknown gripper {name!r}: registered are {known}")])
+    return GripperGeometry.from_spec(record.spec)
 
 
 def _object(store: GraphStore, ref: str) -> Any:
@@ -173,10 +185,14 @@ def propose_for_object(
     keep: int = 20,
     evaluate: bool = False,
     top_k: int = 5,
+    gripper: str = GRIPPER,
 ) -> ProposeReport:
-    """Propose grasps of one object and store them (see the module docstring)."""
+    """Propose grasps of one object by the registry's ``gripper`` and store them (see the
+    module docstring); sampling, scoring, the grip force and the execution all use that
+    gripper's geometry and limits."""
     import pybullet as p
 
+    from ipalm.grasping.candidates import SamplerConfig
     from ipalm.grasping.execute import execute
     from ipalm.grasping.scoring import propose
     from ipalm.sim.assets import ModelError, UnknownObject, load_model
@@ -187,6 +203,7 @@ def propose_for_object(
         raise ValueError(f"unknown scorer {scorer!r}: choose among {list(SCORERS)}")
     if views < 1:
         raise ValueError("views must be at least 1")
+    geometry = registered_gripper(store, gripper)
     obj = _object(store, ref)
     report = ProposeReport(obj.id, None)
     try:
@@ -221,7 +238,13 @@ def propose_for_object(
             for k in range(views)
         ]
         report.seconds["render"] = time.perf_counter() - start
-        result = propose(frames, properties=properties, scorer=_scorer(scorer, seed), target=target)
+        result = propose(
+            frames,
+            properties=properties,
+            scorer=_scorer(scorer, seed),
+            target=target,
+            sampler_config=SamplerConfig(gripper=geometry),
+        )
         report.seconds.update(result.timings)
         if not len(result.candidates):
             report.reason = result.reason or "no candidate"
@@ -248,14 +271,16 @@ def propose_for_object(
                     },
                 )
             )
-        stored = store.write_grasp_proposals(obj.id, GRIPPER, inputs, owner)
+        stored = store.write_grasp_proposals(obj.id, gripper, inputs, owner)
         report.stored = [r.id for r in stored]
         if evaluate:
             state = p.saveState(physicsClientId=scene.client)
             t = time.perf_counter()
             for candidate, proposal in zip(chosen[:top_k], stored[:top_k], strict=False):
                 p.restoreState(stateId=state, physicsClientId=scene.client)
-                outcome = execute(scene, body, candidate, grip_force=result.grip_force)
+                outcome = execute(
+                    scene, body, candidate, grip_force=result.grip_force, geometry=geometry
+                )
                 written = store.write_measurement(
                     executed_grasp_document(obj.id, proposal.id, candidate, outcome), owner
                 )

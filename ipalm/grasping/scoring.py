@@ -292,16 +292,34 @@ def propose(
     The grip force is ``grip_force_for(properties, com_offset_m=...)`` with the top
     candidate's ``com_distance`` (``MIN_GRIP_FORCE`` when there is no candidate).
     """
-    props = properties or ObjectProperties()
     t0 = time.perf_counter()
     cloud = build_cloud(frames, cloud_config, target=target)
+    t1 = time.perf_counter()
+    result = propose_cloud(
+        cloud, properties=properties, scorer=scorer, sampler_config=sampler_config
+    )
+    result.timings = {"cloud": t1 - t0, **result.timings, "total": time.perf_counter() - t0}
+    return result
+
+
+def propose_cloud(
+    cloud: ObjectCloud,
+    *,
+    properties: ObjectProperties | None = None,
+    scorer: Scorer | None = None,
+    sampler_config: SamplerConfig | None = None,
+) -> GraspProposal:
+    """An object cloud -> candidates -> ranking -> grip force (``propose`` without the cloud
+    stage): the grip force is clamped to the candidates' gripper's ``force_limits``."""
+    props = properties or ObjectProperties()
     t1 = time.perf_counter()
     candidates = sample_candidates(cloud, sampler_config, props)
     t2 = time.perf_counter()
     ranked = rank(candidates, scorer)
     t3 = time.perf_counter()
     offset = float(ranked.features["com_distance"][0]) if len(ranked) else 0.0
-    force = grip_force_for(props, com_offset_m=offset)
+    low, high = candidates.config.gripper.force_limits()
+    force = grip_force_for(props, com_offset_m=offset, min_force=low, max_force=high)
     ranked.assumed["grip_force_n"] = force
     ranked.assumed["com_offset_m"] = offset
     return GraspProposal(
@@ -309,5 +327,5 @@ def propose(
         cloud=cloud,
         grip_force=force,
         properties=props,
-        timings={"cloud": t1 - t0, "sampling": t2 - t1, "scoring": t3 - t2, "total": t3 - t0},
+        timings={"sampling": t2 - t1, "scoring": t3 - t2, "total": t3 - t1},
     )

@@ -1,15 +1,19 @@
 """GraphQL types and resolvers of grasp proposals.
 
-The ``graspProposals`` query, ``ObjectInstance.graspProposals`` and the ``recordGraspOutcome``
-mutation all end here; proposals are written through the store (``ipalm grasp``), whose
+The ``graspProposals`` query, ``ObjectInstance.graspProposals``, the ``recordGraspOutcome``
+mutation and ``proposeGrasps`` (a lab's files in, ranked proposals out) all end here;
+proposals are written through the store (``ipalm grasp``, ``proposeGrasps``), whose
 ``write_grasp_proposals`` validates them.
 """
 
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Any
 
 import strawberry
+from starlette.concurrency import run_in_threadpool
+from strawberry.file_uploads import Upload
 
 from ipalm.graph import model as m
 from ipalm.graph.errors import DocumentError, FieldError, NotFound
@@ -30,6 +34,7 @@ from ipalm.schema.types import (
     measurement_type,
     object_type,
 )
+from ipalm.schema.uploads import expect_upload
 
 
 @strawberry.type(description="What became of a grasp proposal when it was executed.")
@@ -189,3 +194,143 @@ async def resolve_record_grasp_outcome(
         ) from None
     info.context.loaders.grasp_proposals.prime(proposal_id, record, force=True)
     return grasp_proposal_type(record)
+
+
+@strawberry.type(
+    description="A grasp pose in one frame (metres; tool x along the pads, y closing, z approach)."
+)
+class GraspPose:
+    """Position, orientation and axes of a proposed grasp."""
+
+    position: list[float] = strawberry.field(description="The TCP, metres.")
+    quaternion: list[float] = strawberry.field(description="Unit quaternion (x, y, z, w), w >= 0.")
+    approach: list[float] = strawberry.field(description="The approach direction (tool z).")
+    closing: list[float] = strawberry.field(description="The closing axis (tool y).")
+
+
+@strawberry.type(description="One ranked proposal from a lab's own depth image or point cloud.")
+class ProposedGrasp:
+    """A proposal of ``proposeGrasps``."""
+
+    rank: int = strawberry.field(description="0 for the best.")
+    score: float
+    width: float = strawberry.field(description="The object's observed width between the pads.")
+    opening: float = strawberry.field(description="The jaw opening to approach with, metres.")
+    camera: GraspPose = strawberry.field(description="The pose in the camera's (OpenCV) frame.")
+    world: GraspPose | None = strawberry.field(
+        description="The pose in the world frame (null unless a camera pose was given)."
+    )
+
+
+@strawberry.type(description="The result of proposeGrasps.")
+class ProposeGraspsPayload:
+    """Ranked proposals, the grip force and what it assumed, or why there is none."""
+
+    gripper: str
+    scorer: str
+    seed: int
+    candidates: int = strawberry.field(description="Candidates that passed every check.")
+    grip_force: float | None = strawberry.field(description="Newtons per jaw.")
+    assumed_properties: JSONObject = strawberry.field(
+        description="The mass, friction and grip force the proposals assume."
+    )
+    reason: str | None = strawberry.field(description="Why there is no proposal (null if any).")
+    warnings: list[str]
+    proposals: list[ProposedGrasp]
+    stored: list[GraspProposal] = strawberry.field(
+        description="The proposals stored with the object instance, when one was named."
+    )
+
+
+def _pose_type(pose: Any) -> GraspPose:
+    return GraspPose(
+        position=list(pose.position),
+        quaternion=list(pose.quaternion),
+        approach=list(pose.approach),
+        closing=list(pose.closing),
+    )
+
+
+async def _read_upload(value: Upload | None, path: str) -> bytes | None:
+    """The bytes of an uploaded file (at most the lab files' limit, checked after)."""
+    from ipalm.grasping.labfiles import MAX_FILE_BYTES, check_size
+
+    if value is None:
+        return None
+    data = await expect_upload(value, path).read(MAX_FILE_BYTES + 1)
+    check_size(data, path)
+    return data
+
+
+async def resolve_propose_grasps(
+    info: Ctx,
+    gripper: str,
+    depth: Upload | None,
+    intrinsics: JSONObject | None,
+    mask: Upload | None,
+    bbox: list[float] | None,
+    camera_pose: JSONObject | None,
+    point_cloud: Upload | None,
+    object_instance: strawberry.ID | None,
+    scorer: str,
+    seed: int,
+    keep: int,
+) -> ProposeGraspsPayload:
+    """The ``proposeGrasps`` mutation: read the files, propose off the event loop, store the
+    proposals with the object instance when one is named (signed in only)."""
+    from ipalm.grasping.labproposals import LabInput, propose_from_files
+
+    object_id = (
+        given_id(object_instance, "ObjectInstance", "objectInstance")
+        if object_instance is not None
+        else None
+    )
+    owner = info.context.require_user().username if object_id is not None else None
+    lab = LabInput(
+        depth=await _read_upload(depth, "depth"),
+        intrinsics=dict(intrinsics) if intrinsics is not None else None,
+        mask=await _read_upload(mask, "mask"),
+        bbox=list(bbox) if bbox is not None else None,
+        camera_pose=dict(camera_pose) if camera_pose is not None else None,
+        point_cloud=await _read_upload(point_cloud, "pointCloud"),
+    )
+    answer = await run_in_threadpool(
+        lambda: propose_from_files(
+            info.context.store,
+            lab,
+            gripper=gripper,
+            scorer=scorer,
+            seed=seed,
+            keep=keep,
+            object_ref=object_id,
+            owner=owner,
+        )
+    )
+    stored = []
+    if answer.stored:
+        records = await store_call(
+            info.context.store, info.context.store.get_grasp_proposals, answer.stored
+        )
+        stored = [grasp_proposal_type(r) for r in records if r is not None]
+    return ProposeGraspsPayload(
+        gripper=answer.gripper,
+        scorer=answer.scorer,
+        seed=answer.seed,
+        candidates=answer.candidates,
+        grip_force=answer.grip_force,
+        assumed_properties=JSONObject(answer.assumed),
+        reason=answer.reason,
+        warnings=list(answer.warnings),
+        proposals=[
+            ProposedGrasp(
+                rank=p.rank,
+                score=p.score,
+                width=p.width,
+                opening=p.opening,
+                camera=_pose_type(p.camera),
+                world=_pose_type(p.world) if p.world is not None else None,
+            )
+            for p in answer.proposals
+        ],
+        stored=stored,
+    )

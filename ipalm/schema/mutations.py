@@ -27,7 +27,12 @@ from ipalm.schema.benchmark import (
     resolve_withdraw_submission,
 )
 from ipalm.schema.errors import Forbidden, RateLimited, Unauthenticated
-from ipalm.schema.grasps import GraspProposal, resolve_record_grasp_outcome
+from ipalm.schema.grasps import (
+    GraspProposal,
+    ProposeGraspsPayload,
+    resolve_propose_grasps,
+    resolve_record_grasp_outcome,
+)
 from ipalm.schema.grippers import GripperInput, UpsertGripperPayload, resolve_upsert_gripper
 from ipalm.schema.ids import store_id, to_global_id
 from ipalm.schema.scalars import JSONObject
@@ -444,6 +449,44 @@ class Mutation:
         """FORBIDDEN for someone else's proposal; NOT_FOUND for an unknown one."""
         return await resolve_record_grasp_outcome(
             info, proposal, success, lifted_height, reason, measurement
+        )
+
+    @strawberry.mutation(
+        description="Ranked grasp proposals for the object in a lab's own files (multipart):"
+        " a depth image (16-bit PNG in the sensor's units or .npy in metres) with its"
+        " intrinsics, optionally a mask or box and the camera pose; or a PLY/PCD point cloud."
+        " With an objectInstance its mass belief sets the grip force and the proposals are"
+        " stored with it (signed in)."
+    )
+    async def propose_grasps(
+        self,
+        info: Ctx,
+        gripper: str,
+        depth: Upload | None = None,
+        intrinsics: JSONObject | None = None,
+        mask: Upload | None = None,
+        bbox: list[float] | None = None,
+        camera_pose: JSONObject | None = None,
+        point_cloud: Upload | None = None,
+        object_instance: strawberry.ID | None = None,
+        scorer: str = "learned",
+        seed: int = 0,
+        keep: int = 20,
+    ) -> ProposeGraspsPayload:
+        """BAD_USER_INPUT naming the argument for every bad file or value."""
+        return await resolve_propose_grasps(
+            info,
+            gripper,
+            depth,
+            intrinsics,
+            mask,
+            bbox,
+            camera_pose,
+            point_cloud,
+            object_instance,
+            scorer,
+            seed,
+            keep,
         )
 
     @strawberry.mutation(

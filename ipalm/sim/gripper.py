@@ -50,6 +50,7 @@ import hashlib
 import os
 import tempfile
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -81,6 +82,46 @@ SENSOR_PLATE_MASS = 0.02
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class Jaw:
+    """The dimensions of a simulated parallel jaw (m), by default the 2F-85's constants above.
+
+    Any other gripper of the registry is simulated with its own stroke, pads, fingers and palm
+    (``ipalm.grasping.candidates.GripperGeometry`` carries the same field names, and
+    ``Jaw.like`` copies them); masses, wrist and pad thickness stay the 2F-85's.
+    """
+
+    stroke: float = STROKE
+    pad_width: float = PAD_WIDTH
+    pad_length: float = PAD_LENGTH
+    pad_thickness: float = PAD_THICKNESS
+    proximal_length: float = PROXIMAL_LENGTH
+    proximal_recess: float = PROXIMAL_RECESS
+    palm_size: tuple[float, float, float] = PALM_SIZE
+
+    @property
+    def travel(self) -> float:
+        """How far each jaw moves from open to closed (m): half the stroke."""
+        return self.stroke / 2
+
+    @classmethod
+    def like(cls, geometry: Any) -> Jaw:
+        """A jaw with the dimensions of any object carrying this class's field names."""
+        return cls(
+            stroke=float(geometry.stroke),
+            pad_width=float(geometry.pad_width),
+            pad_length=float(geometry.pad_length),
+            pad_thickness=float(geometry.pad_thickness),
+            proximal_length=float(geometry.proximal_length),
+            proximal_recess=float(geometry.proximal_recess),
+            palm_size=tuple(float(v) for v in geometry.palm_size),  # type: ignore[arg-type]
+        )
+
+
+JAW_2F85 = Jaw()
+"""The Robotiq 2F-85's jaw (the registry's ``robotiq_2f85``)."""
 
 DOWN: Quat = (1.0, 0.0, 0.0, 0.0)
 """Tool orientation with the fingers pointing straight down (rotation of pi about world x)."""
@@ -129,7 +170,7 @@ def _inertial(mass: float, origin: Sequence[float], size: Sequence[float]) -> st
     )
 
 
-def pad_contact_grid() -> list[tuple[float, float]]:
+def pad_contact_grid(jaw: Jaw = JAW_2F85) -> list[tuple[float, float]]:
     """The (x, z) centres, in the finger frame, of the spheres that make up a pad's surface.
 
     A pad's collision shape is a grid of ``PAD_GRID`` spheres of radius ``PAD_SPHERE_RADIUS``
@@ -141,13 +182,14 @@ def pad_contact_grid() -> list[tuple[float, float]]:
     """
     nx, nz = PAD_GRID
     r = PAD_SPHERE_RADIUS
-    xs = np.linspace(-(PAD_WIDTH / 2 - r), PAD_WIDTH / 2 - r, nx)
-    zs = np.linspace(-(PAD_LENGTH / 2 - r), PAD_LENGTH / 2 - r, nz)
+    xs = np.linspace(-(jaw.pad_width / 2 - r), jaw.pad_width / 2 - r, nx)
+    zs = np.linspace(-(jaw.pad_length / 2 - r), jaw.pad_length / 2 - r, nz)
     return [(float(x), float(z)) for z in zs for x in xs]
 
 
-def gripper_urdf(lever_arm: float = DEFAULT_LEVER_ARM) -> str:
-    """The gripper's URDF as a string, for a wrist ``lever_arm`` metres from the TCP along +x.
+def gripper_urdf(lever_arm: float = DEFAULT_LEVER_ARM, jaw: Jaw = JAW_2F85) -> str:
+    """The gripper's URDF as a string, for a wrist ``lever_arm`` metres from the TCP along +x
+    and the jaw's dimensions.
 
     Link frames: ``wrist`` (the base) and ``bracket`` have their origin at the sensor origin
     ``(lever_arm, 0, -WRIST_HEIGHT)`` in the tool frame; the fingers' origins sit at the TCP
@@ -157,41 +199,42 @@ def gripper_urdf(lever_arm: float = DEFAULT_LEVER_ARM) -> str:
         raise ValueError(f"lever_arm must be in [0, 0.5] m, got {lever_arm}")
     sx = -lever_arm  # TCP x in the sensor frame
     sz = WRIST_HEIGHT  # TCP z in the sensor frame
-    palm_bottom = -PAD_LENGTH / 2 - PROXIMAL_LENGTH
-    palm_centre = (sx, 0.0, sz + palm_bottom - PALM_SIZE[2] / 2)
-    palm_top = sz + palm_bottom - PALM_SIZE[2]
+    palm_size = jaw.palm_size
+    palm_bottom = -jaw.pad_length / 2 - jaw.proximal_length
+    palm_centre = (sx, 0.0, sz + palm_bottom - palm_size[2] / 2)
+    palm_top = sz + palm_bottom - palm_size[2]
     post = (0.03, 0.03, max(palm_top, 0.01))
     arm_len = max(lever_arm, 0.01)
     arm = (arm_len, 0.03, 0.03)
     wrist = (0.06, 0.06, 0.03)
     plate = (0.06, 0.06, 0.01)
     bracket_xml = (
-        _box(palm_centre, PALM_SIZE, collide=True)
+        _box(palm_centre, palm_size, collide=True)
         + _box((sx, 0.0, post[2] / 2), post, collide=False)
         + _box((sx / 2, 0.0, 0.015), arm, collide=False)
     )
     bracket_inertial = (
         f'<inertial><origin xyz="{_fmt(palm_centre)}"/><mass value="{PALM_MASS + BRACKET_MASS}"/>'
         + '<inertia ixx="{:.8f}" iyy="{:.8f}" izz="{:.8f}" ixy="0" ixz="0" iyz="0"/>'.format(
-            *_box_inertia(PALM_MASS + BRACKET_MASS, PALM_SIZE)
+            *_box_inertia(PALM_MASS + BRACKET_MASS, palm_size)
         )
         + "</inertial>"
     )
-    pad = (PAD_WIDTH, PAD_THICKNESS, PAD_LENGTH)
-    prox = (PAD_WIDTH, PAD_THICKNESS, PROXIMAL_LENGTH)
-    prox_z = -PAD_LENGTH / 2 - PROXIMAL_LENGTH / 2
+    pad = (jaw.pad_width, jaw.pad_thickness, jaw.pad_length)
+    prox = (jaw.pad_width, jaw.pad_thickness, jaw.proximal_length)
+    prox_z = -jaw.pad_length / 2 - jaw.proximal_length / 2
 
     def spheres(side: float) -> str:
         return "".join(
             f'<collision><origin xyz="{_fmt((x, side * PAD_SPHERE_RADIUS, z))}"/>'
             f'<geometry><sphere radius="{PAD_SPHERE_RADIUS:.6f}"/></geometry></collision>'
-            for x, z in pad_contact_grid()
+            for x, z in pad_contact_grid(jaw)
         )
 
     def finger(name: str, side: float) -> str:
         # link origin: the pad's inner face centre when open; the pad extends outward (side).
-        pad_c = (0.0, side * PAD_THICKNESS / 2, 0.0)
-        prox_c = (0.0, side * (PAD_THICKNESS / 2 + PROXIMAL_RECESS), prox_z)
+        pad_c = (0.0, side * jaw.pad_thickness / 2, 0.0)
+        prox_c = (0.0, side * (jaw.pad_thickness / 2 + jaw.proximal_recess), prox_z)
         return (
             f'<link name="{name}">{_inertial(FINGER_MASS, pad_c, pad)}'
             f'<visual><origin xyz="{_fmt(pad_c)}"/><geometry><box size="{_fmt(pad)}"/>'
@@ -199,9 +242,9 @@ def gripper_urdf(lever_arm: float = DEFAULT_LEVER_ARM) -> str:
             f"{spheres(side)}"
             f"{_box(prox_c, prox, collide=True)}</link>"
             f'<joint name="{name}_joint" type="prismatic"><parent link="bracket"/>'
-            f'<child link="{name}"/><origin xyz="{_fmt((sx, side * JAW_TRAVEL, sz))}"/>'
+            f'<child link="{name}"/><origin xyz="{_fmt((sx, side * jaw.travel, sz))}"/>'
             f'<axis xyz="0 {-side:.1f} 0"/>'
-            f'<limit lower="0" upper="{JAW_TRAVEL:.6f}" effort="235" velocity="0.15"/></joint>'
+            f'<limit lower="0" upper="{jaw.travel:.6f}" effort="235" velocity="0.15"/></joint>'
         )
 
     return (
@@ -219,9 +262,9 @@ def gripper_urdf(lever_arm: float = DEFAULT_LEVER_ARM) -> str:
     )
 
 
-def _urdf_file(lever_arm: float) -> Path:
+def _urdf_file(lever_arm: float, jaw: Jaw = JAW_2F85) -> Path:
     """The URDF written once per geometry to ``<tmp>/ipalm-sim/gripper-<hash>.urdf``."""
-    text = gripper_urdf(lever_arm)
+    text = gripper_urdf(lever_arm, jaw)
     digest = hashlib.sha256(text.encode()).hexdigest()[:16]
     folder = Path(tempfile.gettempdir()) / "ipalm-sim"
     folder.mkdir(parents=True, exist_ok=True)
@@ -253,8 +296,10 @@ class Gripper:
         orientation: Sequence[float] | None = None,
         *,
         lever_arm: float = DEFAULT_LEVER_ARM,
+        jaw: Jaw = JAW_2F85,
     ) -> None:
         self.scene = scene
+        self.jaw = jaw
         self.client = scene.client
         self.lever_arm = float(lever_arm)
         self._tcp_in_wrist: Vec3 = (-self.lever_arm, 0.0, WRIST_HEIGHT)
@@ -264,7 +309,7 @@ class Gripper:
             pos, orn, *p.invertTransform(self._tcp_in_wrist, (0, 0, 0, 1))
         )
         self.body: int = p.loadURDF(
-            str(_urdf_file(self.lever_arm)),
+            str(_urdf_file(self.lever_arm, jaw)),
             wrist_pos,
             wrist_orn,
             flags=p.URDF_USE_INERTIA_FROM_FILE,
@@ -324,7 +369,7 @@ class Gripper:
             rate = self._speed / 2 * self.dt
             left, right = self._touch_any()
             for joint in (self.LEFT, self.RIGHT):
-                self._ramp[joint] = min(self._ramp[joint] + rate, JAW_TRAVEL)
+                self._ramp[joint] = min(self._ramp[joint] + rate, self.jaw.travel)
             if self._grip_on_contact and left and right:
                 self._mode = "force"
                 for joint in (self.LEFT, self.RIGHT):
@@ -444,9 +489,9 @@ class Gripper:
         return self._joint(self.LEFT)[0], self._joint(self.RIGHT)[0]
 
     def width(self) -> float:
-        """The opening between the two pads (m): ``STROKE`` open, 0 closed."""
+        """The opening between the two pads (m): the jaw's stroke open, 0 closed."""
         left, right = self.jaw_positions()
-        return STROKE - left - right
+        return self.jaw.stroke - left - right
 
     def motor_forces(self) -> tuple[float, float]:
         """The force each jaw's motor applied in the last step (N, positive = closing)."""
