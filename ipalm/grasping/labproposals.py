@@ -196,6 +196,18 @@ def estimate_world_from_camera(camera_points: np.ndarray, seed: int = 0) -> np.n
     return t
 
 
+def mask_target(frame: Any, mask: np.ndarray) -> np.ndarray:
+    """The world point the cloud is cropped around and its object chosen by: the median of the
+    masked pixels' back-projected points (a frame with ``depth_m``, ``intrinsics`` and
+    ``world_from_camera``; at least one masked pixel must have depth)."""
+    from ipalm.grasping.cloud import View
+
+    masked = np.where(mask, frame.depth_m, np.nan).astype(np.float32)
+    view = View.from_frame(LabFrame(masked, frame.intrinsics, frame.world_from_camera))
+    median: np.ndarray = np.median(view.back_project(), axis=0)
+    return median
+
+
 def _pose(t: np.ndarray, c: Any) -> PoseOut:
     """Candidate ``c`` (world frame) moved by ``t`` (4 x 4)."""
     from scipy.spatial.transform import Rotation
@@ -333,11 +345,7 @@ def propose_from_files(
         else:
             world_from_camera = pose
         frame = LabFrame(depth, k, world_from_camera)
-        target = None
-        if mask is not None:
-            masked = np.where(mask, depth, np.nan).astype(np.float32)
-            pts = View.from_frame(LabFrame(masked, k, world_from_camera)).back_project()
-            target = np.median(pts, axis=0)
+        target = mask_target(frame, mask) if mask is not None else None
         cloud = build_cloud([frame], cloud_cfg, target=target)
     else:
         assert lab.point_cloud is not None
