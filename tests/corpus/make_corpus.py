@@ -1452,6 +1452,89 @@ def schemathesis_findings() -> None:
 # -- end of the schemathesis probe's block ---------------------------------------------------
 
 
+# -- the gripper registry and proposeGrasps (issue 25) ---------------------------------------
+
+PROPOSE = (
+    "mutation P($gripper: String!, $depth: Upload, $intrinsics: JSONObject) {"
+    " proposeGrasps(gripper: $gripper, depth: $depth, intrinsics: $intrinsics)"
+    " { candidates reason } }"
+)
+INTRINSICS = {"fx": 600.0, "fy": 600.0, "cx": 2.0, "cy": 1.5, "width": 4, "height": 3}
+
+
+def grippers() -> None:
+    """Bad grippers for upsertGripper and bad files for proposeGrasps."""
+    g = "grippers"
+    upsert = "mutation G($i: GripperInput!) { upsertGripper(input: $i) { created } }"
+    jaw = {
+        "name": "corpus_jaw",
+        "stroke": 0.1,
+        "padWidth": 0.02,
+        "padHeight": 0.03,
+        "fingerDepth": 0.05,
+        "palmSize": [0.08, 0.16, 0.06],
+        "maxForce": 80.0,
+        "padFriction": 0.6,
+    }
+    for cid, change, field in [
+        ("negative-stroke", {"stroke": -0.1}, "input.stroke"),
+        ("short-fingers", {"fingerDepth": 0.01}, "input.fingerDepth"),
+        ("two-palm-sides", {"palmSize": [0.1, 0.1]}, "input.palmSize"),
+        ("name-with-spaces", {"name": "my jaw"}, "input.name"),
+        ("source-of-nothing", {"sources": {"colour": "red"}}, "input.sources"),
+    ]:
+        case(
+            g,
+            cid,
+            f"upsertGripper with {cid.replace('-', ' ')}",
+            {"kind": "graphql", "query": upsert, "variables": {"i": {**jaw, **change}}},
+            200,
+            "BAD_USER_INPUT",
+            field,
+        )
+
+    def propose(cid: str, about: str, variables: dict[str, Any], depth: str, field: str) -> None:
+        ops = json.dumps({"query": PROPOSE, "variables": {"depth": None, **variables}})
+        case(
+            g,
+            cid,
+            about,
+            {
+                "kind": "multipart",
+                "operations": ops,
+                "map": json.dumps({"0": ["variables.depth"]}),
+                "files": {"0": ["depth.png", depth]},
+            },
+            200,
+            "BAD_USER_INPUT",
+            field,
+        )
+
+    good = {"gripper": "robotiq_2f85", "intrinsics": INTRINSICS}
+    propose("depth-text", "a depth file that is text", good, "a depth image", "depth")
+    propose(
+        "unknown-gripper",
+        "proposals for a gripper nobody registered",
+        {**good, "gripper": "robotiq_3f"},
+        "x",
+        "gripper",
+    )
+    propose(
+        "no-intrinsics",
+        "a depth image without intrinsics",
+        {"gripper": "robotiq_2f85"},
+        "x",
+        "intrinsics",
+    )
+    propose(
+        "intrinsics-without-focal-length",
+        "intrinsics whose fx is zero",
+        {**good, "intrinsics": {**INTRINSICS, "fx": 0}},
+        "x",
+        "intrinsics.fx",
+    )
+
+
 def main() -> None:
     """Write every group to its JSONL file."""
     legacy_2022()
@@ -1477,6 +1560,8 @@ def main() -> None:
     explore()
 
     schemathesis_findings()
+
+    grippers()
     total = 0
     for group, cases in CASES.items():
         with (HERE / f"{group}.jsonl").open("w", encoding="utf-8") as f:
