@@ -1459,7 +1459,14 @@ PROPOSE = (
     " proposeGrasps(gripper: $gripper, depth: $depth, intrinsics: $intrinsics)"
     " { candidates reason } }"
 )
-INTRINSICS = {"fx": 600.0, "fy": 600.0, "cx": 2.0, "cy": 1.5, "width": 4, "height": 3}
+INTRINSICS: dict[str, Any] = {
+    "fx": 600.0,
+    "fy": 600.0,
+    "cx": 2.0,
+    "cy": 1.5,
+    "width": 4,
+    "height": 3,
+}
 
 
 def grippers() -> None:
@@ -1476,13 +1483,14 @@ def grippers() -> None:
         "maxForce": 80.0,
         "padFriction": 0.6,
     }
-    for cid, change, field in [
+    changes: list[tuple[str, dict[str, Any], str]] = [
         ("negative-stroke", {"stroke": -0.1}, "input.stroke"),
         ("short-fingers", {"fingerDepth": 0.01}, "input.fingerDepth"),
         ("two-palm-sides", {"palmSize": [0.1, 0.1]}, "input.palmSize"),
         ("name-with-spaces", {"name": "my jaw"}, "input.name"),
         ("source-of-nothing", {"sources": {"colour": "red"}}, "input.sources"),
-    ]:
+    ]
+    for cid, change, field in changes:
         case(
             g,
             cid,
@@ -1510,7 +1518,7 @@ def grippers() -> None:
             field,
         )
 
-    good = {"gripper": "robotiq_2f85", "intrinsics": INTRINSICS}
+    good: dict[str, Any] = {"gripper": "robotiq_2f85", "intrinsics": INTRINSICS}
     propose("depth-text", "a depth file that is text", good, "a depth image", "depth")
     propose(
         "unknown-gripper",
