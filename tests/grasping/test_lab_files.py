@@ -388,3 +388,43 @@ def test_the_registry_store_holds_the_builtin_grippers(tmp_path: Path) -> None:
     store = open_store(f"sqlite:///{tmp_path}/g.db", str(tmp_path / "files"))
     store.setup()
     assert {g.name for g in store.grippers()} == set(SPECS)
+
+
+# -- point clouds --------------------------------------------------------------------------
+
+
+def cloud_file(saved: Saved, tmp_path: Path, suffix: str, ascii: bool) -> bytes:
+    """The frame's points in the camera frame, written by Open3D as PLY or PCD."""
+    from ipalm.grasping.cloud import View
+    from ipalm.grasping.o3d import open3d
+
+    o3d = open3d()
+    k = parse_intrinsics(saved.intrinsics)
+    points = View.from_frame(LabFrame(saved.frame.depth_m, k, np.eye(4))).back_project(1.5)
+    path = tmp_path / f"cloud{suffix}"
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    assert o3d.io.write_point_cloud(str(path), cloud, write_ascii=ascii)
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize(("suffix", "ascii"), [(".ply", False), (".ply", True), (".pcd", False)])
+def test_a_point_cloud_instead_of_a_depth_image(
+    saved: Saved, api: Api, tmp_path: Path, suffix: str, ascii: bool
+) -> None:
+    data = cloud_file(saved, tmp_path, suffix, ascii)
+    variables = {"gripper": "robotiq_2f85", "cloud": None, "pose": saved.pose}
+    answer = api.gql(PROPOSE, variables, None, {"variables.cloud": (f"c{suffix}", data)})
+    result = answer["proposeGrasps"]
+    assert result["reason"] is None and len(result["proposals"]) > 0
+    target = mask_target(saved.frame, saved.mask)
+    for p in result["proposals"][:5]:
+        assert np.linalg.norm(np.asarray(p["world"]["position"]) - target) < 0.08
+
+
+def test_a_bad_point_cloud_is_named(saved: Saved, api: Api, tmp_path: Path) -> None:
+    bad(api, saved, "pointCloud", "neither a PLY nor a PCD", {"cloud": b"x y z\n1 2 3\n"})
+    empty = b"ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\n"
+    empty += b"property float z\nend_header\n"
+    bad(api, saved, "pointCloud", "no readable points", {"cloud": empty})
+    both = {"cloud": cloud_file(saved, tmp_path, ".ply", False), "depth": saved.file("depth.npy")}
+    bad(api, saved, "depth", "exactly one of depth", both)
