@@ -478,6 +478,47 @@ def _summary(answer: PriorAnswer) -> dict[str, Any]:
     }
 
 
+def _grasp_row(g: Any) -> dict[str, Any]:
+    """One grasp proposal as a row of the object page."""
+    return {
+        "id": g.id,
+        "gripper": g.gripper,
+        "score": f"{g.score:.3f}",
+        "width": fmt(g.width, "m"),
+        "algorithm": canonical_algorithm(g.algorithm.repository) if g.algorithm else None,
+        "outcome": None
+        if g.outcome is None
+        else ("success" if g.outcome.success else "failure")
+        + (f" ({g.outcome.reason})" if g.outcome.reason else ""),
+        "lifted": fmt(g.outcome.lifted_height, "m") if g.outcome else None,
+        "measurement_id": g.measurement_id,
+    }
+
+
+def _grasps_per_gripper(ex: Any, object_id: str, first_page: Any) -> list[dict[str, Any]]:
+    """The object's proposals grouped by gripper, best first in each: every registered
+    gripper with proposals (by its display name) and any other gripper name the best page
+    holds; one page of ``GRASPS_SHOWN`` per gripper."""
+    registry = {g.name: g for g in ex.store.grippers()}
+    names = sorted(set(registry) | {g.gripper for g in first_page.items})
+    groups = []
+    for name in names:
+        page = ex.store.grasp_proposals(object_id, name, first=GRASPS_SHOWN)
+        if not page.items:
+            continue
+        record = registry.get(name)
+        groups.append(
+            {
+                "gripper": name,
+                "label": record.spec.display_name if record and record.spec.display_name else name,
+                "stroke": fmt(record.spec.stroke_m, "m") if record else None,
+                "total": page.total_count,
+                "rows": [_grasp_row(g) for g in page.items],
+            }
+        )
+    return groups
+
+
 def object_view(ex: Explorer, object_id: str, after: str | None) -> dict[str, Any]:
     """An object with its identifiers, images, measurements, beliefs and grasp proposals."""
     object_id = page_id(object_id, "ObjectInstance", "/objects", "all objects")
@@ -506,6 +547,7 @@ def object_view(ex: Explorer, object_id: str, after: str | None) -> dict[str, An
             seen.add(f.sha256)
             images.append(file_view(f))
     grasps = ex.store.grasp_proposals(obj.id, first=GRASPS_SHOWN)
+    grasp_groups = _grasps_per_gripper(ex, obj.id, grasps)
     return {
         "object": {
             "id": obj.id,
@@ -530,22 +572,7 @@ def object_view(ex: Explorer, object_id: str, after: str | None) -> dict[str, An
         "next_after": page.end_cursor if page.has_next_page else None,
         "paged": bool(after),
         "beliefs": _belief_plots(ex, obj),
-        "grasps": [
-            {
-                "id": g.id,
-                "gripper": g.gripper,
-                "score": f"{g.score:.3f}",
-                "width": fmt(g.width, "m"),
-                "algorithm": canonical_algorithm(g.algorithm.repository) if g.algorithm else None,
-                "outcome": None
-                if g.outcome is None
-                else ("success" if g.outcome.success else "failure")
-                + (f" ({g.outcome.reason})" if g.outcome.reason else ""),
-                "lifted": fmt(g.outcome.lifted_height, "m") if g.outcome else None,
-                "measurement_id": g.measurement_id,
-            }
-            for g in grasps.items
-        ],
+        "grasp_groups": grasp_groups,
         "grasp_total": grasps.total_count,
     }
 
