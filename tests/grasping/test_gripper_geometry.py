@@ -108,3 +108,23 @@ def test_an_unknown_gripper_names_the_registered_ones(tmp_path: Path) -> None:
         registered_gripper(store, "robotiq_3f")
     (error,) = info.value.errors
     assert error.path == "gripper" and "robotiq_2f140" in error.message
+
+
+def test_propose_for_object_uses_the_named_gripper(tmp_path: Path) -> None:
+    from ipalm.grasping.pipeline import propose_for_object
+    from ipalm.priors.seed import SYSTEM_USER, seed_reference_data
+
+    store = open_store(f"sqlite:///{tmp_path}/g.db", str(tmp_path / "files"))
+    store.setup()
+    seed_reference_data(store)
+    report = propose_for_object(
+        store, "005", owner=SYSTEM_USER, scorer="geometric", gripper="franka_hand", keep=5
+    )
+    assert report.reason is None and len(report.stored) == 5
+    page = store.grasp_proposals(report.object_id, "franka_hand", first=10)
+    assert [g.id for g in page.items] == report.stored
+    assert all(g.width <= 0.08 for g in page.items)  # within the Franka Hand's stroke
+    assert all(g.assumed_properties["grip_force"]["value"] <= 70.0 for g in page.items)
+    assert store.grasp_proposals(report.object_id, "robotiq_2f85", first=10).items == ()
+    with pytest.raises(DocumentError, match="unknown gripper"):
+        propose_for_object(store, "005", owner=SYSTEM_USER, gripper="nope")
