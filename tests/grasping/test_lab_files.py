@@ -428,3 +428,18 @@ def test_a_bad_point_cloud_is_named(saved: Saved, api: Api, tmp_path: Path) -> N
     bad(api, saved, "pointCloud", "no readable points", {"cloud": empty})
     both = {"cloud": cloud_file(saved, tmp_path, ".ply", False), "depth": saved.file("depth.npy")}
     bad(api, saved, "depth", "exactly one of depth", both)
+
+
+def test_the_compute_time_is_limited(saved: Saved, tmp_path: Path) -> None:
+    from ipalm.graph.errors import DocumentError
+    from ipalm.grasping.labproposals import LabInput, propose_from_files
+
+    store = open_store(f"sqlite:///{tmp_path}/t.db", str(tmp_path / "files"))
+    store.setup()
+    lab = LabInput(
+        depth=saved.file("depth.npy"), intrinsics=saved.intrinsics, mask=saved.file("mask.png")
+    )
+    with pytest.raises(DocumentError) as info:
+        propose_from_files(store, lab, gripper="robotiq_2f85", time_limit=0.0)
+    (error,) = info.value.errors
+    assert error.path == "depth" and "longer than the limit of 0 s" in error.message
