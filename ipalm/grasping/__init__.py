@@ -10,7 +10,13 @@
   ``rank``, ``closing_region_points`` (input of a learned scorer) and ``propose`` (all of the
   above in one call);
 * ``ipalm.grasping.execute``: ``execute(scene, body, candidate, grip_force=...)`` in the
-  simulated lab (imports pybullet, so it is not imported here).
+  simulated lab (imports pybullet, so it is not imported here);
+* ``ipalm.grasping.labfiles`` and ``ipalm.grasping.labproposals``: a lab's own depth, mask,
+  intrinsics, pose and point-cloud files read and checked, and ``propose_from_files``
+  (``proposeGrasps``, ``ipalm grasp propose --depth``).
+
+Every step takes its gripper from the registry (``GripperGeometry.from_spec``,
+``pipeline.registered_gripper``).
 
 See ``docs/grasping.md``.
 """
@@ -39,6 +45,7 @@ from ipalm.grasping.cloud import (  # noqa: E402
     View,
     build_cloud,
     cloud_from_points,
+    cloud_from_scan,
 )
 from ipalm.grasping.scoring import (  # noqa: E402
     GeometricScorer,
@@ -50,6 +57,7 @@ from ipalm.grasping.scoring import (  # noqa: E402
     closing_region_batch,
     closing_region_points,
     propose,
+    propose_cloud,
     rank,
 )
 
@@ -72,9 +80,11 @@ __all__ = [
     "closing_region_batch",
     "closing_region_points",
     "cloud_from_points",
+    "cloud_from_scan",
     "friction_cone_half_angle",
     "grip_force_for",
     "propose",
+    "propose_cloud",
     "rank",
     "required_grip_force",
     "sample_candidates",
