@@ -15,10 +15,12 @@ views, the scenes without a candidate, and the seconds per object pose of render
 processing, sampling, scoring (vectorised, per scorer) and execution (per executed grasp),
 with the proposing time (cloud + sampling + scoring, rendering excluded) per view.
 
-Each object's results are appended to ``--out`` (JSON lines) as it finishes; ``--resume``
-skips the objects already there, so an interrupted run can go on.
+``--gripper`` names the registry's grippers to evaluate (default the 2F-85); with several, each
+gets its own table. Each (object, gripper)'s results are appended to ``--out`` (JSON lines) as
+it finishes; ``--resume`` skips those already there, so an interrupted run can go on.
 
     python bench/grasp.py [--objects 025_mug ...] [--poses 10] [--workers 2] [--out F]
+        [--gripper robotiq_2f85 robotiq_2f140 franka_hand]
 """
 
 from __future__ import annotations
@@ -34,10 +36,12 @@ from typing import Any
 
 from ipalm.grasping.dataset import run_pinned
 from ipalm.grasping.evaluation import (
+    DEFAULT_GRIPPER,
     SCORER_NAMES,
     ObjectEvaluation,
     SceneEvaluation,
-    evaluate_object,
+    builtin_geometry,
+    evaluate_for_gripper,
     wilson_interval,
 )
 from ipalm.grasping.learned import EVALUATION_OBJECTS
@@ -58,9 +62,16 @@ def _load(path: Path) -> dict[str, dict[str, Any]]:
     return done
 
 
-def _row(request: str, evaluation: ObjectEvaluation) -> dict[str, Any]:
+def _key(object_name: str, gripper: str) -> str:
+    """The request key of an (object, gripper) pair: the object alone for the 2F-85, so that
+    result files written before ``--gripper`` stay readable."""
+    return object_name if gripper == DEFAULT_GRIPPER else f"{object_name}@{gripper}"
+
+
+def _row(request: str, evaluation: ObjectEvaluation, gripper: str) -> dict[str, Any]:
     return {
         "request": request,
+        "gripper": gripper,
         "object": evaluation.object_name,
         "skipped": evaluation.skipped,
         "scenes": [s.to_dict() for s in evaluation.scenes],
@@ -174,17 +185,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("bench-results/grasp.jsonl"))
     parser.add_argument("--resume", action="store_true", help="skip objects already in --out")
     parser.add_argument("--table-only", action="store_true", help="print --out's table only")
+    parser.add_argument(
+        "--gripper", nargs="+", default=[DEFAULT_GRIPPER], help="registered grippers to evaluate"
+    )
     args = parser.parse_args(argv)
+    for name in args.gripper:
+        builtin_geometry(name)  # an unknown name fails before any work
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     done = _load(args.out) if (args.resume or args.table_only) else {}
     if not args.resume and not args.table_only:
         args.out.write_text("")
-    todo = [o for o in args.objects if o not in done]
+    jobs = [(o, g) for g in args.gripper for o in args.objects]
+    todo = [job for job in jobs if _key(*job) not in done]
     t0 = time.perf_counter()
     if not args.table_only and todo:
         evaluate = functools.partial(
-            evaluate_object,
+            evaluate_for_gripper,
             poses=args.poses,
             views=tuple(args.views),
             first_seed=args.first_seed,
@@ -192,22 +209,25 @@ def main(argv: list[str] | None = None) -> int:
         )
 
         def collect(job: tuple[Any, ...], evaluation: ObjectEvaluation) -> None:
-            row = _row(job[0], evaluation)
-            done[job[0]] = row
+            row = _row(_key(*job), evaluation, job[1])
+            done[_key(*job)] = row
             with args.out.open("a") as fh:
                 fh.write(json.dumps(row) + "\n")
             held = sum(s.top1("learned") for s in evaluation.scenes)
             print(
-                f"[{len(done)}/{len(args.objects)}] {evaluation.object_name}:"
+                f"[{len(done)}/{len(jobs)}] {evaluation.object_name} ({job[1]}):"
                 f" learned top-1 {held}/{len(evaluation.scenes)}"
                 f" ({time.perf_counter() - t0:.0f} s elapsed)",
                 file=sys.stderr,
                 flush=True,
             )
 
-        run_pinned(evaluate, [(o,) for o in todo], args.workers, collect)
-    rows = [done[o] for o in args.objects if o in done]
-    print_table(rows, args.top_k)
+        run_pinned(evaluate, todo, args.workers, collect)
+    for gripper in args.gripper:
+        rows = [done[_key(o, gripper)] for o in args.objects if _key(o, gripper) in done]
+        if len(args.gripper) > 1 or gripper != DEFAULT_GRIPPER:
+            print(f"\n## {gripper} ({builtin_geometry(gripper).stroke * 1000:.0f} mm stroke)")
+        print_table(rows, args.top_k)
     if todo and not args.table_only:
         print(f"wall time {time.perf_counter() - t0:.0f} s with {args.workers} workers")
     return 0

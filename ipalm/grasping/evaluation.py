@@ -31,12 +31,27 @@ __all__ = [
     "SCORER_NAMES",
     "ObjectEvaluation",
     "SceneEvaluation",
+    "builtin_geometry",
+    "evaluate_for_gripper",
     "evaluate_object",
     "evaluate_scene",
     "wilson_interval",
 ]
 
 SCORER_NAMES = ("random", "geometric", "learned")
+DEFAULT_GRIPPER = "robotiq_2f85"
+
+
+def builtin_geometry(name: str) -> Any:
+    """The ``GripperGeometry`` of a gripper shipped in the registry's data (the benchmark
+    needs no store); ValueError naming the shipped ones for another name."""
+    from ipalm.graph.grippers import builtin_grippers
+    from ipalm.grasping.candidates import GripperGeometry
+
+    specs = {g.name: g for g in builtin_grippers()}
+    if name not in specs:
+        raise ValueError(f"unknown gripper {name!r}: choose among {sorted(specs)}")
+    return GripperGeometry.from_spec(specs[name])
 
 
 @dataclass
@@ -102,8 +117,10 @@ def evaluate_scene(
     *,
     top_k: int = 5,
     scorers: Sequence[str] = SCORER_NAMES,
+    gripper: str = DEFAULT_GRIPPER,
 ) -> SceneEvaluation:
-    """Evaluate every scorer on one scene (module docstring). The reason is set, and nothing
+    """Evaluate every scorer on one scene (module docstring) with the registry's ``gripper``
+    (sampled, scored, forced and executed with its geometry). The reason is set, and nothing
     executed, when the pose is unusable (the caller then tries another seed) or there is no
     candidate (a failure for every scorer)."""
     import pybullet as p
@@ -121,6 +138,7 @@ def evaluate_scene(
     from ipalm.sim.assets import load_model
     from ipalm.sim.scene import Scene
 
+    geometry = builtin_geometry(gripper)
     model = load_model(object_name)
     result = SceneEvaluation(model.name, scene_seed, views)
     by_name = _scorers(scorers, scene_seed)
@@ -142,7 +160,9 @@ def evaluate_scene(
             result.reason = f"no candidate: empty cloud ({cloud.reason})"
             return result
         t = time.perf_counter()
-        candidates = sample_candidates(cloud, SamplerConfig(seed=scene_seed), props)
+        candidates = sample_candidates(
+            cloud, SamplerConfig(seed=scene_seed, gripper=geometry), props
+        )
         result.seconds["sampling"] = time.perf_counter() - t
         result.candidates = len(candidates)
         if len(candidates) == 0:
@@ -159,7 +179,6 @@ def evaluate_scene(
         state = p.saveState(physicsClientId=scene.client)
         t = time.perf_counter()
         try:
-            geometry = candidates.config.gripper
             low, high = geometry.force_limits()
             for index in sorted({i for top in tops.values() for i in top}):
                 candidate = candidates[index]
@@ -190,9 +209,11 @@ def evaluate_object(
     top_k: int = 5,
     max_tries: int = 40,
     scorers: Sequence[str] = SCORER_NAMES,
+    gripper: str = DEFAULT_GRIPPER,
 ) -> ObjectEvaluation:
     """The first ``poses`` usable poses of the object from ``first_seed`` on, each evaluated
-    with every number of ``views`` (module docstring); at most ``max_tries`` seeds."""
+    with every number of ``views`` by ``gripper`` (module docstring); at most ``max_tries``
+    seeds."""
     scenes: list[SceneEvaluation] = []
     skipped: list[tuple[int, str]] = []
     kept = 0
@@ -200,7 +221,9 @@ def evaluate_object(
     for seed in range(first_seed, first_seed + max_tries):
         if kept == poses:
             break
-        first = evaluate_scene(object_name, seed, views[0], top_k=top_k, scorers=scorers)
+        first = evaluate_scene(
+            object_name, seed, views[0], top_k=top_k, scorers=scorers, gripper=gripper
+        )
         name = first.object_name
         if first.reason is not None and first.reason.startswith("unusable pose"):
             skipped.append((seed, first.reason))
@@ -208,9 +231,16 @@ def evaluate_object(
         kept += 1
         scenes.append(first)
         scenes.extend(
-            evaluate_scene(object_name, seed, v, top_k=top_k, scorers=scorers) for v in views[1:]
+            evaluate_scene(object_name, seed, v, top_k=top_k, scorers=scorers, gripper=gripper)
+            for v in views[1:]
         )
     return ObjectEvaluation(name, scenes, skipped)
+
+
+def evaluate_for_gripper(object_name: str, gripper: str, **options: Any) -> ObjectEvaluation:
+    """``evaluate_object(object_name, gripper=gripper, **options)``: the job of one (object,
+    gripper) pair, as ``bench/grasp.py --gripper`` hands them to its worker processes."""
+    return evaluate_object(object_name, gripper=gripper, **options)
 
 
 def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:

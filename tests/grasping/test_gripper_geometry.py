@@ -128,3 +128,16 @@ def test_propose_for_object_uses_the_named_gripper(tmp_path: Path) -> None:
     assert store.grasp_proposals(report.object_id, "robotiq_2f85", first=10).items == ()
     with pytest.raises(DocumentError, match="unknown gripper"):
         propose_for_object(store, "005", owner=SYSTEM_USER, gripper="nope")
+
+
+def test_the_benchmark_evaluates_a_named_gripper() -> None:
+    from ipalm.grasping.evaluation import builtin_geometry, evaluate_scene
+
+    assert builtin_geometry("robotiq_2f140").stroke == 0.14
+    with pytest.raises(ValueError, match="unknown gripper 'nope'"):
+        builtin_geometry("nope")
+    with pytest.raises(ValueError, match="unknown gripper"):
+        evaluate_scene("005", 0, 1, gripper="nope")
+    franka = evaluate_scene("005", 0, 1, scorers=("geometric",), top_k=1, gripper="franka_hand")
+    assert franka.reason is None and franka.candidates > 0
+    assert len(franka.outcomes["geometric"]) == 1
