@@ -39,6 +39,7 @@ from ipalm.schema.ids import to_global_id  # noqa: E402
 from ipalm.sim.camera import Camera, CameraPose, DepthNoise, Frame  # noqa: E402
 from ipalm.sim.scene import Scene  # noqa: E402
 from tests.api_client import Api  # noqa: E402
+from tests.grasping.test_proposals import add_sphere  # noqa: E402
 from tests.schema.test_api import make_api  # noqa: E402
 from tests.sim_shapes import add_box  # noqa: E402
 
@@ -82,10 +83,17 @@ class Saved:
         return (self.folder / name).read_bytes()
 
 
-def render_and_save(folder: Path, half: tuple[float, float, float], seed: int) -> Saved:
+def render_and_save(
+    folder: Path, half: tuple[float, float, float], seed: int, sphere: float | None = None
+) -> Saved:
+    """A box of half-extents ``half`` (or a sphere of radius ``sphere``) on the table, one
+    noisy view, saved as a lab's files."""
     with Scene(seed, renderer="tiny") as scene:
         scene.add_table()
-        body = add_box(scene, half, float(scene.rng.uniform(0.0, math.pi)))
+        if sphere is not None:
+            body = add_sphere(scene, sphere, mass=0.2)
+        else:
+            body = add_box(scene, half, float(scene.rng.uniform(0.0, math.pi)))
         camera = Camera(noise=DepthNoise(scene.rng))
         frame = camera.render(
             scene,
@@ -443,3 +451,19 @@ def test_the_compute_time_is_limited(saved: Saved, tmp_path: Path) -> None:
         propose_from_files(store, lab, gripper="robotiq_2f85", time_limit=0.0)
     (error,) = info.value.errors
     assert error.path == "depth" and "longer than the limit of 0 s" in error.message
+
+
+def test_too_wide_for_this_gripper_names_the_wider_ones(tmp_path: Path, api: Api) -> None:
+    wide = render_and_save(tmp_path / "wide", (0.0, 0.0, 0.0), 1, sphere=0.06)  # 12 cm across
+    variables = {"gripper": "robotiq_2f85", "depth": None, "mask": None}
+    variables |= {"intrinsics": wide.intrinsics, "pose": wide.pose}
+    files = {
+        "variables.depth": ("depth.npy", wide.file("depth.npy")),
+        "variables.mask": ("mask.png", wide.file("mask.png")),
+    }
+    narrow = api.gql(PROPOSE, variables, None, files)["proposeGrasps"]
+    assert narrow["proposals"] == [] and narrow["candidates"] == 0
+    assert "stroke" in narrow["reason"] and "robotiq_2f140" in narrow["reason"]
+    wider = api.gql(PROPOSE, {**variables, "gripper": "robotiq_2f140"}, None, files)
+    assert wider["proposeGrasps"]["reason"] is None
+    assert wider["proposeGrasps"]["proposals"][0]["opening"] > 0.085
