@@ -455,7 +455,7 @@ def test_the_compute_time_is_limited(saved: Saved, tmp_path: Path) -> None:
 
 def test_too_wide_for_this_gripper_names_the_wider_ones(tmp_path: Path, api: Api) -> None:
     wide = render_and_save(tmp_path / "wide", (0.0, 0.0, 0.0), 1, sphere=0.06)  # 12 cm across
-    variables = {"gripper": "robotiq_2f85", "depth": None, "mask": None}
+    variables: dict[str, Any] = {"gripper": "robotiq_2f85", "depth": None, "mask": None}
     variables |= {"intrinsics": wide.intrinsics, "pose": wide.pose}
     files = {
         "variables.depth": ("depth.npy", wide.file("depth.npy")),
