@@ -26,7 +26,7 @@ from ipalm.server.workers import proxy_options
 
 @contextmanager
 def serve_in_thread(
-    url: str, files: Path, timeout: float = 60.0, settings: Settings | None = None, **options: Any
+    url: str, files: Path, timeout: float = 180.0, settings: Settings | None = None, **options: Any
 ) -> Iterator[str]:
     """Serve the store at ``url`` (files under ``files``) on a free port; yield the base URL
     once uvicorn has started, stop it afterwards.
@@ -48,14 +48,17 @@ def serve_in_thread(
     thread = threading.Thread(target=server.run, name=f"uvicorn-{port}", daemon=True)
     thread.start()
     deadline = time.monotonic() + timeout
-    while not server.started:
-        if not thread.is_alive():
-            raise RuntimeError("uvicorn stopped before it started")
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"uvicorn did not start in {timeout} s")
-        time.sleep(0.01)
     try:
+        # (seeding an empty Neo4j store at start takes tens of seconds on a loaded machine)
+        while not server.started:
+            if not thread.is_alive():
+                raise RuntimeError("uvicorn stopped before it started")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"uvicorn did not start in {timeout} s")
+            time.sleep(0.01)
         yield f"http://127.0.0.1:{port}"
     finally:
+        # also when it did not start: a server left seeding would write into the next test's
+        # store
         server.should_exit = True
         thread.join(timeout=30)
