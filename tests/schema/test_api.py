@@ -522,6 +522,11 @@ def test_page_size_cap_and_bad_cursors(api: Api) -> None:
 def test_store_round_trips_do_not_grow_with_the_page(api: Api) -> None:
     token = api.user("alice")
     load_samples(api, token, 120)  # 60 without files
+    # the response cache's read of the content version is left out of the counts: read once
+    # here, it stands for the test (nothing is written meanwhile)
+    responses = api.client.app.state.responses  # type: ignore[attr-defined]
+    responses.version_ttl = float("inf")
+    responses.token()
     costs = []
     for size in (5, 50):
         api.store.round_trips = 0
