@@ -79,6 +79,23 @@ STIFFNESS_BY_MATERIAL = {
     "glass": 30000.0,
 }
 DEFAULT_STIFFNESS = 10000.0
+#: The material the simulation gives a YCB object whose table row names none (a simulation
+#: setting, as the stiffness is: what the objects are known to be made of, not a measurement;
+#: objects of mixed or unclear make, such as the tools and the sports balls, keep none).
+SIM_MATERIALS = {
+    **dict.fromkeys(("002", "005", "007", "010", "028", "038"), "metal"),
+    **dict.fromkeys(("042", "059"), "steel"),
+    **dict.fromkeys(("003", "004", "008", "009"), "cardboard"),
+    **dict.fromkeys(("006", "021", "022", "019", "024", "029", "040", "062", "077"), "plastic"),
+    **dict.fromkeys(("011", "012", "013", "014", "015", "016", "017", "018"), "plastic"),
+    **dict.fromkeys(("030", "031", "032", "033", "050", "051", "052"), "plastic"),
+    **dict.fromkeys(tuple(f"065-{c}" for c in "abcdefghij"), "plastic"),
+    "035": "hard-plastic",
+    "026": "foam",
+    "056": "rubber",
+    "057": "rubber",
+    "058": "hard-plastic",
+}
 #: How often the simulated vision classifiers of ``look`` name the true label.
 CLASSIFIER_ACCURACY = 0.8
 
@@ -95,12 +112,13 @@ class LabRun:
     done: dict[str, int] = field(default_factory=dict)
 
 
-def _seed(seed: int, *parts: object) -> int:
+def action_seed(seed: int, *parts: object) -> int:
+    """The scene seed of one action, derived from the run's ``seed`` and what names it."""
     text = json.dumps([seed, *[str(p) for p in parts]])
     return int.from_bytes(hashlib.sha256(text.encode()).digest()[:8], "big")
 
 
-class _Recorder:
+class Recorder:
     """What the Butler decorator reads: ``self.data`` (the signals by setup element)."""
 
     def __init__(self) -> None:
@@ -226,9 +244,17 @@ def noise_options(action: str, noise_scale: float) -> dict[str, Any]:
     return {name: parameters[name].default * noise_scale for name in NOISE_PARAMETERS[action]}
 
 
+def simulated_material(model: Any) -> str | None:
+    """The material the simulation gives an object model: its table's, else
+    :data:`SIM_MATERIALS`'s by its YCB id, else None."""
+    if model.material:
+        return str(model.material)
+    return SIM_MATERIALS.get(str(model.name).split("_", 1)[0])
+
+
 def contact_stiffness(model: Any) -> float:
     """The contact stiffness (N/m) the squeeze gives an object model, from its material."""
-    return STIFFNESS_BY_MATERIAL.get(model.material or "", DEFAULT_STIFFNESS)
+    return STIFFNESS_BY_MATERIAL.get(simulated_material(model) or "", DEFAULT_STIFFNESS)
 
 
 def model_truth(model: Any) -> dict[str, Any]:
@@ -242,13 +268,13 @@ def model_truth(model: Any) -> dict[str, Any]:
         "mass_kg": model.mass_kg if model.mass_known else None,
         "stiffness_n_per_m": contact_stiffness(model),
         "category": model.category,
-        "material": model.material,
+        "material": simulated_material(model),
         "extents_m": list(model.extents_m),
         "size_m": sorted(size.values(), reverse=True),
     }
 
 
-def _act(action: str, model: Any, seed: int, noise_scale: float = 1.0) -> list[tuple[str, Any]]:
+def act(action: str, model: Any, seed: int, noise_scale: float = 1.0) -> list[tuple[str, Any]]:
     """Run one action in a fresh scene: [(recorded property name, result)]."""
     from ipalm.sim import actions
     from ipalm.sim.camera import D435_DISPARITY_SIGMA_PX, Camera, DepthNoise
@@ -267,24 +293,42 @@ def _act(action: str, model: Any, seed: int, noise_scale: float = 1.0) -> list[t
         scene.settle()
         if not scene.on_table(body):
             raise actions.ActionFailed(f"{model.name} fell off the table")
+        settled = _pose(scene, body)
         options = noise_options(action, noise_scale)
+        result: Any
         if action == "weigh":
-            return [("mass", actions.weigh(scene, Gripper(scene), body, **options))]
-        if action == "squeeze":
-            return [("stiffness", actions.squeeze(scene, Gripper(scene), body, **options))]
-        if action == "measure_size":
+            prop, result = "mass", actions.weigh(scene, Gripper(scene), body, **options)
+        elif action == "squeeze":
+            prop, result = "stiffness", actions.squeeze(scene, Gripper(scene), body, **options)
+        elif action == "measure_size":
             sigma = D435_DISPARITY_SIGMA_PX * noise_scale
             camera = Camera(noise=DepthNoise(scene.rng, disparity_sigma_px=sigma))
             # measure_size draws its own depth noise (``noise``), not the camera's.
             noise: Any = (
                 True if noise_scale == 1.0 else DepthNoise(scene.rng, disparity_sigma_px=sigma)
             )
-            return [("size", actions.measure_size(scene, camera, body, noise=noise))]
-        if action == "look":
-            material = _canonical_material(model.material)
+            prop, result = "size", actions.measure_size(scene, camera, body, noise=noise)
+        elif action == "look":
+            material = _canonical_material(simulated_material(model))
+            prop = "look"
             result = actions.look(scene, body, model.category, material, confusion=classifiers())
-            return [("look", result)]
-    raise ValueError(action)
+        else:
+            raise ValueError(action)
+        result.details.setdefault("object_pose", settled)
+        return [(prop, result)]
+
+
+def _pose(scene: Any, body: int) -> dict[str, Any]:
+    """The object's settled pose as the 2022 format's ``object_pose`` (metres, radians)."""
+    import pybullet as p
+
+    position, quaternion = scene.pose(body)
+    euler = p.getEulerFromQuaternion([float(q) for q in quaternion])
+    return {
+        "translation": [round(float(x), 6) for x in position],
+        "rotation": [round(float(a), 6) for a in euler],
+        "rotation_unit": "rad",
+    }
 
 
 def _object_context(model: Any) -> dict[str, str]:
@@ -312,7 +356,8 @@ def classifiers(accuracy: float = CLASSIFIER_ACCURACY) -> dict[str, Any]:
 
     rows = ycb_reference_rows()
     categories = sorted({r.category for r in rows})
-    materials = {_canonical_material(r.material) for r in rows if r.material}
+    named = {r.material for r in rows if r.material} | set(SIM_MATERIALS.values())
+    materials = {_canonical_material(m) for m in named}
     labels = sorted({m for m in materials if m} | set(ACTSEL_MATERIALS))
     return {
         "category": Confusion.uniform(categories, accuracy),
@@ -333,6 +378,38 @@ def _look_measurements(result: Any) -> list[dict[str, Any]]:
                 }
             )
     return out
+
+
+def record_result(
+    measure: Callable[[Any, dict[str, Any]], Any],
+    recorder: Any,
+    action: str,
+    prop: str,
+    result: Any,
+    context: Mapping[str, str],
+    scratch: Path,
+    prefix: str,
+    *,
+    with_pose: bool = False,
+) -> int:
+    """Record one action's result through the Butler-decorated ``measure`` (one property folder
+    per measurement: a ``look`` makes two), attached to the object ``context``; how many.
+
+    ``with_pose`` records the object's settled pose (``object_pose``) with each measurement: two
+    looks that report the same labels are then two measurements, not one document twice."""
+    measurements = _look_measurements(result) if prop == "look" else [_measurement(action, result)]
+    pose = result.details.get("object_pose") if with_pose else None
+    if pose is not None:
+        measurements = [{**m, "object_pose": pose} for m in measurements]
+    data, files = _signals(result, scratch, prefix)
+    for measurement in measurements:
+        recorder.data = data
+        add_object_context(dict(context))
+        if files:
+            add_tmp_files(files, "data")
+        measure(recorder, measurement)
+        files = []
+    return len(measurements)
 
 
 def run_lab(
@@ -379,8 +456,8 @@ def run_lab(
                 data_variables=("self.data",),
                 create_new_exp_on_run=False,
             )
-            recorder = _Recorder()
-            measure = butler(_Recorder.measure)
+            recorder = Recorder()
+            measure = butler(Recorder.measure)
             truths: list[dict[str, Any]] = []
             for action in actions:
                 what = f"{model.name} {action} #{repeat}"
@@ -391,8 +468,8 @@ def run_lab(
                     continue
                 try:
                     with timed(run.seconds, action):
-                        results = _act(
-                            action, model, _seed(seed, model.name, action, repeat), noise_scale
+                        results = act(
+                            action, model, action_seed(seed, model.name, action, repeat), noise_scale
                         )
                 except ActionFailed as exc:
                     run.skipped.append((what, str(exc)))
@@ -401,20 +478,16 @@ def run_lab(
                 truths.append({"action": action, **truth})
                 run.done[action] = run.done.get(action, 0) + 1
                 for prop, result in results:
-                    measurements = (
-                        _look_measurements(result)
-                        if prop == "look"
-                        else [_measurement(action, result)]
+                    run.recorded += record_result(
+                        measure,
+                        recorder,
+                        action,
+                        prop,
+                        result,
+                        _object_context(model),
+                        scratch,
+                        f"{model.ycb_id}_{action}_{repeat}",
                     )
-                    data, files = _signals(result, scratch, f"{model.ycb_id}_{action}_{repeat}")
-                    for measurement in measurements:
-                        recorder.data = data
-                        add_object_context(_object_context(model))
-                        if files:
-                            add_tmp_files(files, "data")
-                        measure(recorder, measurement)
-                        run.recorded += 1
-                        files = []
                     z = getattr(result, "z_score", None)
                     if z is not None:
                         run.z_scores.setdefault(action, []).append(float(z))

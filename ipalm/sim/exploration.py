@@ -1,0 +1,460 @@
+"""The closed exploration loop in the simulated lab (``ipalm explore run``).
+
+Each step asks the server which action is next (``nextActions``, through :class:`Client`), runs
+the chosen action on the YCB model in the simulated lab, records it through Butler, formats and
+uploads it (``ipalm.ingest``), and reads the goal's belief again; until the goal's stopping hint
+(``stop``) or the budget. ``docs/exploration.md`` ("The closed loop") states every rule:
+
+- ``eig``: the best-ranked action (gain per second) that the simulated lab can run: the lab's
+  setup's methods map to its actions (:data:`METHOD_ACTION`); the CTU lab's actions and other
+  setups' are not in this lab and are passed over. A continuous goal with no belief yet (nothing
+  measured: its gain is unbounded) is read first by the action that reads it (:data:`GOAL_ACTION`);
+- ``random``: one of the lab's actions drawn uniformly (seeded);
+- ``fixed``: the order :data:`FIXED_ORDER`, cycled.
+
+Every policy passes over an action that already failed on this object (it would fail again: the
+object is too wide to grasp, its mass is unknown). A failed action is recorded by Butler with its
+reason (``status.json`` "failed"), which the formatter refuses, so it is never uploaded.
+
+The explored object is a fresh instance (dataset :data:`EXPLORE_DATASET`, no category), so that
+its beliefs start from nothing rather than from the YCB table's values of the reference
+instance; ``onto_reference`` records onto the seeded YCB instance instead.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import uuid
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ipalm.client import Client, ClientError, PriorResult
+from ipalm.ingest.recorder import Butler
+from ipalm.ingest.sources import prepare
+from ipalm.ingest.uploader import Uploader
+from ipalm.sim.lab import (
+    ACTIONS,
+    ALGORITHM,
+    SETUP,
+    Recorder,
+    act,
+    action_seed,
+    model_truth,
+    record_result,
+)
+
+POLICIES = ("eig", "random", "fixed")
+#: The ``fixed`` policy's order: actsel's files state none, so the order of the CTU lab's
+#: exploration (look first, then the gripper's actions, the size last).
+FIXED_ORDER = ("look", "squeeze", "weigh", "measure_size")
+#: The simulated lab's action behind each method its setup records (``measurement.json``'s
+#: ``property_name`` becomes the estimate's method).
+METHOD_ACTION = {
+    "mat-vision": "look",
+    "cat-vision": "look",
+    "mass": "weigh",
+    "stiffness": "squeeze",
+    "size": "measure_size",
+}
+#: The action that reads a goal property directly (a continuous goal with no belief yet).
+GOAL_ACTION = {
+    "material": "look",
+    "category": "look",
+    "mass": "weigh",
+    "stiffness": "squeeze",
+    "size": "measure_size",
+}
+MAX_BUDGET = 100
+EXPLORE_DATASET = "ipalm-explore"
+#: The YCB objects the lab's sensors are calibrated on when the store has no estimate of the
+#: simulated setup yet (any three of known material; the explored object is left out).
+CALIBRATION_OBJECTS = ("061_foam_brick", "005_tomato_soup_can", "011_banana", "077_rubiks_cube")
+SETUPS_QUERY = """
+query($after: String) { setups(first: 50, after: $after) {
+  edges { node { id elements { type name } } } pageInfo { hasNextPage endCursor } } }
+"""
+UPSERT_QUERY = """
+mutation($input: JSONObject!) { upsertObjectInstance(input: $input) { objectInstance { id } } }
+"""
+FIND_QUERY = """
+query($d: String!, $i: String!) { objectInstance(dataset: $d, datasetId: $i) { id } }
+"""
+
+
+class ExplorationError(ValueError):
+    """A request the loop refuses before anything runs; the message names what is wrong."""
+
+
+@dataclass(frozen=True)
+class GoalBelief:
+    """One goal property's belief: label probabilities, or the log-normal's parameters."""
+
+    property: str
+    probabilities: Mapping[str, float] = field(default_factory=dict)
+    median: float | None = None
+    log_mean: float | None = None
+    log_std: float | None = None
+    weights: tuple[float, ...] = ()
+    log_means: tuple[float, ...] = ()
+    log_sds: tuple[float, ...] = ()
+    unit: str = ""
+
+    @classmethod
+    def from_result(cls, prop: str, result: PriorResult) -> GoalBelief:
+        """The belief of a ``belief`` answer (nothing known: empty)."""
+        if result.no_data:
+            return cls(prop, unit=result.unit)
+        if result.family == "dirichlet":
+            return cls(prop, {k: v.p for k, v in result.probabilities.items()})
+        params = result.parameters
+        return cls(
+            prop,
+            median=result.median,
+            log_mean=result.log_mean,
+            log_std=result.log_std,
+            weights=tuple(float(w) for w in params.get("weights", ())),
+            log_means=tuple(float(m) for m in params.get("logMeans", ())),
+            log_sds=tuple(float(s) for s in params.get("logSds", ())),
+            unit=result.unit,
+        )
+
+    @property
+    def known(self) -> bool:
+        """Whether anything is believed."""
+        return bool(self.probabilities) or self.median is not None
+
+    def summary(self) -> str:
+        """The top label with its probability, or the median with its coefficient of variation."""
+        if self.probabilities:
+            label, p = max(self.probabilities.items(), key=lambda kv: kv[1])
+            return f"{label} {p:.2f}"
+        if self.median is None:
+            return "nothing known"
+        cv = math.sqrt(math.expm1(min((self.log_std or 0.0) ** 2, 700.0)))
+        return f"{self.median:.4g} {self.unit} (cv {cv:.3f})"
+
+
+@dataclass(frozen=True)
+class Step:
+    """One step of the loop."""
+
+    index: int
+    action: str
+    why: str
+    predicted_gain: float | None
+    before: tuple[GoalBelief, ...]
+    after: tuple[GoalBelief, ...]
+    seconds: float
+    failed: str | None = None
+    uploaded: int = 0
+
+
+@dataclass
+class ExplorationRun:
+    """What one run of the loop did, with the simulated truth to score it against."""
+
+    object_name: str
+    object_id: str
+    goal: tuple[str, ...]
+    policy: str
+    seed: int
+    budget: int
+    truth: Mapping[str, Any]
+    start: tuple[GoalBelief, ...] = ()
+    steps: list[Step] = field(default_factory=list)
+    stopped: str = ""
+    notes: list[str] = field(default_factory=list)
+    experiment_dir: Path | None = None
+
+    def belief_after(self, k: int) -> tuple[GoalBelief, ...]:
+        """The goal's belief after ``k`` steps (the last one when the run stopped earlier)."""
+        if k <= 0 or not self.steps:
+            return self.start
+        return self.steps[min(k, len(self.steps)) - 1].after
+
+
+def check_request(goal: Sequence[str], budget: int, policy: str) -> tuple[str, ...]:
+    """The goal as a tuple; ExplorationError for an empty or repeated goal, a budget outside
+    1..``MAX_BUDGET`` or an unknown policy."""
+    names = tuple(g.strip() for g in goal if g.strip())
+    if not names:
+        raise ExplorationError("goal: name at least one property (--goal material,mass)")
+    if len(set(names)) != len(names):
+        raise ExplorationError(f"goal: a property is named twice in {list(names)}")
+    if isinstance(budget, bool) or not isinstance(budget, int) or not 1 <= budget <= MAX_BUDGET:
+        raise ExplorationError(f"budget: must be a whole number from 1 to {MAX_BUDGET}, got {budget!r}")
+    if policy not in POLICIES:
+        raise ExplorationError(f"policy: no policy {policy!r}: choose among {list(POLICIES)}")
+    return names
+
+
+def simulated_setup_id(client: Client) -> str | None:
+    """The global ID of the simulated lab's setup (``lab.SETUP``), None when not stored yet."""
+    wanted = {v for v in SETUP.values() if v}
+    after: str | None = None
+    while True:
+        page = client.query(SETUPS_QUERY, {"after": after})["setups"]
+        for edge in page["edges"]:
+            names = {e["name"] for e in edge["node"]["elements"]}
+            if wanted <= names and ALGORITHM in names:
+                return str(edge["node"]["id"])
+        if not page["pageInfo"]["hasNextPage"]:
+            return None
+        after = page["pageInfo"]["endCursor"]
+
+
+def calibrate(
+    client: Client,
+    uploader: Uploader,
+    work_dir: Path,
+    exclude: str,
+    seed: int = 0,
+    echo: Callable[[str], None] = print,
+) -> int:
+    """Run ``look`` and ``weigh`` on the :data:`CALIBRATION_OBJECTS` (less ``exclude``) onto
+    their YCB reference instances and upload them, so that the store holds the simulated
+    setup's methods and their sensor models have labelled evidence; how many were uploaded."""
+    from ipalm.sim.lab import run_lab
+
+    objects = [o for o in CALIBRATION_OBJECTS if o != exclude][:3]
+    echo(f"calibrating the simulated lab's sensors on {', '.join(objects)} (look, weigh)")
+    run = run_lab(
+        objects, ("look", "weigh"), seed=seed, out_dir=work_dir / "calibration", echo=lambda _: None
+    )
+    summary = uploader.upload(prepare(run.experiment_dirs).documents)
+    return summary.count("accepted") + summary.count("present")
+
+
+def _instance(client: Client, model: Any, onto_reference: bool, run_id: str) -> dict[str, str]:
+    """The object context the lab records onto (created on the server now)."""
+    if onto_reference:
+        context = {"dataset": "ycb", "dataset_id": model.row.ycb_id if model.row else model.name}
+    else:
+        context = {"dataset": EXPLORE_DATASET, "dataset_id": f"{model.name}-{run_id}"}
+        client.query(UPSERT_QUERY, {"input": context})
+    return context
+
+
+def _object_id(client: Client, context: Mapping[str, str]) -> str:
+    data = client.query(FIND_QUERY, {"d": context["dataset"], "i": context["dataset_id"]})
+    return str(data["objectInstance"]["id"])
+
+
+def _beliefs(client: Client, object_id: str, goal: Sequence[str]) -> tuple[GoalBelief, ...]:
+    client.invalidate()
+    out = []
+    for name in goal:
+        prop, _, element = name.partition(".")
+        out.append(GoalBelief.from_result(name, client.belief(object_id, prop, element or None)))
+    return tuple(out)
+
+
+def _choose(
+    policy: str,
+    answer: Mapping[str, Any],
+    setup_id: str | None,
+    available: Sequence[str],
+    step: int,
+    rng: np.random.Generator,
+) -> tuple[str, str, float | None] | None:
+    """The action, why, and its predicted gain (summed over its methods); None: nothing to run."""
+    gains: dict[str, float] = {}
+    order: list[str] = []
+    for row in answer["ranking"]:
+        action = METHOD_ACTION.get(row["method"])
+        if row["setupId"] != setup_id or action is None or action not in available:
+            continue
+        if action not in gains:
+            order.append(action)
+        gains[action] = gains.get(action, 0.0) + float(row["gain"])
+    if policy == "eig":
+        for state in answer["goals"]:
+            base = state["property"].partition(".")[0]
+            unread = state["kind"] == "cv" and state["value"] is None
+            if unread and GOAL_ACTION.get(base) in available:
+                action = GOAL_ACTION[base]
+                return action, f"{state['property']} has no belief yet: a first reading", None
+        if not order:
+            return None
+        best = order[0]
+        return best, "the best-ranked action the lab can run", gains[best]
+    if policy == "random":
+        action = str(rng.choice(list(available)))
+        return action, "drawn at random", gains.get(action)
+    remaining = [a for a in FIXED_ORDER if a in available]
+    action = remaining[(step - 1) % len(remaining)]
+    return action, "the fixed order", gains.get(action)
+
+
+def _record_failure(measure: Callable[[Any, dict[str, Any]], Any], reason: str) -> None:
+    """Let Butler record a failed run (``status.json`` failed, with the reason)."""
+    from ipalm.sim.actions import ActionFailed
+
+    class _Failed(Recorder):
+        def measure(self, measurement: dict[str, Any]) -> dict[str, Any]:
+            raise ActionFailed(reason)
+
+    try:
+        measure(_Failed(), {})
+    except ActionFailed:
+        pass
+
+
+def explore(
+    client: Client,
+    uploader: Uploader,
+    object_name: str,
+    goal: Sequence[str],
+    *,
+    budget: int = 6,
+    policy: str = "eig",
+    seed: int = 0,
+    work_dir: Path,
+    onto_reference: bool = False,
+    stop_at_hint: bool = True,
+    echo: Callable[[str], None] = print,
+) -> ExplorationRun:
+    """Explore ``object_name`` (a YCB model) in the simulated lab; see the module docstring.
+
+    ExplorationError, before any action runs, for an unknown object, goal property or policy
+    or a budget outside 1..100."""
+    from ipalm.sim.actions import ActionFailed
+    from ipalm.sim.assets import ModelError, UnknownObject, load_model
+    from ipalm.sim.lab import _canonical_material
+
+    names = check_request(goal, budget, policy)
+    try:
+        model = load_model(object_name)
+    except UnknownObject as exc:
+        raise ExplorationError(f"object: {exc}") from None
+    except ModelError as exc:
+        raise ExplorationError(f"object: {object_name}: {exc}") from None
+    truth = dict(model_truth(model))
+    truth["material"] = _canonical_material(truth["material"])
+    run_id = f"{policy}-s{seed}-{uuid.uuid4().hex[:8]}"
+    work_dir.mkdir(parents=True, exist_ok=True)
+    setup_id = simulated_setup_id(client)
+    if setup_id is None:
+        calibrate(client, uploader, work_dir, model.name, seed, echo)
+        setup_id = simulated_setup_id(client)
+    context = _instance(client, model, onto_reference, run_id)
+    object_id = _object_id(client, context)
+    try:
+        answer = client.next_actions(object_id, names, first=100)
+    except ClientError as exc:
+        raise ExplorationError(exc.message) from None
+    run = ExplorationRun(model.name, object_id, names, policy, seed, budget, truth)
+    run.start = _beliefs(client, object_id, names)
+    out_dir = work_dir / "explore" / run_id
+    out_dir.mkdir(parents=True, exist_ok=True)
+    setup_file = out_dir / "setup.json"
+    setup_file.write_text(json.dumps(SETUP, indent=1), "utf-8")
+    scratch = out_dir / "scratch"
+    scratch.mkdir(exist_ok=True)
+    butler = Butler(
+        keywords=("[INFO]",),
+        setup_file=setup_file,
+        session_parent_dir=out_dir,
+        data_variables=("self.data",),
+        create_new_exp_on_run=False,
+    )
+    run.experiment_dir = butler.experiment_dir
+    measure = butler(Recorder.measure)
+    recorder = Recorder()
+    rng = np.random.default_rng(action_seed(seed, model.name, "policy"))
+    failed: dict[str, str] = {}
+    reported: set[str] = set()
+    before = run.start
+    for k in range(1, budget + 1):
+        if k > 1:
+            answer = client.next_actions(object_id, names, first=100)
+        if stop_at_hint and answer["stop"]:
+            run.stopped = "the goal's stopping hint"
+            break
+        available = [a for a in ACTIONS if a not in failed]
+        choice = _choose(policy, answer, setup_id, available, k, rng) if available else None
+        if choice is None:
+            run.stopped = "no action the lab can run informs the goal"
+            break
+        action, why, predicted = choice
+        started = time.perf_counter()
+        reason = None
+        if action == "weigh" and not model.mass_known:
+            reason = "its mass is not known: nothing to compare with"
+        else:
+            try:
+                results = act(action, model, action_seed(seed, model.name, action, k))
+            except ActionFailed as exc:
+                reason = str(exc)
+        uploaded = 0
+        if reason is not None:
+            failed[action] = reason
+            _record_failure(measure, reason)
+        else:
+            for prop, result in results:
+                record_result(
+                    measure,
+                    recorder,
+                    action,
+                    prop,
+                    result,
+                    context,
+                    scratch,
+                    f"{action}_{k}",
+                    with_pose=True,
+                )
+        assert butler.experiment_dir is not None
+        prepared = prepare([butler.experiment_dir])
+        for outcome in prepared.refused:
+            if outcome.source in reported:
+                continue
+            reported.add(outcome.source)
+            if reason is None:  # a refusal other than the recorded failure: say it
+                run.notes.append(f"{outcome.source}: refused: {'; '.join(outcome.reasons)}")
+        summary = uploader.upload(prepared.documents)
+        uploaded = summary.count("accepted")
+        for line in summary.lines()[1:]:
+            run.notes.append(line)
+        after = _beliefs(client, object_id, names)
+        step = Step(
+            k, action, why, predicted, before, after, time.perf_counter() - started, reason, uploaded
+        )
+        run.steps.append(step)
+        echo(format_step(step))
+        before = after
+    else:
+        run.stopped = "the budget"
+    return run
+
+
+def format_step(step: Step) -> str:
+    """One line per step: the action, why, predicted gain, the goal before and after, time."""
+    gain = "" if step.predicted_gain is None else f", predicted gain {step.predicted_gain:.3f} nats"
+    moves = "; ".join(
+        f"{b.property} {b.summary()} -> {a.summary()}"
+        for b, a in zip(step.before, step.after, strict=True)
+    )
+    head = f"step {step.index}: {step.action} ({step.why}{gain})"
+    if step.failed:
+        head += f" FAILED: {step.failed} (recorded, not uploaded)"
+    return f"{head}; {moves}; {step.seconds:.2f} s; uploaded {step.uploaded}"
+
+
+def print_run(run: ExplorationRun, echo: Callable[[str], None] = print) -> None:
+    """The run's end: why it stopped, the final belief against the simulated truth, notes."""
+    echo(f"stopped after {len(run.steps)} steps: {run.stopped}")
+    final = run.belief_after(len(run.steps))
+    echo("belief: " + "; ".join(f"{b.property} {b.summary()}" for b in final))
+    mass = run.truth.get("mass_kg")
+    echo(
+        f"simulated truth: material {run.truth.get('material')}"
+        + (f", mass {mass:.4g} kg" if mass is not None else "")
+    )
+    for note in run.notes:
+        echo(f"  {note}")
