@@ -234,6 +234,29 @@ def build_parser() -> argparse.ArgumentParser:
     nxt.add_argument("--actions", help="only these actions, comma-separated (ctu:density,...)")
     nxt.add_argument("--first", type=int, default=20, help="how many to list (default 20)")
     _store_arg(nxt)
+    run = explore_commands.add_parser(
+        "run",
+        help="explore a YCB object in the simulated lab: ask nextActions, act, upload, re-ask",
+    )
+    run.add_argument("object", help="a YCB model, such as 005_tomato_soup_can, 005 or mug")
+    run.add_argument(
+        "--goal", required=True, help="goal properties, comma-separated (material,mass)"
+    )
+    run.add_argument("--budget", type=int, default=6, help="at most this many actions (1-100)")
+    run.add_argument("--policy", choices=("eig", "random", "fixed"), default="eig")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument(
+        "--no-stop", action="store_true", help="spend the whole budget (ignore the stop hint)"
+    )
+    run.add_argument("--server", help="a running server (default: start one)")
+    run.add_argument("--token", help="a token for --server (default: $IPALM_TOKEN)")
+    run.add_argument(
+        "--out",
+        type=Path,
+        default=Path("ipalm-explore"),
+        help="work folder (default ./ipalm-explore)",
+    )
+    _store_arg(run, "sqlite:///OUT/ipalm.db in the --out folder", "OUT/files")
 
     store = commands.add_parser("store", help="set up or inspect the store")
     store_commands = store.add_subparsers(dest="store_command", metavar="ACTION", required=True)
@@ -350,6 +373,65 @@ def _demo(args: argparse.Namespace) -> int:
         return 1
     print_report(report)
     return 0 if report.ok else 1
+
+
+def _explore_run(args: argparse.Namespace) -> int:
+    try:
+        from ipalm.sim.exploration import (
+            ExplorationError,
+            check_request,
+            explore,
+            print_run,
+            resolve_object,
+        )
+    except ImportError as exc:
+        print(
+            f"ipalm explore run needs the sim extra (pip install -e '.[sim]'): {exc}",
+            file=sys.stderr,
+        )
+        return 1
+    import contextlib
+
+    from ipalm.client import Client, ClientError
+    from ipalm.demo import demo_store, local_server
+    from ipalm.graph import StoreUnavailable
+    from ipalm.ingest.uploader import Uploader
+
+    server = args.server
+    token = args.token if args.token is not None else os.environ.get("IPALM_TOKEN")
+    try:
+        goal = check_request(args.goal.split(","), args.budget, args.policy)
+        resolve_object(args.object)
+        if server is not None and not token:
+            raise ExplorationError(f"a server ({server}) needs a token: --token or $IPALM_TOKEN")
+        args.out.mkdir(parents=True, exist_ok=True)
+        with contextlib.ExitStack() as stack:
+            if server is None:
+                url, files = demo_store(
+                    args.out, args.store, Path(args.files) if args.files else None
+                )
+                server, token = stack.enter_context(local_server(url, files))
+            client = stack.enter_context(Client(server, token, max_age=0.0))
+            uploader = stack.enter_context(Uploader(server, token, args.out / "uploaded.jsonl"))
+            run = explore(
+                client,
+                uploader,
+                args.object,
+                goal,
+                budget=args.budget,
+                policy=args.policy,
+                seed=args.seed,
+                work_dir=args.out,
+                stop_at_hint=not args.no_stop,
+            )
+    except StoreUnavailable as exc:
+        print(f"ipalm explore run: {_one_line(exc)}; {STORE_HINT}", file=sys.stderr)
+        return 1
+    except (ValueError, ClientError) as exc:
+        print(f"ipalm explore run: {exc}", file=sys.stderr)
+        return 1
+    print_run(run)
+    return 0
 
 
 def _priors(store: GraphStore, args: argparse.Namespace) -> int:
@@ -566,6 +648,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _upload(args)
     if args.command == "demo":
         return _demo(args)
+    if args.command == "explore" and args.explore_command == "run":
+        return _explore_run(args)
     from ipalm.graph import IpalmError, StoreUnavailable
 
     if args.command == "bench":

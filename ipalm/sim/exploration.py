@@ -23,6 +23,8 @@ instance; ``onto_reference`` records onto the seeded YCB instance instead.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import time
@@ -34,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from ipalm.client import Client, ClientError, PriorResult
+from ipalm.client import Client, ClientError, NotFoundError, PriorResult
 from ipalm.ingest.recorder import Butler
 from ipalm.ingest.sources import prepare
 from ipalm.ingest.uploader import Uploader
@@ -87,6 +89,12 @@ query($d: String!, $i: String!) { objectInstance(dataset: $d, datasetId: $i) { i
 """
 
 
+def quiet() -> contextlib.redirect_stdout[io.StringIO]:
+    """Swallow what the recorded actions print (Butler reads their ``[INFO]`` lines; the loop
+    prints its own line per step)."""
+    return contextlib.redirect_stdout(io.StringIO())
+
+
 class ExplorationError(ValueError):
     """A request the loop refuses before anything runs; the message names what is wrong."""
 
@@ -124,7 +132,6 @@ class GoalBelief:
             unit=result.unit,
         )
 
-    @property
     def known(self) -> bool:
         """Whether anything is believed."""
         return bool(self.probabilities) or self.median is not None
@@ -188,10 +195,38 @@ def check_request(goal: Sequence[str], budget: int, policy: str) -> tuple[str, .
     if len(set(names)) != len(names):
         raise ExplorationError(f"goal: a property is named twice in {list(names)}")
     if isinstance(budget, bool) or not isinstance(budget, int) or not 1 <= budget <= MAX_BUDGET:
-        raise ExplorationError(f"budget: must be a whole number from 1 to {MAX_BUDGET}, got {budget!r}")
+        raise ExplorationError(
+            f"budget: must be a whole number from 1 to {MAX_BUDGET}, got {budget!r}"
+        )
     if policy not in POLICIES:
         raise ExplorationError(f"policy: no policy {policy!r}: choose among {list(POLICIES)}")
     return names
+
+
+def resolve_object(name: str) -> str:
+    """The YCB model name of ``name`` (a model name, id or table name); ExplorationError
+    naming it otherwise. Cheap: no model is built."""
+    from ipalm.sim.assets import UnknownObject, resolve_name
+
+    try:
+        return resolve_name(name)
+    except UnknownObject as exc:
+        raise ExplorationError(f"object: {exc}") from None
+
+
+def check_goal(client: Client, model: Any, goal: Sequence[str]) -> None:
+    """Ask ``nextActions`` of the object's YCB reference instance (when the store has it) so
+    that an unknown goal property is refused before anything is created or run."""
+    from ipalm.sim.assets import dataset_id
+
+    try:
+        ref = _object_id(client, {"dataset": "ycb", "dataset_id": dataset_id(model.name)})
+    except NotFoundError:
+        return
+    try:
+        client.next_actions(ref, goal, first=1)
+    except ClientError as exc:
+        raise ExplorationError(f"{exc.code}: {exc.message}") from None
 
 
 def simulated_setup_id(client: Client) -> str | None:
@@ -224,9 +259,14 @@ def calibrate(
 
     objects = [o for o in CALIBRATION_OBJECTS if o != exclude][:3]
     echo(f"calibrating the simulated lab's sensors on {', '.join(objects)} (look, weigh)")
-    run = run_lab(
-        objects, ("look", "weigh"), seed=seed, out_dir=work_dir / "calibration", echo=lambda _: None
-    )
+    with quiet():
+        run = run_lab(
+            objects,
+            ("look", "weigh"),
+            seed=seed,
+            out_dir=work_dir / "calibration",
+            echo=lambda _: None,
+        )
     summary = uploader.upload(prepare(run.experiment_dirs).documents)
     return summary.count("accepted") + summary.count("present")
 
@@ -292,18 +332,20 @@ def _choose(
     return action, "the fixed order", gains.get(action)
 
 
-def _record_failure(measure: Callable[[Any, dict[str, Any]], Any], reason: str) -> None:
+def failed_measure(self: Recorder, measurement: dict[str, Any]) -> dict[str, Any]:
+    """The action that failed, as Butler records it: it raises the failure's reason
+    (``measurement["reason"]``), so Butler writes ``status.json`` "failed" with it."""
+    from ipalm.sim.actions import ActionFailed
+
+    raise ActionFailed(measurement["reason"])
+
+
+def _record_failure(fail: Callable[[Any, dict[str, Any]], Any], reason: str) -> None:
     """Let Butler record a failed run (``status.json`` failed, with the reason)."""
     from ipalm.sim.actions import ActionFailed
 
-    class _Failed(Recorder):
-        def measure(self, measurement: dict[str, Any]) -> dict[str, Any]:
-            raise ActionFailed(reason)
-
-    try:
-        measure(_Failed(), {})
-    except ActionFailed:
-        pass
+    with contextlib.suppress(ActionFailed):
+        fail(Recorder(), {"reason": reason})
 
 
 def explore(
@@ -330,11 +372,10 @@ def explore(
 
     names = check_request(goal, budget, policy)
     try:
-        model = load_model(object_name)
-    except UnknownObject as exc:
-        raise ExplorationError(f"object: {exc}") from None
-    except ModelError as exc:
+        model = load_model(resolve_object(object_name))
+    except (UnknownObject, ModelError) as exc:
         raise ExplorationError(f"object: {object_name}: {exc}") from None
+    check_goal(client, model, names)
     truth = dict(model_truth(model))
     truth["material"] = _canonical_material(truth["material"])
     run_id = f"{policy}-s{seed}-{uuid.uuid4().hex[:8]}"
@@ -348,7 +389,7 @@ def explore(
     try:
         answer = client.next_actions(object_id, names, first=100)
     except ClientError as exc:
-        raise ExplorationError(exc.message) from None
+        raise ExplorationError(f"{exc.code}: {exc.message}") from None
     run = ExplorationRun(model.name, object_id, names, policy, seed, budget, truth)
     run.start = _beliefs(client, object_id, names)
     out_dir = work_dir / "explore" / run_id
@@ -366,6 +407,7 @@ def explore(
     )
     run.experiment_dir = butler.experiment_dir
     measure = butler(Recorder.measure)
+    fail = butler(failed_measure)
     recorder = Recorder()
     rng = np.random.default_rng(action_seed(seed, model.name, "policy"))
     failed: dict[str, str] = {}
@@ -395,20 +437,22 @@ def explore(
         uploaded = 0
         if reason is not None:
             failed[action] = reason
-            _record_failure(measure, reason)
+            with quiet():
+                _record_failure(fail, reason)
         else:
             for prop, result in results:
-                record_result(
-                    measure,
-                    recorder,
-                    action,
-                    prop,
-                    result,
-                    context,
-                    scratch,
-                    f"{action}_{k}",
-                    with_pose=True,
-                )
+                with quiet():
+                    record_result(
+                        measure,
+                        recorder,
+                        action,
+                        prop,
+                        result,
+                        context,
+                        scratch,
+                        f"{action}_{k}",
+                        with_pose=True,
+                    )
         assert butler.experiment_dir is not None
         prepared = prepare([butler.experiment_dir])
         for outcome in prepared.refused:
@@ -423,7 +467,15 @@ def explore(
             run.notes.append(line)
         after = _beliefs(client, object_id, names)
         step = Step(
-            k, action, why, predicted, before, after, time.perf_counter() - started, reason, uploaded
+            k,
+            action,
+            why,
+            predicted,
+            before,
+            after,
+            time.perf_counter() - started,
+            reason,
+            uploaded,
         )
         run.steps.append(step)
         echo(format_step(step))

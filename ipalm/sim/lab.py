@@ -469,7 +469,10 @@ def run_lab(
                 try:
                     with timed(run.seconds, action):
                         results = act(
-                            action, model, action_seed(seed, model.name, action, repeat), noise_scale
+                            action,
+                            model,
+                            action_seed(seed, model.name, action, repeat),
+                            noise_scale,
                         )
                 except ActionFailed as exc:
                     run.skipped.append((what, str(exc)))

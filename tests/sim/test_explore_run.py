@@ -1,0 +1,193 @@
+"""``ipalm explore run``: the closed exploration loop in the simulated lab, on both backends.
+
+Each test explores one object for 2-3 steps through a real uvicorn over the store (SQLite, then
+Neo4j): ask ``nextActions``, run the action, record it through Butler, upload, re-ask.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("pybullet")
+
+from ipalm.client import Client
+from ipalm.graph.model import MeasurementFilter, MeasurementRecord
+from ipalm.graph.store import GraphStore
+from ipalm.ingest.uploader import Uploader
+from ipalm.priors.seed import seed_reference_data
+from ipalm.schema import auth
+from ipalm.sim.exploration import (
+    EXPLORE_DATASET,
+    ExplorationError,
+    check_request,
+    explore,
+    format_step,
+)
+from ipalm.sim.lab import ACTIONS
+from tests.cli_runner import run_ipalm
+from tests.live_server import serve_in_thread
+from tests.snapshots import StoreSnapshots
+
+pytestmark = pytest.mark.slow  # the simulated lab end to end
+
+
+@dataclass
+class Lab:
+    """A served store with the reference data, a client and an uploader of ``explorer``."""
+
+    store: GraphStore
+    client: Client
+    uploader: Uploader
+    work: Path
+
+
+def _seed(store: GraphStore) -> str:
+    store.create_user("explorer", "explorer@example.org", "CTU")
+    seed_reference_data(store)
+    token = auth.new_token()
+    store.create_token("explorer", auth.token_hash(token), "test")
+    return token
+
+
+@pytest.fixture(params=["sqlite", "neo4j"])
+def lab(
+    request: pytest.FixtureRequest, tmp_path: Path, store_snapshots: StoreSnapshots
+) -> Iterator[Lab]:
+    store, token = store_snapshots.restore(request.param, "explore", _seed, tmp_path, request)
+    with (
+        serve_in_thread(store.url, tmp_path / "files") as base,
+        Client(base, token, max_age=0.0) as client,
+        Uploader(base, token, tmp_path / "uploaded.jsonl") as uploader,
+    ):
+        yield Lab(store, client, uploader, tmp_path / "work")
+
+
+def _explored(store: GraphStore, dataset_id_prefix: str) -> list[MeasurementRecord]:
+    page = store.list_measurements(MeasurementFilter(), first=200)
+    return [
+        m
+        for m in page.items
+        if m.object_instance.dataset == EXPLORE_DATASET
+        and (m.object_instance.dataset_id or "").startswith(dataset_id_prefix)
+    ]
+
+
+def test_the_eig_loop_acts_uploads_and_narrows_the_goal(lab: Lab) -> None:
+    lines: list[str] = []
+    run = explore(
+        lab.client,
+        lab.uploader,
+        "005_tomato_soup_can",
+        ["material", "mass"],
+        budget=2,
+        policy="eig",
+        seed=1,
+        work_dir=lab.work,
+        stop_at_hint=False,
+        echo=lines.append,
+    )
+    assert run.stopped == "the budget" and len(run.steps) == 2
+    steps = [line for line in lines if line.startswith("step ")]
+    assert len(steps) == 2 and steps[0].startswith("step 1: ")
+    actions = [s.action for s in run.steps]
+    assert set(actions) <= set(ACTIONS) and all(s.failed is None for s in run.steps)
+    # Weighing is the largest gain on a goal holding mass; the loop takes it within two steps.
+    assert "weigh" in actions
+    weighed = run.steps[actions.index("weigh")]
+    mass_before = weighed.before[1]
+    mass_after = weighed.after[1]
+    assert mass_after.median is not None and mass_before.log_std is not None
+    assert mass_after.median == pytest.approx(run.truth["mass_kg"], rel=0.05)
+    assert (mass_after.log_std or 0.0) < mass_before.log_std / 10
+    assert weighed.predicted_gain is not None and weighed.predicted_gain > 0
+    # Every step's reading is stored once, on the explored instance, and nowhere else.
+    measured = _explored(lab.store, "005_tomato_soup_can-eig-s1-")
+    assert len(measured) == sum(s.uploaded for s in run.steps) >= 2
+    assert len({m.object_instance.id for m in measured}) == 1
+
+
+def test_a_failed_action_is_recorded_with_its_reason_and_never_uploaded(lab: Lab) -> None:
+    # The mug is wider than the gripper's stroke: fixed order is look, squeeze, weigh.
+    run = explore(
+        lab.client,
+        lab.uploader,
+        "025_mug",
+        ["material"],
+        budget=2,
+        policy="fixed",
+        seed=0,
+        work_dir=lab.work,
+        stop_at_hint=False,
+        echo=lambda _: None,
+    )
+    looked, squeezed = run.steps
+    assert looked.action == "look" and looked.failed is None and looked.uploaded == 2
+    assert squeezed.action == "squeeze" and squeezed.uploaded == 0
+    assert squeezed.failed is not None and "stroke" in squeezed.failed
+    assert "FAILED" in format_step(squeezed) and "not uploaded" in format_step(squeezed)
+    assert run.experiment_dir is not None
+    statuses = [json.loads(p.read_text()) for p in run.experiment_dir.glob("*/status.json")]
+    failed = [s for s in statuses if s.get("status") == "failed"]
+    assert len(failed) == 1 and "stroke" in failed[0]["error"]
+    measured = _explored(lab.store, "025_mug-fixed-s0-")
+    assert len(measured) == 2  # the look's two labels; nothing of the squeeze
+    assert not any(e.property == "stiffness" for m in measured for e in m.estimates)
+
+
+def test_an_unknown_goal_property_is_not_found_before_anything_runs(lab: Lab) -> None:
+    with pytest.raises(ExplorationError, match=r"NOT_FOUND.*wetness"):
+        explore(
+            lab.client,
+            lab.uploader,
+            "061_foam_brick",
+            ["wetness"],
+            budget=2,
+            work_dir=lab.work,
+            echo=lambda _: None,
+        )
+    assert _explored(lab.store, "061_foam_brick") == []
+
+
+@pytest.mark.parametrize(
+    ("goal", "budget", "policy", "message"),
+    [
+        (["material"], 0, "eig", "budget: must be a whole number from 1 to 100, got 0"),
+        (["material"], 101, "eig", "budget: must be a whole number from 1 to 100, got 101"),
+        ([], 3, "eig", "goal: name at least one property"),
+        (["mass", "mass"], 3, "eig", "goal: a property is named twice"),
+        (["mass"], 3, "greedy", "policy: no policy 'greedy'"),
+    ],
+)
+def test_bad_requests_are_refused(goal: list[str], budget: int, policy: str, message: str) -> None:
+    with pytest.raises(ExplorationError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        check_request(goal, budget, policy)
+
+
+def test_the_command_refuses_a_budget_out_of_range_before_starting_a_server(
+    tmp_path: Path,
+) -> None:
+    done = run_ipalm(
+        "explore",
+        "run",
+        "005",
+        "--goal",
+        "material,mass",
+        "--budget",
+        "101",
+        "--out",
+        str(tmp_path),
+    )
+    assert done.returncode == 1
+    assert "budget: must be a whole number from 1 to 100, got 101" in done.stderr
+    assert not (tmp_path / "ipalm.db").exists()
+
+
+def test_the_command_refuses_an_unknown_object(tmp_path: Path) -> None:
+    done = run_ipalm("explore", "run", "no_such_thing", "--goal", "mass", "--out", str(tmp_path))
+    assert done.returncode == 1
+    assert "object:" in done.stderr and "no_such_thing" in done.stderr
