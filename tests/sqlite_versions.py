@@ -25,6 +25,7 @@ UNDO: dict[int, tuple[tuple[str, ...], tuple[str, ...]]] = {
     8: (("attempts",), ()),
     9: ((), ()),
     10: ((), ()),
+    11: ((), ()),
 }
 
 #: Per migration that changed a table in place: the SQL that puts the old table back.
@@ -75,6 +76,23 @@ CREATE INDEX same_object_b ON same_object(b);
     10: """
 DROP INDEX attempts_expires;
 ALTER TABLE attempts DROP COLUMN expires;
+""",
+    11: """
+DELETE FROM scores WHERE submission_id IN (SELECT s.id FROM submissions s
+    JOIN benchmark_tasks t ON t.name = s.task WHERE t.kind = 'exploration');
+DELETE FROM submissions WHERE task IN (SELECT name FROM benchmark_tasks
+    WHERE kind = 'exploration');
+DELETE FROM benchmark_tasks WHERE kind = 'exploration';
+CREATE TABLE benchmark_tasks_v10 (
+    name TEXT PRIMARY KEY,
+    property TEXT NOT NULL,
+    kind TEXT NOT NULL CHECK (kind IN ('continuous', 'categorical')),
+    body TEXT NOT NULL,
+    created TEXT NOT NULL
+);
+INSERT INTO benchmark_tasks_v10 SELECT * FROM benchmark_tasks;
+DROP TABLE benchmark_tasks;
+ALTER TABLE benchmark_tasks_v10 RENAME TO benchmark_tasks;
 """,
 }
 

@@ -23,6 +23,8 @@ def seed_benchmark(store: GraphStore) -> dict[str, int]:
     counts["tasks"] += len(install_tasks(store, extra)) if extra else 0
     for record in store.benchmark_tasks():
         task = BenchmarkTask.from_record(record)
+        if task.kind == "exploration":  # scored runs of the loop (bench/explore.py), no rows
+            continue
         counts["baselines"] += int(submit_baseline(store, task)[1])
         counts["derived"] += sum(created for _, created in submit_derived(store, task))
     return counts

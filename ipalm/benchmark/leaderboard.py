@@ -9,7 +9,12 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from ipalm.benchmark.metrics import DEFAULT_METRIC, MetricInfo, metric_infos
+from ipalm.benchmark.metrics import (
+    DEFAULT_METRIC,
+    EXPLORATION_METRICS,
+    MetricInfo,
+    metric_infos,
+)
 from ipalm.benchmark.tasks import BenchmarkTask, load_task, task_and_modality
 from ipalm.graph.errors import DocumentError, FieldError
 from ipalm.graph.model import JsonObject, SubmissionRecord
@@ -21,6 +26,7 @@ TIE_DIGITS = 12
 METRIC_KEYS = {
     "continuous": ("mae", "rmse", "mre", "nll", "crps", "coverage68", "coverage95"),
     "categorical": ("accuracy", "log_loss", "brier", "ece"),
+    "exploration": tuple(i.key for i in EXPLORATION_METRICS),
 }
 
 

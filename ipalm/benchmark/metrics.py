@@ -63,12 +63,27 @@ CATEGORICAL_METRICS = (
     MetricInfo("ece", True, f"expected calibration error of the top label ({ECE_BINS} bins)"),
     MetricInfo("time_per_estimate", True, "mean time_s per estimate, seconds"),
 )
+#: An exploration policy's metrics (``ipalm.benchmark.exploration``), after k actions.
+EXPLORATION_METRICS = (
+    MetricInfo("log_loss_2", True, "mean -ln p(true material) after 2 actions, nats"),
+    MetricInfo("log_loss_1", True, "mean -ln p(true material) after 1 action, nats"),
+    MetricInfo("log_loss_4", True, "mean -ln p(true material) after 4 actions, nats"),
+    MetricInfo("log_loss_6", True, "mean -ln p(true material) after 6 actions, nats"),
+    MetricInfo("crps_mass_2", True, "mean CRPS of the mass belief after 2 actions, kg"),
+    MetricInfo("crps_mass_6", True, "mean CRPS of the mass belief after 6 actions, kg"),
+    MetricInfo(
+        "steps_to_0_9", True, "mean actions until p(true material) >= 0.9 (budget + 1: never)"
+    ),
+    MetricInfo("reached_0_9", False, "share of runs that put >= 0.9 on the true material"),
+)
 #: The metric a leaderboard is ordered by unless asked otherwise.
-DEFAULT_METRIC = {"continuous": "crps", "categorical": "log_loss"}
+DEFAULT_METRIC = {"continuous": "crps", "categorical": "log_loss", "exploration": "log_loss_2"}
 
 
 def metric_infos(kind: str) -> tuple[MetricInfo, ...]:
-    """The metrics of a task kind (``continuous`` or ``categorical``)."""
+    """The metrics of a task kind (``continuous``, ``categorical`` or ``exploration``)."""
+    if kind == "exploration":
+        return EXPLORATION_METRICS
     return CONTINUOUS_METRICS if kind == "continuous" else CATEGORICAL_METRICS
 
 

@@ -193,6 +193,16 @@ def submit_file(
     if version is not None:
         version = _text(version, "version", errors, MAX_NAME_LENGTH) or None
     the_task, modality = task_and_modality(store, task, modality, errors)
+    if the_task.kind == "exploration":
+        raise DocumentError(
+            [
+                FieldError(
+                    "task",
+                    f"{task!r} is an exploration task: its entries are scored runs of the"
+                    " exploration loop (bench/explore.py), not files of estimates",
+                )
+            ]
+        )
     parsed = parse_submission(text, the_task, label_aliases(store, the_task))
     if not parsed.estimates:
         problems = [FieldError(f"file.{e.path}", e.message) for e in parsed.rejected]

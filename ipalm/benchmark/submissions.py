@@ -60,6 +60,8 @@ class ParsedSubmission:
 
 def columns(task: BenchmarkTask) -> tuple[str, ...]:
     """The header a task's submission files have."""
+    if task.kind == "exploration":  # scored runs of the loop, no file of estimates
+        return ()
     return CONTINUOUS_COLUMNS if task.kind == "continuous" else CATEGORICAL_COLUMNS
 
 

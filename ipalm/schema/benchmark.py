@@ -133,6 +133,10 @@ class LeaderboardEntry:
     ece: float | None
     time_per_estimate: float | None
     ci: JSONObject = strawberry.field(description="95 % bootstrap intervals, by metric.")
+    metrics: JSONObject = strawberry.field(
+        description="Every metric of the task's kind by key (its task's metrics list names"
+        " them; an exploration task's are only here), null where undefined."
+    )
     row_problems: list[RowProblem]
     _record: strawberry.Private[m.SubmissionRecord]
 
@@ -185,6 +189,10 @@ def entry_type(entry: lb.Entry) -> LeaderboardEntry:
         ece=f("ece"),
         time_per_estimate=f("time_per_estimate"),
         ci=cast(JSONObject, score.get("ci") or {}),
+        metrics=cast(
+            JSONObject,
+            {i.key: f(i.key) for i in metric_infos(str(score.get("kind", "continuous")))},
+        ),
         row_problems=[
             RowProblem(line=int(r["line"]), path=str(r["path"]), message=str(r["message"]))
             for r in s.rejected
