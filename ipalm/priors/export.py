@@ -16,9 +16,12 @@
   setup's squeeze scale, with ``setup``).
 - **Volume per category** (cm^3): the category's volume prior, moment-matched; where ipalm has no
   volume of the category (nor of its ancestors), the stock actsel value, with a note.
-- **Sensor models** (actions' cfm): the soft confusion matrix of the setup's classifier
-  estimates of instances whose label is known from ground truth (summed output vectors per true
-  label, +0.5 per cell); without such evaluations, uniform (an uninformative sensor), noted.
+- **Sensor models** (actions' cfm): the sensor models of ``ipalm.priors.sensors`` (the CTU
+  lab's measured matrices for its 2022 setups, updated by the graph's estimates of objects of
+  known label, Dirichlet-smoothed over a stated default) of every setup and method whose
+  estimates the sensor names (of the setup, with ``setup``), projected onto actsel's labels
+  (:func:`project_confusion`) and averaged weighted by their estimates; uniform (an
+  uninformative sensor) only when no such estimates exist, noted.
   The density and elasticity errors: the median std of the setup's estimates, else stock.
 """
 
@@ -28,7 +31,7 @@ import json
 import math
 import os
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -38,16 +41,19 @@ import numpy as np
 import numpy.typing as npt
 
 from ipalm.graph.errors import DocumentError, FieldError, NotFound
-from ipalm.graph.evidence import LabelStat, hard_label_counts
+from ipalm.graph.evidence import LabelStat
 from ipalm.graph.model import ObjectFilter
 from ipalm.graph.store import GraphStore
 from ipalm.priors import actsel
 from ipalm.priors.lookup import (
     PriorAnswer,
+    _property,
+    _Reads,
     categorical_prior,
     category_prior,
     material_prior,
 )
+from ipalm.priors.sensors import ConfusionModel, confusion_model, method_of
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -204,49 +210,88 @@ def _volumes(store: GraphStore, notes: list[str]) -> actsel.ActselGaussians:
     return actsel.ActselGaussians(np.array(means), np.array(stds))
 
 
-def _hard_labels(rows: Sequence[LabelStat]) -> dict[str, str]:
-    """The instances whose label is settled by ground truth (one label), with that label."""
-    counts = hard_label_counts(rows)
-    return {oid: next(iter(labels)) for oid, labels in counts.items() if len(labels) == 1}
+def _actsel_vector(label: str, prop: str) -> FloatArray | None:
+    """An ipalm label as a distribution over actsel's labels (materials through
+    :data:`MATERIAL_MAP`, categories by name); None when actsel has no counterpart."""
+    if prop == "material":
+        if label not in MATERIAL_MAP:
+            return None
+        return _map_materials({label: 1.0}, label, [])
+    names = actsel.ACTSEL_CATEGORIES
+    if label not in names:
+        return None
+    return np.array([1.0 if c == label else 0.0 for c in names])
+
+
+def project_confusion(model: ConfusionModel) -> tuple[FloatArray, int]:
+    """A sensor model's ``[reported][true]`` matrix over ipalm's labels as one over actsel's:
+    each actsel true label's column is the mean of the columns of the ipalm labels that map
+    onto it, its reports mapped onto actsel's labels (reports with no counterpart dropped, the
+    column renormalised); a label no ipalm label maps onto gets a uniform column. Returns the
+    matrix and how many actsel labels were covered."""
+    n = actsel.N_MATERIALS if model.property == "material" else actsel.N_CATEGORIES
+    vectors = [_actsel_vector(label, model.property) for label in model.labels]
+    report = np.zeros((n, len(model.labels)))  # actsel reported x ipalm reported
+    for i, v in enumerate(vectors):
+        if v is not None:
+            report[:, i] = v
+    out = np.full((n, n), 1.0 / n)
+    weights = np.zeros(n)
+    columns = np.zeros((n, n))
+    for j, v in enumerate(vectors):
+        if v is None:
+            continue
+        col = report @ model.matrix[:, j]
+        if col.sum() <= 0.0:
+            continue
+        columns += np.outer(col / col.sum(), v)
+        weights += v
+    covered = weights > 0
+    out[:, covered] = columns[:, covered] / columns[:, covered].sum(axis=0)
+    return out, int(covered.sum())
 
 
 def _confusion(store: GraphStore, sensor: str, setup: str | None, notes: list[str]) -> FloatArray:
+    """The actsel confusion matrix of ``sensor``: the sensor models (``ipalm.priors.sensors``)
+    of every (setup, method) whose estimates the sensor's words name (of ``setup`` only, when
+    given), projected onto actsel's labels and averaged weighted by their estimates; uniform
+    (an uninformative sensor) when no setup has such estimates."""
     prop, words = SENSOR_METHODS[sensor]
     names = actsel.ACTSEL_MATERIALS if prop == "material" else actsel.ACTSEL_CATEGORIES
     n = len(names)
-    rows = store.label_stats(prop)
-    truth = _hard_labels(rows)
-    counts = np.zeros((n, n))
-    evaluated = 0
+    reads = _Reads(store)
+    rows = reads.label_stats(prop)
+    groups: dict[tuple[str, str], list[LabelStat]] = {}
     for r in rows:
-        if r.n == 0 or r.object_id not in truth or (setup is not None and r.setup_id != setup):
+        if r.n == 0 or (setup is not None and r.setup_id != setup):
             continue
-        method = r.source.split("method ", 1)[-1].split(",", 1)[0]
-        if not any(word in method for word in words):
+        method = method_of(r.source)
+        if method.startswith("reference") or not any(word in method for word in words):
             continue
-        if prop == "material":
-            true_vec = _map_materials({truth[r.object_id]: 1.0}, sensor, [])
-            predicted = _map_materials({k: v / r.n for k, v in r.total.items()}, sensor, [])
-        else:
-            if truth[r.object_id] not in names:
-                continue
-            true_vec = np.array([1.0 if c == truth[r.object_id] else 0.0 for c in names])
-            mass = {k: v / r.n for k, v in r.total.items() if k in names}
-            if not mass:
-                continue
-            predicted = np.array([mass.get(c, 0.0) for c in names])
-            predicted /= predicted.sum()
-        counts += r.n * np.outer(predicted, true_vec)
-        evaluated += r.n
-    if evaluated == 0:
+        groups.setdefault((r.setup_id, method), []).append(r)
+    if not groups:
         notes.append(
-            f"{sensor}: no evaluated estimates (classifier outputs for instances with a"
-            " ground-truth label): a uniform, uninformative confusion matrix"
+            f"{sensor}: no estimates of a {'/'.join(words)} method"
+            f"{' of the setup' if setup else ''}: a uniform, uninformative confusion matrix"
         )
         return np.full((n, n), 1.0 / n)
-    notes.append(f"{sensor}: soft confusion matrix of {evaluated} evaluated estimate(s)")
-    smoothed = counts + SMOOTHING
-    return actsel.floor_columns(smoothed / smoothed.sum(axis=0), actsel.PROBABILITY_FLOOR)
+    definition = _property(reads, prop)
+    total = np.zeros((n, n))
+    weight = 0.0
+    described = []
+    for (setup_id, method), group in sorted(groups.items()):
+        model = confusion_model(reads, definition, setup_id, method, group)
+        matrix, covered = project_confusion(model)
+        estimates = float(sum(r.n for r in group))
+        total += estimates * matrix
+        weight += estimates
+        described.append(
+            f"{method} of setup {setup_id} ({model.source}, {model.estimates} evaluated"
+            f" estimate(s) of {model.objects} object(s) of known label, {covered} of {n}"
+            " actsel labels covered)"
+        )
+    notes.append(f"{sensor}: the sensor model of " + "; ".join(described))
+    return actsel.floor_columns(total / weight, actsel.PROBABILITY_FLOOR)
 
 
 def _error(

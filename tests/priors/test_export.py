@@ -155,3 +155,68 @@ def test_the_json_export_has_every_category(seeded: GraphStore) -> None:
     assert fruit["material"]["family"] == "dirichlet"
     drill_density = document["categories"]["drill"]["density"]
     assert drill_density["no_data"] or "based_on" in drill_density
+
+
+def looked(
+    uid: str, name: str, probabilities: dict[str, float] | None, method: str = "vision-material"
+) -> dict[str, Any]:
+    """A lab camera's material of a plank: ground truth (None) or its vision classifier's (a
+    method the CTU lab has no matrix of, unless ``method`` is one: ``mat-vision``)."""
+    estimate: dict[str, Any] = {"property": "material"}
+    if probabilities is None:
+        estimate.update(ground_truth=True, probabilities=[{"label": "wood", "p": 1.0}])
+    else:
+        estimate.update(
+            method=method,
+            probabilities=[{"label": k, "p": p} for k, p in probabilities.items()],
+        )
+    return {
+        "upload_id": uid,
+        "object_instance": {"maker": "lab", "common_name": name},
+        "setup": [{"type": "camera", "name": "lab camera"}],
+        **({} if probabilities is None else {"method": method}),
+        "estimates": [estimate],
+    }
+
+
+def test_the_actsel_sensor_models_are_the_graphs_when_estimates_exist(seeded: GraphStore) -> None:
+    from ipalm.priors.export import actsel_priors
+
+    wood = actsel.ACTSEL_MATERIALS.index("wood")
+    metal = actsel.ACTSEL_MATERIALS.index("metal")
+    glass = actsel.ACTSEL_MATERIALS.index("glass")
+    before = actsel_priors(seeded)
+    assert np.allclose(before.mat_vision_cfm, 1 / actsel.N_MATERIALS)
+    assert any(n.startswith("mat-vision: no estimates") for n in before.notes)
+    for i in range(3):
+        seeded.write_measurement(looked(f"gt-{i}", f"plank {i}", None), "lab")
+        seeded.write_measurement(looked(f"v-{i}", f"plank {i}", {"wood": 0.8, "metal": 0.2}), "lab")
+    after = actsel_priors(seeded)
+    cfm = after.mat_vision_cfm  # [reported][true]
+    assert np.allclose(cfm.sum(axis=0), 1.0)
+    # The planks' classifier: wood mostly, metal next, the rest the default sensor's error.
+    others = np.delete(cfm[:, wood], [wood, metal])
+    assert cfm[wood, wood] > 0.6 and cfm[metal, wood] > others.max() * 2
+    # A label no labelled object has keeps the sensor model's default, not a uniform column.
+    assert cfm[glass, glass] > 2 / actsel.N_MATERIALS > cfm[wood, glass]
+    (note,) = [n for n in after.notes if n.startswith("mat-vision:")]
+    assert "vision-material of setup" in note and "(graph, 3 evaluated estimate(s) of 3" in note
+    # The sound sensor has no estimates: uniform, said so; another setup's export has none.
+    assert np.allclose(after.mat_sound_cfm, 1 / actsel.N_MATERIALS)
+    other = next(
+        s for s in seeded.list_setups(first=100).items if s.elements[0].name != "lab camera"
+    )
+    assert np.allclose(actsel_priors(seeded, other.id).mat_vision_cfm, 1 / actsel.N_MATERIALS)
+
+
+def test_a_mat_vision_method_exports_the_ctu_seeded_model(seeded: GraphStore) -> None:
+    from ipalm.priors.export import actsel_priors
+
+    seeded.write_measurement(looked("v", "plank", {"wood": 1.0}, "mat-vision"), "lab")
+    priors = actsel_priors(seeded)
+    (note,) = [n for n in priors.notes if n.startswith("mat-vision:")]
+    assert "(ctu-measured, 0 evaluated estimate(s)" in note
+    # The CTU lab's vision reads most glass as soft plastic (its measured matrix), not uniform.
+    glass = actsel.ACTSEL_MATERIALS.index("glass")
+    soft = actsel.ACTSEL_MATERIALS.index("soft-plastic")
+    assert priors.mat_vision_cfm[soft, glass] > 0.3 > priors.mat_vision_cfm[glass, glass]
