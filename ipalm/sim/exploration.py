@@ -10,7 +10,7 @@ uploads it (``ipalm.ingest``), and reads the goal's belief again; until the goal
   setups' are not in this lab and are passed over. A continuous goal with no belief yet (nothing
   measured: its gain is unbounded) is read first by the action that reads it (:data:`GOAL_ACTION`);
 - ``random``: one of the lab's actions drawn uniformly (seeded);
-- ``fixed``: the order :data:`FIXED_ORDER`, cycled.
+- ``fixed``: actsel's order (:data:`FIXED_ORDER`), cycled.
 
 Every policy passes over an action that already failed on this object (it would fail again: the
 object is too wide to grasp, its mass is unknown). A failed action is recorded by Butler with its
@@ -52,9 +52,11 @@ from ipalm.sim.lab import (
 )
 
 POLICIES = ("eig", "random", "fixed")
-#: The ``fixed`` policy's order: actsel's files state none, so the order of the CTU lab's
-#: exploration (look first, then the gripper's actions, the size last).
-FIXED_ORDER = ("look", "squeeze", "weigh", "measure_size")
+#: The ``fixed`` policy's order: actsel's, the order of its action templates
+#: (``templates/action_templates.json``: mat-vision, mat-sound, cat-vision, density,
+#: elasticity) in this lab's actions: look (both vision classifiers), weigh (density; the lab
+#: has no microphone), squeeze (elasticity); measure_size, which actsel has no action of, last.
+FIXED_ORDER = ("look", "weigh", "squeeze", "measure_size")
 #: The simulated lab's action behind each method its setup records (``measurement.json``'s
 #: ``property_name`` becomes the estimate's method).
 METHOD_ACTION = {
@@ -327,8 +329,10 @@ def _choose(
     if policy == "random":
         action = str(rng.choice(list(available)))
         return action, "drawn at random", gains.get(action)
-    remaining = [a for a in FIXED_ORDER if a in available]
-    action = remaining[(step - 1) % len(remaining)]
+    # The order cycled: step k takes its k-th action, or the next one that has not failed.
+    start = (step - 1) % len(FIXED_ORDER)
+    rotated = FIXED_ORDER[start:] + FIXED_ORDER[:start]
+    action = next(a for a in rotated if a in available)
     return action, "the fixed order", gains.get(action)
 
 

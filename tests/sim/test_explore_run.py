@@ -112,7 +112,7 @@ def test_the_eig_loop_acts_uploads_and_narrows_the_goal(lab: Lab) -> None:
 
 
 def test_a_failed_action_is_recorded_with_its_reason_and_never_uploaded(lab: Lab) -> None:
-    # The mug is wider than the gripper's stroke: fixed order is look, squeeze, weigh.
+    # The mug is wider than the gripper's stroke: the fixed order is look, weigh, squeeze.
     run = explore(
         lab.client,
         lab.uploader,
@@ -125,18 +125,18 @@ def test_a_failed_action_is_recorded_with_its_reason_and_never_uploaded(lab: Lab
         stop_at_hint=False,
         echo=lambda _: None,
     )
-    looked, squeezed = run.steps
+    looked, weighed = run.steps
     assert looked.action == "look" and looked.failed is None and looked.uploaded == 2
-    assert squeezed.action == "squeeze" and squeezed.uploaded == 0
-    assert squeezed.failed is not None and "stroke" in squeezed.failed
-    assert "FAILED" in format_step(squeezed) and "not uploaded" in format_step(squeezed)
+    assert weighed.action == "weigh" and weighed.uploaded == 0
+    assert weighed.failed is not None and "stroke" in weighed.failed
+    assert "FAILED" in format_step(weighed) and "not uploaded" in format_step(weighed)
     assert run.experiment_dir is not None
     statuses = [json.loads(p.read_text()) for p in run.experiment_dir.glob("*/status.json")]
     failed = [s for s in statuses if s.get("status") == "failed"]
     assert len(failed) == 1 and "stroke" in failed[0]["error"]
     measured = _explored(lab.store, "025_mug-fixed-s0-")
-    assert len(measured) == 2  # the look's two labels; nothing of the squeeze
-    assert not any(e.property == "stiffness" for m in measured for e in m.estimates)
+    assert len(measured) == 2  # the look's two labels; nothing of the weighing
+    assert not any(e.property == "mass" for m in measured for e in m.estimates)
 
 
 def test_an_unknown_goal_property_is_not_found_before_anything_runs(lab: Lab) -> None:
