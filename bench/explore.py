@@ -11,9 +11,10 @@ task of kind ``exploration`` (``sim-exploration-material-mass``), shown in the e
 
     PYTHONPATH=. python bench/explore.py [--objects 20] [--seeds 5] [--budget 6] [--out DIR]
 
-The policies of one (object, seed) run one after the other, so that whatever the store learns
-from earlier runs (the priors of every instance move a little with each upload) reaches all
-three alike.
+The policies of one (object, seed) run one after the other, in an order rotated from one
+object to the next: what a run uploads moves the global priors the next run starts from (an
+instance of no category starts from every instance's material labels, the classifier outputs of
+earlier runs among them), so each policy goes first equally often.
 """
 
 from __future__ import annotations
@@ -152,9 +153,12 @@ def main() -> None:
         Uploader(base, token, work / "uploaded.jsonl") as uploader,
     ):
         for seed in range(args.seeds):
-            for name, material in objects:
+            for i, (name, material) in enumerate(objects):
                 line = []
-                for policy in policies:
+                # Rotated from one object to the next: what one run uploads moves the global
+                # priors the next run starts from, so each policy goes first equally often.
+                turn = (i + seed) % len(policies)
+                for policy in policies[turn:] + policies[:turn]:
                     t0 = time.perf_counter()
                     run = explore(
                         client,
