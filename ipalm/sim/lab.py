@@ -81,7 +81,7 @@ STIFFNESS_BY_MATERIAL = {
 DEFAULT_STIFFNESS = 10000.0
 #: The material the simulation gives a YCB object whose table row names none (a simulation
 #: setting, as the stiffness is: what the objects are known to be made of, not a measurement;
-#: objects of mixed or unclear make, such as the tools and the sports balls, keep none).
+#: objects of mixed or unclear make, such as the tools, keep none).
 SIM_MATERIALS = {
     **dict.fromkeys(("002", "005", "007", "010", "028", "038"), "metal"),
     **dict.fromkeys(("042", "059"), "steel"),
