@@ -191,3 +191,25 @@ def test_the_command_refuses_an_unknown_object(tmp_path: Path) -> None:
     done = run_ipalm("explore", "run", "no_such_thing", "--goal", "mass", "--out", str(tmp_path))
     assert done.returncode == 1
     assert "object:" in done.stderr and "no_such_thing" in done.stderr
+
+
+def test_the_command_explores_on_its_own_server(tmp_path: Path) -> None:
+    done = run_ipalm(
+        "explore",
+        "run",
+        "061",
+        "--goal",
+        "mass",
+        "--budget",
+        "2",
+        "--no-stop",
+        "--out",
+        str(tmp_path),
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    steps = [line for line in lines if line.startswith("step ")]
+    assert len(steps) == 2 and steps[0].startswith("step 1: weigh")
+    assert "stopped after 2 steps: the budget" in lines
+    assert any(line.startswith("simulated truth: material foam, mass 0.028") for line in lines)
+    assert (tmp_path / "ipalm.db").exists()  # its own store, seeded, in the work folder
