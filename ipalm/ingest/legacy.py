@@ -238,11 +238,12 @@ def find_files_beside(
     if listing is None:
         listing = list_folder(document_path.parent)
     document = document_path.resolve()
-    found = {
-        name: {t: c for t, c in paths.items() if t != document} for name, paths in listing.items()
-    }
-    files = {name: next(iter(paths.values())) for name, paths in found.items() if len(paths) == 1}
-    ambiguous = {name: list(paths.values()) for name, paths in found.items() if len(paths) > 1}
+    for name in {document_path.name, document.name}:  # only its own names can hold it
+        own = listing.get(name)
+        if own is not None and document in own:
+            listing = {**listing, name: {t: c for t, c in own.items() if t != document}}
+    files = {name: next(iter(p.values())) for name, p in listing.items() if len(p) == 1}
+    ambiguous = {name: list(p.values()) for name, p in listing.items() if len(p) > 1}
     return FilesBeside(files, ambiguous)
 
 
