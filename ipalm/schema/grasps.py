@@ -8,6 +8,7 @@ proposals are written through the store (``ipalm grasp``, ``proposeGrasps``), wh
 
 from __future__ import annotations
 
+import threading
 from datetime import datetime
 from typing import Any
 
@@ -19,6 +20,7 @@ from ipalm.graph import model as m
 from ipalm.graph.errors import DocumentError, FieldError, NotFound
 from ipalm.graph.paging import encode_score_cursor
 from ipalm.graph.storecalls import store_call
+from ipalm.schema.errors import RateLimited
 from ipalm.schema.ids import given_id, store_id, to_global_id
 from ipalm.schema.scalars import JSONObject
 from ipalm.schema.types import (
@@ -262,6 +264,13 @@ async def _read_upload(value: Upload | None, path: str) -> bytes | None:
     return data
 
 
+#: Proposals computed at once by one server process; more are refused as RATE_LIMITED (each
+#: takes about a core for seconds, up to the compute limit), so that a burst of requests cannot
+#: take every thread of the server.
+MAX_CONCURRENT_PROPOSALS = 2
+PROPOSING = threading.BoundedSemaphore(MAX_CONCURRENT_PROPOSALS)
+
+
 async def resolve_propose_grasps(
     info: Ctx,
     gripper: str,
@@ -277,7 +286,37 @@ async def resolve_propose_grasps(
     keep: int,
 ) -> ProposeGraspsPayload:
     """The ``proposeGrasps`` mutation: read the files, propose off the event loop, store the
-    proposals with the object instance when one is named (signed in only)."""
+    proposals with the object instance when one is named (signed in only); RATE_LIMITED while
+    ``MAX_CONCURRENT_PROPOSALS`` others are being computed."""
+    if not PROPOSING.acquire(blocking=False):
+        raise RateLimited(
+            f"the server is already proposing grasps for {MAX_CONCURRENT_PROPOSALS} requests"
+            " (each takes a core for seconds): send this one again in a moment",
+            retry_after=1.0,
+        )
+    try:
+        return await _propose_grasps(
+            info, gripper, depth, intrinsics, mask, bbox, camera_pose, point_cloud,
+            object_instance, scorer, seed, keep,
+        )  # fmt: skip
+    finally:
+        PROPOSING.release()
+
+
+async def _propose_grasps(
+    info: Ctx,
+    gripper: str,
+    depth: Upload | None,
+    intrinsics: JSONObject | None,
+    mask: Upload | None,
+    bbox: list[float] | None,
+    camera_pose: JSONObject | None,
+    point_cloud: Upload | None,
+    object_instance: strawberry.ID | None,
+    scorer: str,
+    seed: int,
+    keep: int,
+) -> ProposeGraspsPayload:
     from ipalm.grasping.labproposals import LabInput, propose_from_files
 
     object_id = (

@@ -319,6 +319,27 @@ def bad(
     assert api.store.digest() == before
 
 
+def test_proposals_beyond_the_concurrency_limit_are_refused_until_one_ends(
+    saved: Saved, api: Api
+) -> None:
+    from ipalm.schema.grasps import MAX_CONCURRENT_PROPOSALS, PROPOSING
+
+    variables = {"gripper": "robotiq_3f", "intrinsics": saved.intrinsics, "depth": None}
+    files = {"variables.depth": ("depth", saved.file("depth.npy"))}
+    for _ in range(MAX_CONCURRENT_PROPOSALS):  # as if that many were being computed
+        assert PROPOSING.acquire(blocking=False)
+    try:
+        busy = api.error(PROPOSE, variables, None, files)
+        assert busy["extensions"]["code"] == "RATE_LIMITED", busy
+        assert busy["extensions"]["retryAfter"] > 0
+    finally:
+        for _ in range(MAX_CONCURRENT_PROPOSALS):
+            PROPOSING.release()
+    # free again: the request is computed (and its unknown gripper named)
+    error = api.error(PROPOSE, variables, None, files)
+    assert error["extensions"]["code"] == "BAD_USER_INPUT", error
+
+
 def test_a_depth_that_is_not_an_image_or_array(saved: Saved, api: Api) -> None:
     bad(api, saved, "depth", "neither a PNG image nor a .npy", {"depth": b"just some text"})
     bad(api, saved, "depth", "not a readable PNG", {"depth": b"\x89PNG\r\n\x1a\n broken"})
