@@ -80,7 +80,7 @@ def test_a_neo4j_store_before_version_5_is_migrated(store: GraphStore) -> None:
         "CREATE CONSTRAINT measurement_upload_id_unique FOR (n:Measurement)"
         " REQUIRE n.upload_id IS UNIQUE",
     ):
-        store._write(partial(store._run, query=query))
+        store._write(partial(store._run, query=query), counted=False)  # schema statements
     store.setup()
     bobs = document(1, "alice-3")
     assert store.write_measurement(bobs, "bob", sample_files(bobs)).created
