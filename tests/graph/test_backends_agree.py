@@ -6,16 +6,16 @@ import dataclasses
 import os
 import subprocess
 import sys
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from ipalm.graph.model import AlgorithmRecord, GraspOutcome, GraspProposalInput, MeasurementRecord
+from ipalm.graph.model import MeasurementRecord
 from ipalm.graph.store import UploadItem
 from tests.conftest import NEO4J_URI, make_store
 from tests.graph.test_store_contract import FULL_FILES, full_document
+from tests.portable_data import write_sample_grasps
 from tests.samples import legacy_shaped_document, sample_files
 
 _VOLATILE = {"id", "created", "sensor_id", "measurement_id", "object_instance_id"}
@@ -54,28 +54,7 @@ def test_sqlite_and_neo4j_return_the_same_records(
         store.upsert_category("banana", parents=["fruit"])
         banana = store.find_object_instance(dataset="ycb", dataset_id="011_banana")
         assert banana is not None
-        grasps = store.write_grasp_proposals(
-            banana.id,
-            "robotiq_2f85",
-            [
-                GraspProposalInput(
-                    [0.0, 0.01 * i, 0.02],
-                    [0.0, 0.0, 0.7071068, -0.7071068],
-                    0.03,
-                    [0.0, 0.0, -2.0],
-                    0.1 * (i % 3),
-                    {"geometric": 0.5},
-                    AlgorithmRecord("https://example.org/weigh", "1.2") if i % 2 else None,
-                    {"mass": {"value": 0.12, "unit": "kg", "source": "belief"}},
-                )
-                for i in range(5)
-            ],
-            "alice",
-        )
-        when = datetime(2026, 3, 1, tzinfo=UTC)
-        store.record_grasp_outcome(
-            grasps[1].id, GraspOutcome(True, 0.1, "lifted", when), full.measurement_id, "alice"
-        )
+        write_sample_grasps(store, banana.id, full.measurement_id, "alice")
         page = store.grasp_proposals(banana.id)
         views.append(
             (
