@@ -30,15 +30,17 @@ import numpy as np
 import numpy.typing as npt
 
 from ipalm.graph.errors import DocumentError, FieldError, NotFound
-from ipalm.graph.evidence import ContinuousStat, LabelStat, hard_label_counts
+from ipalm.graph.evidence import ContinuousStat, LabelStat, hard_label_counts, record_delta
 from ipalm.graph.model import (
     CategoryRecord,
     MaterialRecord,
+    MeasurementFilter,
     ObjectInstanceRecord,
     PropertyDef,
     ReferenceTableRecord,
 )
 from ipalm.graph.normalize import Vocabulary
+from ipalm.graph.paging import MAX_PAGE_SIZE
 from ipalm.graph.store import GraphStore
 from ipalm.priors import reliability
 from ipalm.priors.categorical import DirichletPrior
@@ -51,7 +53,6 @@ from ipalm.priors.continuous import (
     robust_predictive,
     with_parent,
 )
-from ipalm.priors.reliability import output_vector
 
 QUANTILES = (0.05, 0.5, 0.95)
 #: Names of the reference tables the seed writes (``ipalm.priors.seed``).
@@ -67,6 +68,26 @@ MIXED_BY_MATERIAL = ("density",)
 BELIEF_DRAWS = 4000
 
 T = TypeVar("T")
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class LabelReading:
+    """One classifier output of a categorical property on an instance (not a ground truth)."""
+
+    object_id: str
+    source: str
+    probabilities: tuple[tuple[str, float], ...]
+
+    def vector(self, labels: Sequence[str]) -> FloatArray | None:
+        """The output over ``labels`` (renormalised), None when it gives them nothing."""
+        index = {label: i for i, label in enumerate(labels)}
+        vec = np.zeros(len(labels))
+        for label, p in self.probabilities:
+            if label in index:
+                vec[index[label]] += max(p, 0.0)
+        total = float(vec.sum())
+        return vec / total if total > 0 else None
 
 
 @dataclass(frozen=True)
@@ -238,6 +259,35 @@ class _Reads:
             ("labels", property, _key(categories), _key(object_ids)),
             lambda: self.store.label_stats(property, categories=categories, object_ids=object_ids),
         )
+
+    def label_readings(self, prop: PropertyDef, object_ids: Sequence[str]) -> list[LabelReading]:
+        """Every classifier output of ``prop`` on ``object_ids``, one per estimate, oldest first
+        (ground-truth labels are in ``label_stats``' ``hard`` counts, not here)."""
+
+        def read() -> list[LabelReading]:
+            out = []
+            properties = {prop.name: prop}
+            for oid in object_ids:
+                after = None
+                while True:
+                    page = self.store.list_measurements(
+                        MeasurementFilter(object_instance=oid, property=prop.name),
+                        first=MAX_PAGE_SIZE,
+                        after=after,
+                        series=False,
+                    )
+                    for record in page.items:
+                        for change in record_delta(record, properties, 1).labels:
+                            if change.hard is None:
+                                out.append(
+                                    LabelReading(oid, change.source, change.probabilities)
+                                )
+                    if not page.has_next_page:
+                        break
+                    after = page.end_cursor
+            return out
+
+        return self._once(("readings", prop.name, tuple(object_ids)), read)
 
 
 def _key(names: Sequence[str] | None) -> tuple[str, ...] | None:
@@ -879,8 +929,8 @@ def _categorical_belief(
 ) -> PriorAnswer:
     """An instance's label distribution: its category's proportions (without it) updated with
     its own evidence. A ground-truth label settles it, and so does, for the category, the
-    object's stated category; each classifier source counts as one observation whose
-    likelihood is its mean output through the source's error rate (``ipalm.priors.reliability``)."""
+    object's stated category; every classifier output counts as one independent observation
+    (``readings_likelihood``)."""
     labels = sorted(set(_labels(store, prop)))
     group = store.group(object_id)
     own = [r for r in store.label_stats(prop.name, object_ids=group) if not r.empty]
@@ -941,13 +991,7 @@ def _categorical_belief(
         if not own:
             return replace(answer, no_data=False)
         alpha = np.array(prior.alpha)
-    trust = _reliabilities(store, prop, labels, group, {r.source for r in own if r.n})
-    likelihood = np.ones(len(labels))
-    for r in own:
-        vec = output_vector(r, labels)
-        if vec is not None:
-            likelihood *= reliability.likelihood(vec, trust[r.source].error)
-            likelihood /= likelihood.max()
+    likelihood, trust = readings_likelihood(store, prop, labels, group)
     answer = replace(answer, notes=tuple(trust[s].note() for s in sorted(trust)))
     rng = np.random.default_rng(0)
     positive = alpha > 0
@@ -963,6 +1007,26 @@ def _categorical_belief(
         for i, label in enumerate(labels)
     )
     return replace(answer, no_data=False, probabilities=probs, alpha=())
+
+
+def readings_likelihood(
+    store: _Reads, prop: PropertyDef, labels: Sequence[str], group: Sequence[str]
+) -> tuple[FloatArray, dict[str, reliability.SourceReliability]]:
+    """The likelihood of each label given every classifier output on the instances of
+    ``group`` (scaled to a maximum of 1), and the trust of each source behind it.
+
+    The outputs are independent given the label: each enters as ``(1 - e) p + e / L`` with its
+    source's error rate ``e`` (``ipalm.priors.reliability``), so two looks that agree count
+    twice, and no single output sets a label to 0."""
+    readings = store.label_readings(prop, group)
+    trust = _reliabilities(store, prop, labels, group, {r.source for r in readings})
+    log_likelihood = np.zeros(len(labels))
+    for r in readings:
+        vec = r.vector(labels)
+        if vec is not None:
+            log_likelihood += np.log(reliability.likelihood(vec, trust[r.source].error))
+    out: FloatArray = np.exp(log_likelihood - log_likelihood.max())
+    return out, trust
 
 
 def _reliabilities(

@@ -123,3 +123,35 @@ def test_one_certain_source_never_makes_a_label_certain(bare_store: GraphStore) 
     # its output 1.0 enters as (1 - e) + e / L against e / L: strong, not absolute
     assert 0.5 < belief["mug"] < 0.99
     assert min(belief.values()) > 0.0
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite", "neo4j"], indirect=True)
+def test_every_look_counts_as_an_independent_reading(bare_store: GraphStore) -> None:
+    seed_reference_data(bare_store)
+    instance = {"maker": "lab", "common_name": "a looked-at thing"}
+    beliefs = []
+    for k in range(3):
+        bare_store.write_measurement(look_document(f"look-{k}", instance), SYSTEM_USER)
+        found = bare_store.find_object_instance(**instance)
+        assert found is not None
+        beliefs.append(instance_belief(bare_store, found.id, "category"))
+    p_fruit = [{p.label: p.p for p in b.probabilities}["fruit"] for b in beliefs]
+    # the same output three times is three readings: each moves the belief further
+    assert p_fruit[0] < p_fruit[1] < p_fruit[2]
+    # exactly the prior times the product of the readings' likelihoods (1 - e) p + e / L
+    (note,) = [n for n in beliefs[2].notes if "error rate" in n]
+    assert "the default: no object of known label" in note
+    error = DEFAULT_ERROR["category"]
+    posterior = default_confusions()["category"].posterior("fruit")
+    labels = [p.label for p in beliefs[2].probabilities]
+    one = beliefs[0]
+    prior = {p.label: p.p for p in one.probabilities}
+    vec = [posterior.get(label, 0.0) for label in labels]
+    total = sum(vec)
+    lik = [(1 - error) * v / total + error / len(labels) for v in vec]
+    # the first belief is prior x lik; the third is prior x lik^3, so third ∝ first x lik^2
+    expected = [prior[label] * lik[i] ** 2 for i, label in enumerate(labels)]
+    norm = sum(expected)
+    third = {p.label: p.p for p in beliefs[2].probabilities}
+    for i, label in enumerate(labels):
+        assert third[label] == pytest.approx(expected[i] / norm, rel=1e-9, abs=1e-12)
