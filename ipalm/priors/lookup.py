@@ -279,9 +279,7 @@ class _Reads:
                     for record in page.items:
                         for change in record_delta(record, properties, 1).labels:
                             if change.hard is None:
-                                out.append(
-                                    LabelReading(oid, change.source, change.probabilities)
-                                )
+                                out.append(LabelReading(oid, change.source, change.probabilities))
                     if not page.has_next_page:
                         break
                     after = page.end_cursor
@@ -924,6 +922,31 @@ def _label_intervals(
     return tuple(out)
 
 
+def label_prior(
+    store: _Reads, object_id: str, category: str | None, prop: PropertyDef
+) -> PriorAnswer:
+    """The prior of an instance's categorical property before its own evidence: its
+    category's proportions without it, or, of no category, every instance's but its own."""
+    group = store.group(object_id)
+    if category is not None:
+        return _categorical_prior(store, category, prop.name, exclude=group)
+    labels = sorted(set(_labels(store, prop)))
+    rows = store.label_stats(prop.name)
+    dirichlet, instances, count = _dirichlet(labels, rows, group, store.same_object())
+    return PriorAnswer(
+        "(every category)",
+        prop.name,
+        None,
+        "dirichlet",
+        "",
+        len(instances),
+        count,
+        not instances,
+        probabilities=_label_intervals(labels, dirichlet.alpha()) if instances else (),
+        alpha=tuple(float(a) for a in dirichlet.alpha()) if instances else (),
+    )
+
+
 def _categorical_belief(
     store: _Reads, object_id: str, category: str | None, prop: PropertyDef
 ) -> PriorAnswer:
@@ -934,23 +957,7 @@ def _categorical_belief(
     labels = sorted(set(_labels(store, prop)))
     group = store.group(object_id)
     own = [r for r in store.label_stats(prop.name, object_ids=group) if not r.empty]
-    if category is not None:
-        prior = _categorical_prior(store, category, prop.name, exclude=group)
-    else:
-        rows = store.label_stats(prop.name)
-        dirichlet, instances, count = _dirichlet(labels, rows, group, store.same_object())
-        prior = PriorAnswer(
-            "(every category)",
-            prop.name,
-            None,
-            "dirichlet",
-            "",
-            len(instances),
-            count,
-            not instances,
-            probabilities=_label_intervals(labels, dirichlet.alpha()) if instances else (),
-            alpha=tuple(float(a) for a in dirichlet.alpha()) if instances else (),
-        )
+    prior = label_prior(store, object_id, category, prop)
     count = sum(sum(r.hard.values()) + r.n for r in own)
     answer = replace(
         prior,

@@ -1,0 +1,203 @@
+"""The joint belief: exact against brute-force integration, agreeing with the per-property
+beliefs where they overlap, and coupled in the right direction (a dense weighing raises metal)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from ipalm.graph.errors import NotFound
+from ipalm.graph.evidence import to_log
+from ipalm.graph.store import GraphStore
+from ipalm.priors.joint import CONTAINER_DENSITY, SOLID_SHARE, joint_belief, material_moments
+from ipalm.priors.lookup import _Reads, instance_belief
+from ipalm.priors.seed import seed_reference_data
+from tests.priors.test_exploration import doc
+
+THING = {"maker": "lab", "common_name": "thing"}
+
+
+def look(uid: str, probabilities: dict[str, float]) -> dict[str, Any]:
+    return {
+        "upload_id": uid,
+        "object_instance": THING,
+        "setup": [{"type": "sensor", "name": "camera"}],
+        "method": "mat-vision",
+        "estimates": [
+            {
+                "property": "material",
+                "method": "mat-vision",
+                "probabilities": [{"label": k, "p": v} for k, v in probabilities.items()],
+            }
+        ],
+    }
+
+
+@pytest.fixture
+def lab(bare_store: GraphStore) -> GraphStore:
+    seed_reference_data(bare_store)
+    bare_store.create_user("lab", "lab@example.org", "Lab")
+    return bare_store
+
+
+def thing(store: GraphStore) -> str:
+    found = store.find_object_instance(**THING)
+    assert found is not None
+    return found.id
+
+
+def material_map(store: GraphStore, oid: str) -> dict[str, float]:
+    belief = joint_belief(store, oid)
+    return dict(zip(belief.materials, belief.material.tolist(), strict=True))
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite", "neo4j"], indirect=True)
+def test_with_looks_only_the_material_marginal_is_the_per_property_belief(
+    lab: GraphStore,
+) -> None:
+    lab.write_measurement(look("l1", {"metal": 0.7, "plastic": 0.3}), "lab")
+    lab.write_measurement(look("l2", {"metal": 0.6, "glass": 0.4}), "lab")
+    oid = thing(lab)
+    joint = material_map(lab, oid)
+    per_property = {p.label: p.p for p in instance_belief(lab, oid, "material").probabilities}
+    assert joint.keys() == per_property.keys()
+    for label, p in per_property.items():
+        assert joint[label] == pytest.approx(p, rel=1e-9, abs=1e-12)
+    assert max(joint, key=lambda k: joint[k]) == "metal"
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
+def test_without_a_weighing_the_volume_marginal_is_the_per_property_belief(
+    lab: GraphStore,
+) -> None:
+    lab.write_measurement(
+        doc("v", "thing", "ruler", "measure_volume", "volume", 4e-4, 2e-5, "m^3"), "lab"
+    )
+    oid = thing(lab)
+    volume = joint_belief(lab, oid).volume()
+    per_property = instance_belief(lab, oid, "volume")
+    assert volume is not None and per_property.distribution is not None
+    for q, value in per_property.quantiles:
+        assert float(volume.ppf(q)) == pytest.approx(value, rel=1e-9)
+
+
+def brute_force(
+    store: GraphStore, oid: str, mass: tuple[float, float], volume: tuple[float, float]
+) -> dict[str, float]:
+    """The material posterior by a 2-D grid over (log density, log volume) per material and
+    density branch: the same model, integrated numerically."""
+    labels = joint_belief(store, oid).materials
+    moments = material_moments(_Reads(store), "density")
+    known = [moments[m] for m in labels if m in moments]
+    pooled_mean = float(np.mean([m for m, _ in known]))
+    pooled_sd = math.sqrt(float(np.mean([s**2 + (m - pooled_mean) ** 2 for m, s in known])))
+    prior = {p.label: p.p for p in instance_belief(store, oid, "material").probabilities}
+    prior = prior or dict.fromkeys(labels, 1.0 / len(labels))  # nothing known: uniform
+    vol, reading = to_log(*volume), to_log(*mass)
+    d = np.linspace(-2.0, 14.0, 1601)[:, None]
+    v = np.linspace(vol.x - 8 * vol.sigma, vol.x + 8 * vol.sigma, 801)[None, :]
+    cell = (d[1, 0] - d[0, 0]) * (v[0, 1] - v[0, 0])
+    volume_density = stats.norm.pdf(v, vol.x, vol.sigma)
+    likelihood = stats.norm.pdf(reading.x, d + v, reading.sigma)
+    posterior = {}
+    for label in labels:
+        solid = moments.get(label, (pooled_mean, pooled_sd))
+        total = 0.0
+        for share, (m_d, s_d) in ((SOLID_SHARE, solid), (1 - SOLID_SHARE, CONTAINER_DENSITY)):
+            dens = stats.norm.pdf(d, m_d, s_d) * volume_density * likelihood
+            total += share * float(dens.sum() * cell)
+        posterior[label] = prior.get(label, 0.0) * total
+    norm = sum(posterior.values())
+    return {k: x / norm for k, x in posterior.items()}
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
+def test_a_weighing_updates_the_material_exactly(lab: GraphStore) -> None:
+    lab.write_measurement(
+        doc("v", "thing", "ruler", "measure_volume", "volume", 6.4e-5, 3.2e-6, "m^3"), "lab"
+    )
+    before = material_map(lab, thing(lab))
+    # 0.5 kg in 64 cm³: about 7,800 kg/m³, a metal's density
+    lab.write_measurement(doc("m", "thing", "scale", "weigh", "mass", 0.5, 0.005, "kg"), "lab")
+    oid = thing(lab)
+    after = material_map(lab, oid)
+    expected = brute_force(lab, oid, (0.5, 0.005), (6.4e-5, 3.2e-6))
+    for label, p in expected.items():
+        assert after[label] == pytest.approx(p, rel=2e-3, abs=1e-9)
+    assert after["metal"] > 2 * before["metal"]
+    assert after["foam"] < before["foam"]
+    belief = joint_belief(lab, oid)
+    mass = belief.mass()
+    assert mass is not None
+    # the weighing dominates the mass marginal: its median within 1 % of the reading
+    assert float(mass.median()) == pytest.approx(0.5, rel=0.01)
+    assert 0.0 < belief.solid_probability < 1.0
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
+def test_a_light_weighing_lowers_the_dense_materials(lab: GraphStore) -> None:
+    lab.write_measurement(
+        doc("v", "thing", "ruler", "measure_volume", "volume", 1e-3, 5e-5, "m^3"), "lab"
+    )
+    before = material_map(lab, thing(lab))
+    # 30 g in a litre: 30 kg/m³, foam
+    lab.write_measurement(doc("m", "thing", "scale", "weigh", "mass", 0.03, 0.001, "kg"), "lab")
+    after = material_map(lab, thing(lab))
+    assert after["foam"] > before["foam"]
+    assert after["metal"] < before["metal"]
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
+def test_without_a_volume_the_size_and_a_fill_factor_give_it(lab: GraphStore) -> None:
+    size = {
+        "upload_id": "size",
+        "object_instance": THING,
+        "setup": [{"type": "sensor", "name": "ruler"}],
+        "method": "measure_size",
+        "estimates": [
+            {
+                "property": "size",
+                "method": "measure_size",
+                "elements": [
+                    {"name": axis, "mean": 0.04, "std": 0.0004, "unit": "m"} for axis in "xyz"
+                ],
+            }
+        ],
+    }
+    lab.write_measurement(size, "lab")
+    oid = thing(lab)
+    belief = joint_belief(lab, oid)
+    assert any("fill factor" in n for n in belief.notes)
+    volume = belief.volume()
+    assert volume is not None
+    # 64 cm³ of box times the fill factor's median 0.6
+    assert float(volume.median()) == pytest.approx(0.6 * 0.04**3, rel=0.05)
+    before = material_map(lab, oid)
+    lab.write_measurement(doc("m", "thing", "scale", "weigh", "mass", 0.3, 0.003, "kg"), "lab")
+    after = material_map(lab, oid)
+    assert after["metal"] > before["metal"]
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
+def test_a_ground_truth_material_settles_it(lab: GraphStore) -> None:
+    truth = look("gt", {"wood": 1.0})
+    truth["ground_truth"] = True
+    lab.write_measurement(truth, "lab")
+    lab.write_measurement(look("l1", {"metal": 0.9, "plastic": 0.1}), "lab")
+    lab.write_measurement(
+        doc("v", "thing", "ruler", "measure_volume", "volume", 6.4e-5, 3.2e-6, "m^3"), "lab"
+    )
+    lab.write_measurement(doc("m", "thing", "scale", "weigh", "mass", 0.5, 0.005, "kg"), "lab")
+    joint = material_map(lab, thing(lab))
+    assert joint["wood"] == 1.0
+    assert sum(joint.values()) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
+def test_an_unknown_object_is_not_found(lab: GraphStore) -> None:
+    with pytest.raises(NotFound, match="no object instance"):
+        joint_belief(lab, "no-such-object")
