@@ -8,21 +8,21 @@ offers. For each, per goal property (``docs/exploration.md`` states every rule):
   (``instance_belief``) and the action's confusion model (``ipalm.priors.sensors``);
 - categorical goal ``material``, the action is a CTU density or elasticity action: through
   the CTU matrix of classifying its reading into materials (exact);
-- categorical goal ``material``, the action reads density: through each material's density
-  prior (``material_prior``, log-normal) widened by the reading's noise, the mutual information
-  by quadrature (``information.mixture_gain``); reading mass: the same with the object's volume
-  belief added (log mass = log density + log volume, independent);
+- categorical goal ``material``, the action reads density or mass: through the object's
+  joint belief (``ipalm.priors.joint``: each material's density, solid or not, and for mass the
+  object's volume), the reading predicted per material as a mixture of normals, the mutual
+  information by quadrature (``information.grouped_mixture_gain``); the material goal's
+  belief is the joint belief's material marginal;
 - continuous goal the action reads: ``0.5 ln(1 + s^2 / sigma^2)`` in the log domain.
 
-The gains of several goals are summed (the goals are treated as independent: a joint belief
-over the properties is not built yet). The cost is a declared default per method
+The gains of several goals are summed (treated as independent: a weighing's gain on
+``material,mass`` counts the mass twice, once directly and once through the material). The cost is a declared default per method
 (``DEFAULT_COSTS``). Ranked by gain per second, then gain.
 """
 
 from __future__ import annotations
 
 import math
-import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import cast
@@ -35,7 +35,8 @@ from ipalm.graph.evidence import ContinuousStat, LabelStat
 from ipalm.graph.model import PropertyDef
 from ipalm.graph.store import GraphStore
 from ipalm.priors import information
-from ipalm.priors.lookup import _instance_belief, _material_prior, _property, _Reads
+from ipalm.priors.joint import JointBelief, _joint_belief
+from ipalm.priors.lookup import _instance_belief, _property, _Reads
 from ipalm.priors.sensors import (
     CTU_PROPERTY,
     ConfusionModel,
@@ -174,7 +175,7 @@ class _Goal:
     note: str | None = None
 
 
-def _goal(store: _Reads, object_id: str, name: str, path: str) -> _Goal:
+def _goal(store: _Reads, object_id: str, name: str, path: str, joint: JointBelief | None) -> _Goal:
     base, _, element = name.partition(".")
     try:
         prop = _property(store, base)
@@ -182,6 +183,12 @@ def _goal(store: _Reads, object_id: str, name: str, path: str) -> _Goal:
         raise NotFound(f"{path}: no property {name!r}") from None
     if prop.kind == "categorical":
         labels = property_labels(store, prop)
+        if prop.name == "material" and joint is not None:
+            by_label = dict(zip(joint.materials, joint.material.tolist(), strict=True))
+            vec = np.array([by_label.get(label, 0.0) for label in labels])
+            unknown = [n for n in joint.notes if n.startswith("material: nothing known")]
+            note = unknown[0] if unknown else None
+            return _Goal(prop, None, labels, vec / vec.sum(), None, None, None, note)
         answer = _instance_belief(store, object_id, prop.name)
         p = {x.label: x.p for x in answer.probabilities}
         note = None
@@ -260,63 +267,28 @@ def _gaussian(goal: _Goal, noise: float, via: str) -> GoalGain:
     )
 
 
-#: Per store, its priors version and every material's density prior (log mean, log sd):
-#: 17 material priors cost most of a query, and they change only with the evidence.
-_DENSITY_CACHE: weakref.WeakKeyDictionary[
-    GraphStore, tuple[int, dict[str, tuple[float, float]]]
-] = weakref.WeakKeyDictionary()
-
-
-def _density_moments(store: _Reads) -> dict[str, tuple[float, float]]:
-    """Each material's density prior as a log-normal (materials without one left out)."""
-    version = store.store.priors_version()
-    hit = _DENSITY_CACHE.get(store.store)
-    if hit is not None and hit[0] == version:
-        return hit[1]
-    out = {}
-    for m in store.materials():
-        prior = _material_prior(store, m.name, "density")
-        if not prior.no_data and prior.log_mean is not None and prior.log_std is not None:
-            out[m.name] = (prior.log_mean, prior.log_std)
-    _DENSITY_CACHE[store.store] = (version, out)
-    return out
-
-
 def _density_gain(
-    store: _Reads, goal: _Goal, noise_var: float, extra: tuple[float, float] | None, via: str
+    goal: _Goal, joint: JointBelief, via: str, noise_var: float
 ) -> tuple[GoalGain | None, str | None]:
-    """Material goal through each material's density prior (plus log volume for mass)."""
+    """Material goal through the joint belief: a reading of ``via`` (density, or mass
+    through the volume) predicted per material as a mixture over the density branches and the
+    volume's components."""
     assert goal.belief is not None
-    means = np.zeros(len(goal.labels))
-    variances = np.zeros(len(goal.labels))
-    known = np.zeros(len(goal.labels), dtype=bool)
-    moments = _density_moments(store)
-    for j, label in enumerate(goal.labels):
-        found = moments.get(label)
-        if goal.belief[j] < MIN_BELIEF or found is None:
-            continue
-        means[j], variances[j], known[j] = found[0], found[1] ** 2, True
-    if not known.any():
-        return None, "no material of the belief has a density prior: no gain through density"
-    weights = goal.belief * known
-    if weights.sum() <= 0.0:
-        return None, "the believed materials have no density prior: no gain through density"
-    w = weights / weights.sum()
-    pooled_mean = float(np.sum(w * means))
-    pooled_var = float(np.sum(w * (variances + (means - pooled_mean) ** 2)))
-    note = None
-    if not known[goal.belief >= MIN_BELIEF].all():
-        means[~known] = pooled_mean
-        variances[~known] = pooled_var
-        note = "materials without a density prior read as the pooled density of the others"
-    if extra is not None:
-        means = means + extra[0]
-        variances = variances + extra[1]
-    gain = information.mixture_gain(goal.belief, means, variances + noise_var)
+    found = joint.predictive(via, noise_var)
+    if found is None:
+        return None, "material through mass needs a volume or size belief: none"
+    index, weights, means, variances = found
+    position = {label: i for i, label in enumerate(goal.labels)}
+    label_of = np.array([position[joint.materials[i]] for i in index])
+    gain = information.grouped_mixture_gain(goal.belief, label_of, weights, means, variances)
     h = information.entropy(goal.belief)
     return GoalGain(
-        goal.prop.name, gain, via, entropy_before=h, expected_entropy_after=max(h - gain, 0.0)
-    ), note
+        goal.prop.name,
+        gain,
+        f"coupled:{via}",
+        entropy_before=h,
+        expected_entropy_after=max(h - gain, 0.0),
+    ), None
 
 
 def _ctu_confusion_over(name: str, labels: Sequence[str]) -> FloatArray:
@@ -344,7 +316,9 @@ def next_actions(
         raise NotFound(f"objectInstance: no object instance {object_id!r}")
     if not goal:
         raise DocumentError([FieldError("goal", "name at least one property")])
-    goals = [_goal(reads, object_id, name, f"goal[{i}]") for i, name in enumerate(goal)]
+    wants_material = any(name.partition(".")[0] == "material" for name in goal)
+    joint = _joint_belief(reads, object_id) if wants_material else None
+    goals = [_goal(reads, object_id, name, f"goal[{i}]", joint) for i, name in enumerate(goal)]
     notes: list[str] = [g.note for g in goals if g.note]
     if len(goals) > 1:
         notes.append("the gains of the goal properties are summed (treated as independent)")
@@ -378,12 +352,6 @@ def next_actions(
                 )
             chosen[key] = available[key]
         available = chosen
-
-    volume = None
-    if "material" in props:
-        vb = _instance_belief(reads, object_id, "volume")
-        if not vb.no_data and vb.log_mean is not None and vb.log_std is not None:
-            volume = (vb.log_mean, vb.log_std**2)
 
     ranking = []
     for key in sorted(available, key=lambda k: (k.setup_id or "", k.method)):
@@ -426,15 +394,9 @@ def next_actions(
                         cast("list[ContinuousStat]", by_prop[via]),
                         all_rows,
                     )
-                    if nm.rel_std is None:
+                    if nm.rel_std is None or joint is None:
                         continue
-                    extra = None
-                    if via == "mass":
-                        if volume is None:
-                            action_notes.append("material through mass needs a volume belief: none")
-                            continue
-                        extra = volume
-                    gain, note = _density_gain(reads, g, nm.rel_std**2, extra, f"coupled:{via}")
+                    gain, note = _density_gain(g, joint, via, nm.rel_std**2)
                     if gain is not None:
                         gains.append(gain)
                         sources.append(f"{via}: {nm.source}")

@@ -151,3 +151,53 @@ def mixture_gain(
     h_mix = -float(np.trapezoid(dens * log_mix, y))
     h_cond = float(np.sum(b * _normal_entropy(var)))
     return min(max(h_mix - h_cond, 0.0), entropy(b))
+
+
+def grouped_mixture_gain(
+    belief: npt.ArrayLike,
+    label_of: npt.ArrayLike,
+    weights: npt.ArrayLike,
+    means: npt.ArrayLike,
+    variances: npt.ArrayLike,
+) -> float:
+    """``I(T; Y)`` for a label ``T`` of ``belief`` and a reading ``Y`` whose law given ``T = j``
+    is a mixture of normals: the components ``c`` with ``label_of[c] == j``, of joint weights
+    ``weights[c]`` (``P(T = j, component c)``; summing over ``j``'s components to
+    ``belief[j]``). By quadrature, clipped to ``[0, H(belief)]``; ``mixture_gain`` is the
+    case of one component per label."""
+    b = _check_belief(belief)
+    index = np.asarray(label_of, dtype=np.int64)
+    w = np.asarray(weights, dtype=np.float64)
+    mu = np.asarray(means, dtype=np.float64)
+    var = np.asarray(variances, dtype=np.float64)
+    if not (index.shape == w.shape == mu.shape == var.shape and index.ndim == 1):
+        raise ValueError("one label, weight, mean and variance per component")
+    if np.any((index < 0) | (index >= len(b))):
+        raise ValueError("a component's label is outside the belief")
+    if not (np.all(np.isfinite(mu)) and np.all(np.isfinite(var)) and np.all(var > 0.0)):
+        raise ValueError("finite means and positive finite variances")
+    keep = w > 0.0
+    index, w, mu, var = index[keep], w[keep], mu[keep], var[keep]
+    if len(w) == 0:
+        return 0.0
+    sd = np.sqrt(var)
+    y = np.linspace(
+        float(np.min(mu - QUADRATURE_SDS * sd)),
+        float(np.max(mu + QUADRATURE_SDS * sd)),
+        QUADRATURE_POINTS,
+    )
+    comp = (
+        w[:, None]
+        * np.exp(-0.5 * (y[None, :] - mu[:, None]) ** 2 / var[:, None])
+        / np.sqrt(2.0 * math.pi * var[:, None])
+    )
+    joint = np.zeros((len(b), len(y)))
+    np.add.at(joint, index, comp)
+    total = joint.sum(axis=0)
+    mass = joint.sum(axis=1) / max(float(joint.sum()), 1e-300)
+    present = mass > 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(joint > 0.0, joint / (mass[:, None] * total[None, :]), 1.0)
+        integrand = np.where(joint > 0.0, joint * np.log(ratio), 0.0)
+    gain = float(np.trapezoid(integrand[present].sum(axis=0), y)) / float(np.trapezoid(total, y))
+    return min(max(gain, 0.0), entropy(b))

@@ -245,6 +245,8 @@ def _material_prior_vector(
 
     prior = vector(base)
     notes: list[str] = []
+    if base.no_data or not base.alpha:
+        notes.append(f"material: nothing known: a uniform prior over its {len(labels)} labels")
     if category is not None:
         return prior, base, notes
     cat_prop = _property(store, "category")

@@ -11,6 +11,7 @@ import pytest
 from ipalm.graph.store import GraphStore
 from ipalm.priors import information
 from ipalm.priors.exploration import ActionKey, next_actions
+from ipalm.priors.joint import CONTAINER_DENSITY, SOLID_SHARE
 from ipalm.priors.lookup import instance_belief, material_prior
 from ipalm.priors.seed import seed_reference_data
 
@@ -59,12 +60,13 @@ def test_weighing_informs_material_through_density_and_volume(lab: GraphStore) -
     weigh = next(a for a in result.ranking if a.action.method == "weigh")
     (g,) = weigh.goals
     assert g.via == "coupled:mass"
-    # by hand: log mass | m ~ N(mu_m + mu_v, s_m^2 + s_v^2 + sigma^2)
+    # by hand: log mass | m ~ a mixture of N(mu_m + mu_v, s_m^2 + s_v^2 + sigma^2) (solid, the
+    # material's density) and N(mu_c + mu_v, s_c^2 + s_v^2 + sigma^2) (not solid)
     belief = instance_belief(lab, oid, "material")
     labels = sorted(m.name for m in lab.materials())
     # nothing is known of its material: a uniform belief
     assert belief.no_data
-    assert any("uniform belief over its" in n for n in result.notes)
+    assert any("uniform prior over its" in n for n in result.notes)
     b = np.full(len(labels), 1.0 / len(labels))
     volume = instance_belief(lab, oid, "volume")
     assert volume.log_mean is not None and volume.log_std is not None
@@ -76,14 +78,21 @@ def test_weighing_informs_material_through_density_and_volume(lab: GraphStore) -
         means.append(prior.log_mean if ok else 0.0)
         variances.append(prior.log_std**2 if ok and prior.log_std is not None else 0.0)
     mu, var, k = np.array(means), np.array(variances), np.array(known, dtype=bool)
-    w = b * k / np.sum(b * k)
-    pooled = float(np.sum(w * mu))
-    pooled_var = float(np.sum(w * (var + (mu - pooled) ** 2)))
+    pooled = float(np.mean(mu[k]))
+    pooled_var = float(np.mean(var[k] + (mu[k] - pooled) ** 2))
     mu[~k], var[~k] = pooled, pooled_var
     # the scale's noise: the median reported relative variance of its four estimates
     rel = sorted(0.01 / (0.2 + 0.1 * i) for i in range(4))
     sigma2 = float(np.median(np.square(rel)))
-    expected = information.mixture_gain(b, mu + volume.log_mean, var + volume.log_std**2 + sigma2)
+    c_mu, c_sd = CONTAINER_DENSITY
+    n = len(labels)
+    expected = information.grouped_mixture_gain(
+        b,
+        np.concatenate([np.arange(n), np.arange(n)]),
+        np.concatenate([b * SOLID_SHARE, b * (1 - SOLID_SHARE)]),
+        np.concatenate([mu, np.full(n, c_mu)]) + volume.log_mean,
+        np.concatenate([var, np.full(n, c_sd**2)]) + volume.log_std**2 + sigma2,
+    )
     assert g.gain == pytest.approx(expected, rel=1e-9)
     assert 0.0 < g.gain <= information.entropy(b)
 

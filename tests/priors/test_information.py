@@ -117,3 +117,42 @@ def test_ctu_confusion_over_ipalm_labels() -> None:
 def test_default_column() -> None:
     col = default_column(4, 1, 0.4)
     np.testing.assert_allclose(col, [0.1, 0.7, 0.1, 0.1])
+
+
+def test_the_grouped_gain_with_one_component_per_label_is_the_mixture_gain() -> None:
+    belief = np.array([0.5, 0.3, 0.2])
+    means, variances = np.array([0.0, 1.0, 3.0]), np.array([0.4, 0.2, 1.0])
+    one = information.mixture_gain(belief, means, variances)
+    grouped = information.grouped_mixture_gain(belief, [0, 1, 2], belief, means, variances)
+    assert grouped == pytest.approx(one, rel=1e-6)
+    # splitting a label's normal into two identical halves changes nothing
+    split = information.grouped_mixture_gain(
+        belief,
+        [0, 0, 1, 2],
+        [0.25, 0.25, 0.3, 0.2],
+        [0.0, 0.0, 1.0, 3.0],
+        [0.4, 0.4, 0.2, 1.0],
+    )
+    assert split == pytest.approx(one, rel=1e-6)
+
+
+def test_the_grouped_gain_against_monte_carlo() -> None:
+    # label 0: a two-component mixture at -2 and +2; label 1: one normal at 0
+    belief = np.array([0.6, 0.4])
+    label_of, weights = [0, 0, 1], [0.3, 0.3, 0.4]
+    means, variances = [-2.0, 2.0, 0.0], [0.5, 0.5, 0.5]
+    gain = information.grouped_mixture_gain(belief, label_of, weights, means, variances)
+    rng = np.random.default_rng(1)
+    n = 400_000
+    comp = rng.choice(3, size=n, p=weights)
+    y = rng.normal(np.take(means, comp), np.sqrt(np.take(variances, comp)))
+    dens = np.array(weights)[:, None] * stats.norm.pdf(
+        y[None, :], np.array(means)[:, None], np.sqrt(np.array(variances))[:, None]
+    )
+    p_label = np.stack([dens[:2].sum(axis=0), dens[2]])
+    truth = np.take(np.array(label_of), comp)
+    # I = E[log p(t | y) - log p(t)]
+    post = p_label[truth, np.arange(n)] / p_label.sum(axis=0)
+    expected = float(np.mean(np.log(post) - np.log(belief[truth])))
+    assert gain == pytest.approx(expected, abs=0.01)
+    assert 0.0 < gain < information.entropy(belief)
