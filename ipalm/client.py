@@ -96,6 +96,9 @@ NEXT_ACTIONS_QUERY: Final = """query Next($object: ID!, $goal: [String!]!, $acti
 BELIEF_QUERY: Final = f"""query Belief($object: ID!, $property: String!, $element: String) {{
   belief(objectInstance: $object, property: $property, element: $element) {{ {PRIOR_FIELDS} }}
 }}"""
+JOINT_BELIEF_QUERY: Final = f"""query JointBelief($object: ID!) {{
+  jointBelief(objectInstance: $object) {{ {PRIOR_FIELDS} }}
+}}"""
 MATERIAL_PRIOR_QUERY: Final = f"""query MaterialPrior($material: String!, $property: String!,
   $setup: ID) {{ materialPrior(material: $material, property: $property, setup: $setup) {{
   {PRIOR_FIELDS} }} }}"""
@@ -627,6 +630,13 @@ class Client:
             {"object": object_instance_id, "property": property, "element": element},
         )
         return self._store(key, PriorResult.from_json(data["belief"]), False, started)
+
+    def joint_belief(self, object_instance_id: str) -> dict[str, PriorResult]:
+        """The instance's joint belief, each coupled property's marginal by its name
+        (``material``, ``density``, ``volume``, ``mass``, ...; not cached: every upload of
+        one of them changes it). NotFoundError for an unknown instance."""
+        data = self.query(JOINT_BELIEF_QUERY, {"object": object_instance_id})
+        return {x["property"]: PriorResult.from_json(x) for x in data["jointBelief"]}
 
     def next_actions(
         self,

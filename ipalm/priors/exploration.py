@@ -16,8 +16,9 @@ offers. For each, per goal property (``docs/exploration.md`` states every rule):
 - continuous goal the action reads: ``0.5 ln(1 + s^2 / sigma^2)`` in the log domain.
 
 The gains of several goals are summed (treated as independent: a weighing's gain on
-``material,mass`` counts the mass twice, once directly and once through the material). The cost is a declared default per method
-(``DEFAULT_COSTS``). Ranked by gain per second, then gain.
+``material,mass`` counts the mass twice, once directly and once through the material). The
+cost is a declared default per method (``DEFAULT_COSTS``). Ranked by gain per second, then
+gain.
 """
 
 from __future__ import annotations

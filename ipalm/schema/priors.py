@@ -9,6 +9,7 @@ from typing import TypeVar
 import strawberry
 
 from ipalm.graph.storecalls import store_call
+from ipalm.priors.joint import joint_belief
 from ipalm.priors.lookup import (
     PriorAnswer,
     category_prior,
@@ -185,6 +186,14 @@ async def resolve_belief(
         lambda: instance_belief(store, raw, property, element),
     )
     return prior_type(answer)
+
+
+async def resolve_joint_belief(info: Ctx, object_instance: strawberry.ID) -> list[Prior]:
+    """An instance's joint belief: the marginal of each coupled property."""
+    raw = given_id(object_instance, "ObjectInstance", "objectInstance")
+    store = info.context.store
+    answers = await _cached(info, ("joint", raw), lambda: tuple(joint_belief(store, raw).answers()))
+    return [prior_type(a) for a in answers]
 
 
 async def resolve_material_prior(

@@ -28,6 +28,7 @@ from ipalm.schema.ids import NODE_TYPES, any_id, given_id
 from ipalm.schema.priors import (
     Prior,
     resolve_belief,
+    resolve_joint_belief,
     resolve_material_prior,
     resolve_prior,
     resolve_prior_updated,
@@ -286,6 +287,17 @@ class Query:
     ) -> Prior:
         """An instance's belief."""
         return await resolve_belief(info, object_instance, property, element)
+
+    @strawberry.field(
+        description="An instance's joint belief over its coupled properties (category →"
+        " material → density, elasticity, stiffness; volume or size and density → mass): the"
+        " marginal of material, density, volume and mass (when its volume or size is"
+        " believed), and of elasticity and stiffness when it has readings of them; family"
+        " joint. Weighing informs the material through density here (docs/exploration.md)."
+    )
+    async def joint_belief(self, info: Ctx, object_instance: strawberry.ID) -> list[Prior]:
+        """NOT_FOUND for an unknown object instance."""
+        return await resolve_joint_belief(info, object_instance)
 
     @strawberry.field(
         description="A material's distribution of a property (density, elasticity) over the"

@@ -66,6 +66,8 @@ METHOD_ACTION = {
     "stiffness": "squeeze",
     "size": "measure_size",
 }
+#: The goal property whose belief is read from the joint belief (``jointBelief``).
+JOINT_GOAL = "material"
 #: The action that reads a goal property directly (a continuous goal with no belief yet).
 GOAL_ACTION = {
     "material": "look",
@@ -120,7 +122,7 @@ class GoalBelief:
         """The belief of a ``belief`` answer (nothing known: empty)."""
         if result.no_data:
             return cls(prop, unit=result.unit)
-        if result.family == "dirichlet":
+        if result.family == "dirichlet" or result.probabilities:
             return cls(prop, {k: v.p for k, v in result.probabilities.items()})
         params = result.parameters
         return cls(
@@ -289,11 +291,17 @@ def _object_id(client: Client, context: Mapping[str, str]) -> str:
 
 
 def _beliefs(client: Client, object_id: str, goal: Sequence[str]) -> tuple[GoalBelief, ...]:
+    """The goal's beliefs: the material's from the joint belief (the one ``nextActions``
+    ranks on, where weighing informs it), every other property's own belief."""
     client.invalidate()
     out = []
     for name in goal:
         prop, _, element = name.partition(".")
-        out.append(GoalBelief.from_result(name, client.belief(object_id, prop, element or None)))
+        if prop == JOINT_GOAL:
+            result = client.joint_belief(object_id)[prop]
+        else:
+            result = client.belief(object_id, prop, element or None)
+        out.append(GoalBelief.from_result(name, result))
     return tuple(out)
 
 

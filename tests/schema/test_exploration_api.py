@@ -233,3 +233,39 @@ def test_an_unknown_object_or_setup_is_not_found(api: Api) -> None:
     assert err["extensions"]["code"] == "NOT_FOUND" and "nope" in err["message"]
     err = api.error(SENSOR, {"setup": setup_2022(api), "property": "colour"})
     assert err["extensions"]["code"] == "NOT_FOUND" and "colour" in err["message"]
+
+
+JOINT = """
+query J($o: ID!) {
+  jointBelief(objectInstance: $o) {
+    property family noData unit median quantiles { p value } probabilities { label p } notes
+  }
+}
+"""
+
+
+def test_the_joint_belief_is_what_next_actions_ranks_on(api: Api) -> None:
+    out = {x["property"]: x for x in api.gql(JOINT, {"o": banana(api)})["jointBelief"]}
+    assert {"material", "density", "volume", "mass"} <= out.keys()
+    assert all(x["family"] == "joint" and not x["noData"] for x in out.values())
+    material = {p["label"]: p["p"] for p in out["material"]["probabilities"]}
+    assert sum(material.values()) == pytest.approx(1.0)
+    assert all(0.0 <= p <= 1.0 for p in material.values())
+    for name, unit in (("density", "kg/m^3"), ("volume", "m^3"), ("mass", "kg")):
+        values = [q["value"] for q in out[name]["quantiles"]]
+        assert out[name]["unit"] == unit
+        assert all(math.isfinite(v) and v > 0.0 for v in values)
+        assert values == sorted(values)
+    # the YCB table weighed the banana at 66 g: its mass marginal stays there
+    assert out["mass"]["median"] == pytest.approx(0.066, rel=0.02)
+    # nextActions' material goal is the joint belief's marginal: the same entropy
+    entropy = -sum(p * math.log(p) for p in material.values() if p > 0.0)
+    ranked = api.gql(NEXT, {"o": banana(api), "goal": ["material"]})["nextActions"]
+    assert ranked["goals"][0]["value"] == pytest.approx(entropy, rel=1e-9)
+
+
+def test_the_joint_belief_of_an_unknown_object_is_not_found(api: Api) -> None:
+    err = api.error(JOINT, {"o": to_global_id("ObjectInstance", "nope")})
+    assert err["extensions"]["code"] == "NOT_FOUND" and "nope" in err["message"]
+    err = api.error(JOINT, {"o": to_global_id("Setup", "nope")})
+    assert err["extensions"]["code"] == "BAD_USER_INPUT" and "objectInstance" in str(err)
