@@ -37,8 +37,10 @@ from ipalm.benchmark.exploration import (
 )
 from ipalm.client import Client
 from ipalm.demo import build_models, local_server
+from ipalm.graph.model import MaterialRecord
 from ipalm.graph.registry import open_store
 from ipalm.ingest.uploader import Uploader
+from ipalm.priors.lookup import material_kinds
 from ipalm.sim.exploration import POLICIES, explore, quiet
 from ipalm.sim.lab import _canonical_material, simulated_material
 
@@ -152,6 +154,11 @@ def main() -> None:
         Client(base, token, max_age=0.0) as client,
         Uploader(base, token, work / "uploaded.jsonl") as uploader,
     ):
+        materials = client.query("{ materials { name parent { name } } }")["materials"]
+        records = [
+            MaterialRecord(m["name"], (m["parent"] or {}).get("name"), None) for m in materials
+        ]
+        kinds = {m.name: material_kinds(records, m.name) for m in records}
         for seed in range(args.seeds):
             for i, (name, material) in enumerate(objects):
                 line = []
@@ -172,7 +179,7 @@ def main() -> None:
                         echo=lambda _: None,
                     )
                     seconds[policy] += time.perf_counter() - t0
-                    s = score_run(run)
+                    s = score_run(run, kinds=kinds)
                     scores[policy].append(s)
                     actions = "".join(st.action[0] if not st.failed else "x" for st in run.steps)
                     ll2 = s.log_loss[min(2, len(s.log_loss) - 1)]

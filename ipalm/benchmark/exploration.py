@@ -4,7 +4,8 @@ the simulated truth, and their entries on a task of kind ``exploration``.
 Per run and step k (after k actions; a run that stopped earlier keeps its last belief):
 
 - ``log loss`` of the material belief at the true material, ``-ln p_k(true)`` (nats; clipped at
-  ``LOG_LOSS_EPS`` as the categorical metrics are);
+  ``LOG_LOSS_EPS`` as the categorical metrics are), ``p_k(true)`` counting the materials below
+  the true one (a truth of ``plastic`` is met by a belief in hard-plastic);
 - ``CRPS`` of the mass belief (a log-normal, or a mixture of them) against the true mass, kg,
   by quadrature of ``∫ (F(x) - 1{x >= y})^2 dx`` in log space;
 - ``steps to 0.9``: the first k with ``p_k(true) >= 0.9``, ``budget + 1`` when never (censored,
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,9 +54,22 @@ class RunScore:
     steps_to_reach: int | None
 
 
-def material_log_loss(belief: GoalBelief, truth: str) -> float:
-    """``-ln p(truth)`` of a material belief, the probability clipped at ``LOG_LOSS_EPS``."""
-    p = float(belief.probabilities.get(truth, 0.0))
+def truth_probability(
+    belief: GoalBelief, truth: str, kinds: Mapping[str, Collection[str]] | None = None
+) -> float:
+    """The belief's probability of the true material: of it and of every material below it
+    (``kinds``: a material to itself and the materials below it), since a truth of ``plastic``
+    says only that (a belief in hard-plastic agrees with it)."""
+    names = (kinds or {}).get(truth) or (truth,)
+    return float(sum(belief.probabilities.get(name, 0.0) for name in set(names) | {truth}))
+
+
+def material_log_loss(
+    belief: GoalBelief, truth: str, kinds: Mapping[str, Collection[str]] | None = None
+) -> float:
+    """``-ln p(truth)`` of a material belief (``truth_probability``), clipped at
+    ``LOG_LOSS_EPS``."""
+    p = truth_probability(belief, truth, kinds)
     return -math.log(min(max(p, LOG_LOSS_EPS), 1.0))
 
 
@@ -101,9 +115,13 @@ def mass_crps(belief: GoalBelief, truth_kg: float) -> float:
 
 
 def score_run(
-    run: ExplorationRun, material_goal: str = "material", mass_goal: str = "mass"
+    run: ExplorationRun,
+    material_goal: str = "material",
+    mass_goal: str = "mass",
+    kinds: Mapping[str, Collection[str]] | None = None,
 ) -> RunScore:
-    """The metrics of one run after k = 0..budget steps (NaN where the truth is unknown)."""
+    """The metrics of one run after k = 0..budget steps (NaN where the truth is unknown);
+    ``kinds`` as ``truth_probability``."""
     index = {name: i for i, name in enumerate(run.goal)}
     material = run.truth.get("material")
     mass = run.truth.get("mass_kg")
@@ -115,8 +133,8 @@ def score_run(
         loss = math.nan
         if material and material_goal in index:
             belief = beliefs[index[material_goal]]
-            loss = material_log_loss(belief, str(material))
-            if reached is None and k > 0 and belief.probabilities.get(str(material), 0.0) >= REACH:
+            loss = material_log_loss(belief, str(material), kinds)
+            if reached is None and k > 0 and truth_probability(belief, material, kinds) >= REACH:
                 reached = k
         losses.append(loss)
         c = math.nan

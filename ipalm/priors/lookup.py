@@ -61,6 +61,9 @@ MATERIAL_TABLES = {
     "density": "ctu-density-given-material",
     "elasticity": "ctu-elasticity-given-material",
 }
+#: The share of an instance's prior a label its category's P(material | category) table does
+#: not cover starts with: the table's own floor (its published zeros are floored at 0.001).
+TABLE_FLOOR = 0.001
 #: Properties a category without data of its own gets from its materials (elasticity is not
 #: one: it is on each gripper's own squeeze scale).
 MIXED_BY_MATERIAL = ("density",)
@@ -637,8 +640,13 @@ def _hard_materials(store: _Reads) -> dict[str, dict[str, float]]:
 
 def _materials_below(store: _Reads, material: str) -> set[str]:
     """The material and every material below it (metal: steel, aluminium)."""
+    return material_kinds(store.materials(), material)
+
+
+def material_kinds(materials: Iterable[MaterialRecord], material: str) -> set[str]:
+    """``material`` and every material below it in ``materials`` (metal: steel, aluminium)."""
     children: dict[str, list[str]] = defaultdict(list)
-    for m in store.materials():
+    for m in materials:
         if m.parent:
             children[m.parent].append(m.name)
     found: set[str] = set()
@@ -926,10 +934,18 @@ def label_prior(
     store: _Reads, object_id: str, category: str | None, prop: PropertyDef
 ) -> PriorAnswer:
     """The prior of an instance's categorical property before its own evidence: its
-    category's proportions without it, or, of no category, every instance's but its own."""
+    category's proportions without it (a label at 0 there raised to ``TABLE_FLOOR`` of the
+    total), or, of no category, every instance's but its own."""
     group = store.group(object_id)
     if category is not None:
-        return _categorical_prior(store, category, prop.name, exclude=group)
+        prior = _categorical_prior(store, category, prop.name, exclude=group)
+        alpha = np.asarray(prior.alpha, dtype=np.float64)
+        if len(alpha) and (alpha <= 0.0).any():
+            # a label the category's table does not cover has 0 there: start it at the floor,
+            # or the instance's own readings could never raise it
+            alpha = np.where(alpha > 0.0, alpha, TABLE_FLOOR * alpha.sum())
+            prior = replace(prior, alpha=tuple(float(a) for a in alpha))
+        return prior
     labels = sorted(set(_labels(store, prop)))
     rows = store.label_stats(prop.name)
     dirichlet, instances, count = _dirichlet(labels, rows, group, store.same_object())
@@ -1024,16 +1040,43 @@ def readings_likelihood(
 
     The outputs are independent given the label: each enters as ``(1 - e) p + e / L`` with its
     source's error rate ``e`` (``ipalm.priors.reliability``), so two looks that agree count
-    twice, and no single output sets a label to 0."""
+    twice, and no single output sets a label to 0. An output on a label is also one on every
+    label below it (``p_j`` plus the output on ``j``'s ancestors): a classifier that says
+    plastic says nothing of which plastic."""
     readings = store.label_readings(prop, group)
     trust = _reliabilities(store, prop, labels, group, {r.source for r in readings})
+    below = _inherits(store, prop, labels)
     log_likelihood = np.zeros(len(labels))
     for r in readings:
         vec = r.vector(labels)
         if vec is not None:
-            log_likelihood += np.log(reliability.likelihood(vec, trust[r.source].error))
+            log_likelihood += np.log(reliability.likelihood(below @ vec, trust[r.source].error))
     out: FloatArray = np.exp(log_likelihood - log_likelihood.max())
     return out, trust
+
+
+def _inherits(store: _Reads, prop: PropertyDef, labels: Sequence[str]) -> FloatArray:
+    """``A[j, i] = 1`` when label ``i`` is ``j`` or above it (a material's parent, a
+    category's is-a ancestors): ``A @ p`` gives each label its own output and its ancestors'."""
+    index = {label: i for i, label in enumerate(labels)}
+    parents: dict[str, Sequence[str]]
+    if prop.label_kind == "material":
+        parents = {m.name: (m.parent,) if m.parent else () for m in store.materials()}
+    else:
+        parents = {c.name: c.parents for c in store.categories()}
+    out = np.eye(len(labels))
+    for label, j in index.items():
+        seen: set[str] = set()
+        todo = list(parents.get(label, ()))
+        while todo:
+            up = todo.pop()
+            if up in seen:
+                continue
+            seen.add(up)
+            if up in index:
+                out[j, index[up]] = 1.0
+            todo.extend(parents.get(up, ()))
+    return out
 
 
 def _reliabilities(

@@ -39,7 +39,7 @@ import numpy as np
 from ipalm.client import Client, ClientError, NotFoundError, PriorResult
 from ipalm.ingest.recorder import Butler
 from ipalm.ingest.sources import prepare
-from ipalm.ingest.uploader import Uploader
+from ipalm.ingest.uploader import PreparedDocument, Uploader
 from ipalm.sim.lab import (
     ACTIONS,
     ALGORITHM,
@@ -80,6 +80,9 @@ MAX_BUDGET = 100
 EXPLORE_DATASET = "ipalm-explore"
 #: The YCB objects the lab's sensors are calibrated on when the store has no estimate of the
 #: simulated setup yet (any three of known material; the explored object is left out).
+#: How the lab states its calibration objects' true materials (reference data, not an action).
+CALIBRATION_METHOD = "reference:calibration"
+CALIBRATION_LABELS = "the simulated lab's list of its calibration objects"
 CALIBRATION_OBJECTS = ("061_foam_brick", "005_tomato_soup_can", "011_banana", "077_rubiks_cube")
 SETUPS_QUERY = """
 query($after: String) { setups(first: 50, after: $after) {
@@ -257,8 +260,9 @@ def calibrate(
     echo: Callable[[str], None] = print,
 ) -> int:
     """Run ``look`` and ``weigh`` on the :data:`CALIBRATION_OBJECTS` (less ``exclude``) onto
-    their YCB reference instances and upload them, so that the store holds the simulated
-    setup's methods and their sensor models have labelled evidence; how many were uploaded."""
+    their YCB reference instances and upload them with the objects' true materials
+    (``calibration_label``), so that the store holds the simulated setup's methods and their
+    sensor models have labelled evidence; how many were uploaded."""
     from ipalm.sim.lab import run_lab
 
     objects = [o for o in CALIBRATION_OBJECTS if o != exclude][:3]
@@ -271,8 +275,39 @@ def calibrate(
             out_dir=work_dir / "calibration",
             echo=lambda _: None,
         )
-    summary = uploader.upload(prepare(run.experiment_dirs).documents)
+    labels = [calibration_label(name) for name in objects]
+    documents = [*prepare(run.experiment_dirs).documents, *(d for d in labels if d is not None)]
+    summary = uploader.upload(documents)
     return summary.count("accepted") + summary.count("present")
+
+
+def calibration_label(name: str) -> PreparedDocument | None:
+    """The true material of a calibration object, as the lab states it (a ground-truth
+    estimate of method ``reference:calibration`` on its YCB reference instance), so that the
+    vision classifier's error rate is measured on it; None for an object of no material."""
+    from ipalm.sim.assets import load_model
+    from ipalm.sim.lab import simulated_material
+
+    model = load_model(resolve_object(name))
+    material = simulated_material(model)
+    if material is None:
+        return None
+    ycb_id = model.row.ycb_id if model.row else model.name
+    document = {
+        "upload_id": f"calibration-material-{ycb_id}",
+        "object_instance": {"dataset": "ycb", "dataset_id": ycb_id},
+        "setup": [{"type": "algorithm", "name": CALIBRATION_LABELS}],
+        "method": CALIBRATION_METHOD,
+        "ground_truth": True,
+        "estimates": [
+            {
+                "property": "material",
+                "method": CALIBRATION_METHOD,
+                "probabilities": [{"label": material, "p": 1.0}],
+            }
+        ],
+    }
+    return PreparedDocument(document, {}, f"calibration label of {ycb_id}")
 
 
 def _instance(client: Client, model: Any, onto_reference: bool, run_id: str) -> dict[str, str]:

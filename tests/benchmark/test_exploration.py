@@ -195,3 +195,13 @@ def test_an_older_sqlite_store_takes_exploration_tasks_after_the_upgrade(tmp_pat
     _, created = submit_policy(store, task, "eig", summarise_policy(scores(0.0), 6), setup="s")
     assert created and store.benchmark_task(task.name) is not None
     store.close()
+
+
+def test_a_generic_truth_counts_the_materials_below_it() -> None:
+    belief = GoalBelief("material", {"hard-plastic": 0.6, "plastic": 0.2, "metal": 0.2})
+    kinds = {"plastic": {"plastic", "hard-plastic", "soft-plastic"}}
+    assert material_log_loss(belief, "plastic", kinds) == pytest.approx(-math.log(0.8))
+    # without the hierarchy only the label itself counts
+    assert material_log_loss(belief, "plastic") == pytest.approx(-math.log(0.2))
+    # a specific truth is not met by its parent
+    assert material_log_loss(belief, "hard-plastic", kinds) == pytest.approx(-math.log(0.6))

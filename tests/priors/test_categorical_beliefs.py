@@ -148,7 +148,25 @@ def test_every_look_counts_as_an_independent_reading(bare_store: GraphStore) -> 
     prior = {p.label: p.p for p in one.probabilities}
     vec = [posterior.get(label, 0.0) for label in labels]
     total = sum(vec)
-    lik = [(1 - error) * v / total + error / len(labels) for v in vec]
+    # an output on a category is one on every category below it: each label's own share plus
+    # its is-a ancestors'
+    parents = {c.name: c.parents for c in bare_store.categories()}
+
+    def ancestors(label: str) -> set[str]:
+        found: set[str] = set()
+        todo = list(parents.get(label, ()))
+        while todo:
+            up = todo.pop()
+            if up not in found:
+                found.add(up)
+                todo.extend(parents.get(up, ()))
+        return found
+
+    share = dict(zip(labels, (v / total for v in vec), strict=True))
+    inherited = [
+        share[label] + sum(share.get(a, 0.0) for a in ancestors(label)) for label in labels
+    ]
+    lik = [(1 - error) * v + error / len(labels) for v in inherited]
     # the first belief is prior x lik; the third is prior x lik^3, so third ∝ first x lik^2
     expected = [prior[label] * lik[i] ** 2 for i, label in enumerate(labels)]
     norm = sum(expected)

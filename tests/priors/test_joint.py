@@ -67,7 +67,9 @@ def test_with_looks_only_the_material_marginal_is_the_per_property_belief(
     assert joint.keys() == per_property.keys()
     for label, p in per_property.items():
         assert joint[label] == pytest.approx(p, rel=1e-9, abs=1e-12)
-    assert max(joint, key=lambda k: joint[k]) == "metal"
+    # an output on metal is one on steel and aluminium too (kinds of metal)
+    assert max(joint, key=lambda k: joint[k]) in {"metal", "steel", "aluminium"}
+    assert joint["metal"] == pytest.approx(joint["steel"], rel=1e-9)
 
 
 @pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
@@ -201,3 +203,23 @@ def test_a_ground_truth_material_settles_it(lab: GraphStore) -> None:
 def test_an_unknown_object_is_not_found(lab: GraphStore) -> None:
     with pytest.raises(NotFound, match="no object instance"):
         joint_belief(lab, "no-such-object")
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
+def test_readings_raise_a_label_the_categorys_table_leaves_out(lab: GraphStore) -> None:
+    # the CTU table gives a bottle no "cardboard": the belief starts it at the table's floor,
+    # and each look saying cardboard raises it (the default error rate 0.757 makes each
+    # look worth a factor of about 6)
+    bottle = {"maker": "lab", "common_name": "a carton", "category": "bottle"}
+    seen = []
+    for k in range(4):
+        reading = look(f"c{k}", {"cardboard": 0.9, "glass": 0.1})
+        reading["object_instance"] = bottle
+        lab.write_measurement(reading, "lab")
+        found = lab.find_object_instance(maker="lab", common_name="a carton")
+        assert found is not None
+        belief = {p.label: p.p for p in instance_belief(lab, found.id, "material").probabilities}
+        seen.append(belief["cardboard"])
+        assert material_map(lab, found.id)["cardboard"] == pytest.approx(seen[-1], rel=1e-9)
+    assert 0.0 < seen[0] < seen[1] < seen[2] < seen[3]
+    assert seen[3] > 0.3
