@@ -48,13 +48,13 @@ from ipalm.priors.lookup import (
     LabelProbability,
     PriorAnswer,
     _answer,
-    _categorical_prior,
     _instance_belief,
     _instances,
     _labels,
     _material_prior,
     _property,
     _Reads,
+    floored_category_prior,
     label_prior,
     readings_likelihood,
 )
@@ -258,7 +258,7 @@ def _material_prior_vector(
     chosen = [p for p in ranked if p.p >= CATEGORY_MIN][:MAX_CATEGORIES]
     mixed = np.zeros(len(labels))
     for p in chosen:
-        mixed += p.p * vector(_categorical_prior(store, p.label, "material", exclude=group))
+        mixed += p.p * vector(floored_category_prior(store, p.label, "material", group))
     rest = 1.0 - sum(p.p for p in chosen)
     mixed += max(rest, 0.0) * prior
     notes.append(

@@ -930,6 +930,21 @@ def _label_intervals(
     return tuple(out)
 
 
+def floored_category_prior(
+    store: _Reads, category: str, prop_name: str, exclude: Collection[str]
+) -> PriorAnswer:
+    """A category's proportions of a categorical property without the instances ``exclude``,
+    as an instance's prior: a label at 0 there raised to ``TABLE_FLOOR`` of the total (a label
+    the category's table does not cover, which the instance's own readings could otherwise
+    never raise)."""
+    prior = _categorical_prior(store, category, prop_name, exclude=exclude)
+    alpha = np.asarray(prior.alpha, dtype=np.float64)
+    if len(alpha) and (alpha <= 0.0).any():
+        alpha = np.where(alpha > 0.0, alpha, TABLE_FLOOR * alpha.sum())
+        prior = replace(prior, alpha=tuple(float(a) for a in alpha))
+    return prior
+
+
 def label_prior(
     store: _Reads, object_id: str, category: str | None, prop: PropertyDef
 ) -> PriorAnswer:
@@ -938,14 +953,7 @@ def label_prior(
     total), or, of no category, every instance's but its own."""
     group = store.group(object_id)
     if category is not None:
-        prior = _categorical_prior(store, category, prop.name, exclude=group)
-        alpha = np.asarray(prior.alpha, dtype=np.float64)
-        if len(alpha) and (alpha <= 0.0).any():
-            # a label the category's table does not cover has 0 there: start it at the floor,
-            # or the instance's own readings could never raise it
-            alpha = np.where(alpha > 0.0, alpha, TABLE_FLOOR * alpha.sum())
-            prior = replace(prior, alpha=tuple(float(a) for a in alpha))
-        return prior
+        return floored_category_prior(store, category, prop.name, group)
     labels = sorted(set(_labels(store, prop)))
     rows = store.label_stats(prop.name)
     dirichlet, instances, count = _dirichlet(labels, rows, group, store.same_object())

@@ -30,7 +30,7 @@ import math
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -251,6 +251,12 @@ def simulated_setup_id(client: Client) -> str | None:
         after = page["pageInfo"]["endCursor"]
 
 
+def calibration_context(ycb_id: str) -> dict[str, str]:
+    """The lab's own instance of a calibration object (dataset ``EXPLORE_DATASET``): the lab
+    owns it, so it may state its true material (only an instance's owner may)."""
+    return {"dataset": EXPLORE_DATASET, "dataset_id": f"calibration-{ycb_id}"}
+
+
 def calibrate(
     client: Client,
     uploader: Uploader,
@@ -259,10 +265,10 @@ def calibrate(
     seed: int = 0,
     echo: Callable[[str], None] = print,
 ) -> int:
-    """Run ``look`` and ``weigh`` on the :data:`CALIBRATION_OBJECTS` (less ``exclude``) onto
-    their YCB reference instances and upload them with the objects' true materials
-    (``calibration_label``), so that the store holds the simulated setup's methods and their
-    sensor models have labelled evidence; how many were uploaded."""
+    """Run ``look`` and ``weigh`` on the :data:`CALIBRATION_OBJECTS` (less ``exclude``), onto
+    the lab's own instances of them (``calibration_context``), and upload them with the
+    objects' true materials (``calibration_label``), so that the store holds the simulated
+    setup's methods and their sensor models have labelled evidence; how many were uploaded."""
     from ipalm.sim.lab import run_lab
 
     objects = [o for o in CALIBRATION_OBJECTS if o != exclude][:3]
@@ -275,16 +281,24 @@ def calibrate(
             out_dir=work_dir / "calibration",
             echo=lambda _: None,
         )
-    labels = [calibration_label(name) for name in objects]
-    documents = [*prepare(run.experiment_dirs).documents, *(d for d in labels if d is not None)]
+    documents = []
+    for prepared in prepare(run.experiment_dirs).documents:
+        reference = prepared.document["object_instance"]
+        own = calibration_context(str(reference["dataset_id"]))
+        documents.append(replace(prepared, document={**prepared.document, "object_instance": own}))
+    documents += [d for d in map(calibration_label, objects) if d is not None]
+    contexts = {json.dumps(d.document["object_instance"], sort_keys=True) for d in documents}
+    for context in sorted(contexts):
+        client.query(UPSERT_QUERY, {"input": json.loads(context)})
     summary = uploader.upload(documents)
     return summary.count("accepted") + summary.count("present")
 
 
 def calibration_label(name: str) -> PreparedDocument | None:
-    """The true material of a calibration object, as the lab states it (a ground-truth
-    estimate of method ``reference:calibration`` on its YCB reference instance), so that the
-    vision classifier's error rate is measured on it; None for an object of no material."""
+    """The true material of a calibration object, as the lab states it: a ground-truth
+    estimate of method ``reference:calibration`` on the lab's own instance of it
+    (``calibration_context``), so that the vision classifier's error rate is measured on it;
+    None for an object of no material."""
     from ipalm.sim.assets import load_model
     from ipalm.sim.lab import simulated_material
 
@@ -295,7 +309,7 @@ def calibration_label(name: str) -> PreparedDocument | None:
     ycb_id = model.row.ycb_id if model.row else model.name
     document = {
         "upload_id": f"calibration-material-{ycb_id}",
-        "object_instance": {"dataset": "ycb", "dataset_id": ycb_id},
+        "object_instance": calibration_context(ycb_id),
         "setup": [{"type": "algorithm", "name": CALIBRATION_LABELS}],
         "method": CALIBRATION_METHOD,
         "ground_truth": True,

@@ -223,3 +223,39 @@ def test_readings_raise_a_label_the_categorys_table_leaves_out(lab: GraphStore) 
         assert material_map(lab, found.id)["cardboard"] == pytest.approx(seen[-1], rel=1e-9)
     assert 0.0 < seen[0] < seen[1] < seen[2] < seen[3]
     assert seen[3] > 0.3
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
+def test_through_the_category_belief_a_label_its_table_leaves_out_is_floored_too(
+    lab: GraphStore,
+) -> None:
+    # no stated category, but looks saying "bottle": the material prior mixes the bottle's
+    # table, which gives no cardboard; there too cardboard starts at the table's floor, so
+    # looks saying cardboard raise it as they do on an instance stated to be a bottle
+    def cardboard_after_looks(where: dict[str, str], prefix: str) -> float:
+        for k in range(4):
+            reading = look(f"{prefix}{k}", {"cardboard": 0.9, "glass": 0.1})
+            reading["object_instance"] = where
+            lab.write_measurement(reading, "lab")
+        found = lab.find_object_instance(maker="lab", common_name=where["common_name"])
+        assert found is not None
+        return material_map(lab, found.id)["cardboard"]
+
+    carton = {"maker": "lab", "common_name": "an unnamed carton"}
+    for k in range(3):
+        category_look = look(f"k{k}", {"bottle": 1.0})
+        category_look["method"] = "cat-vision"
+        category_look["estimates"][0].update(property="category", method="cat-vision")
+        category_look["object_instance"] = carton
+        lab.write_measurement(category_look, "lab")
+    through_belief = cardboard_after_looks(carton, "u")
+    unnamed = lab.find_object_instance(maker="lab", common_name="an unnamed carton")
+    assert unnamed is not None
+    category = {p.label: p.p for p in instance_belief(lab, unnamed.id, "category").probabilities}
+    assert category["bottle"] > 0.999
+    # (written after: the stated bottle's own looks would otherwise be in the bottle's table)
+    as_stated = cardboard_after_looks(
+        {"maker": "lab", "common_name": "a stated carton", "category": "bottle"}, "s"
+    )
+    assert as_stated > 0.3
+    assert through_belief == pytest.approx(as_stated, abs=0.01)

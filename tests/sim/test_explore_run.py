@@ -27,6 +27,7 @@ from ipalm.sim.exploration import (
     check_request,
     explore,
     format_step,
+    simulated_setup_id,
 )
 from ipalm.sim.lab import ACTIONS
 from tests.cli_runner import run_ipalm
@@ -109,6 +110,15 @@ def test_the_eig_loop_acts_uploads_and_narrows_the_goal(lab: Lab) -> None:
     measured = _explored(lab.store, "005_tomato_soup_can-eig-s1-")
     assert len(measured) == sum(s.uploaded for s in run.steps) >= 2
     assert len({m.object_instance.id for m in measured}) == 1
+    # The calibration objects' true materials were stated by their owner, the lab: the
+    # simulated look's material model is measured on them, not the default alone.
+    setup_id = simulated_setup_id(lab.client)
+    assert setup_id is not None
+    models = lab.client.query(
+        'query($s: ID!) { sensorModel(setup: $s, property: "material") { source objects } }',
+        {"s": setup_id},
+    )["sensorModel"]
+    assert models and all(m["objects"] >= 2 for m in models), models
 
 
 def test_a_failed_action_is_recorded_with_its_reason_and_never_uploaded(lab: Lab) -> None:
