@@ -421,12 +421,16 @@ def run_lab(
     out_dir: Path,
     echo: Callable[[str], None] = print,
     noise_scale: float = 1.0,
+    with_pose: bool = False,
 ) -> LabRun:
     """Run ``actions`` on each object ``repeats`` times; one experiment folder per object and
     repeat under ``out_dir``. Objects or actions that cannot run are skipped with a reason.
 
     ``noise_scale`` multiplies every sensor-noise setting of the actions (``NOISE_PARAMETERS``
     and the depth camera's disparity error; 1: the defaults) and is written to ``truth.json``.
+    ``with_pose`` records each object's settled pose with its measurements (``record_result``):
+    repeated looks that report the same labels are then measurements of their own, not one
+    document uploaded again.
     """
     if not (noise_scale > 0 and np.isfinite(noise_scale)):
         raise ValueError(f"noise_scale must be a positive number, got {noise_scale!r}")
@@ -490,6 +494,7 @@ def run_lab(
                         _object_context(model),
                         scratch,
                         f"{model.ycb_id}_{action}_{repeat}",
+                        with_pose=with_pose,
                     )
                     z = getattr(result, "z_score", None)
                     if z is not None:
