@@ -93,6 +93,33 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _store_arg(demo, "sqlite:///OUT/ipalm.db in the --out folder", "OUT/files")
 
+    dataset = commands.add_parser("dataset", help="build a dataset release (docs/datasets.md)")
+    dataset_commands = dataset.add_subparsers(
+        dest="dataset_command", metavar="RELEASE", required=True
+    )
+    pilot = dataset_commands.add_parser(
+        "pilot",
+        help="the pilot release: the simulated lab over the 78 YCB models, every action, 3"
+        " repeats, with its benchmark entries, as a deterministic ipalm dump archive",
+    )
+    pilot.add_argument("archive", type=Path, help="the archive to write (.tar.gz, or .tar)")
+    pilot.add_argument(
+        "--work",
+        type=Path,
+        default=None,
+        help="where the build's store and lab folders go, kept afterwards (default: a"
+        " temporary folder, removed)",
+    )
+    pilot.add_argument(
+        "--objects",
+        nargs="+",
+        default=None,
+        help="only these YCB models (a smaller archive by the same recipe, not the release)",
+    )
+    pilot.add_argument(
+        "--repeats", type=int, default=None, help="repeats (default 3; another is not the release)"
+    )
+
     grasp = commands.add_parser("grasp", help="grasp proposals from simulated depth views")
     grasp_commands = grasp.add_subparsers(dest="grasp_command", metavar="ACTION", required=True)
     propose = grasp_commands.add_parser(
@@ -494,6 +521,37 @@ def _demo(args: argparse.Namespace) -> int:
     return 0 if report.ok else 1
 
 
+def _dataset(args: argparse.Namespace) -> int:
+    """``ipalm dataset pilot``: build the release, print where it is and its checksum."""
+    try:
+        import ipalm.sim.lab  # noqa: F401
+        from ipalm.datasets import PILOT, build_in
+    except ImportError as exc:
+        print(
+            f"ipalm dataset needs the sim extra (pip install -e '.[sim]' in the repository): {exc}",
+            file=sys.stderr,
+        )
+        return 1
+    from dataclasses import replace
+
+    from ipalm.demo import split_names
+    from ipalm.graph import IpalmError
+
+    recipe = PILOT
+    if args.objects:
+        recipe = replace(recipe, objects=tuple(split_names(args.objects)))
+    if args.repeats is not None:
+        recipe = replace(recipe, repeats=args.repeats)
+    try:
+        report = build_in(recipe, args.archive, args.work)
+    except (IpalmError, ValueError, OSError) as exc:
+        print(f"ipalm dataset: {exc}", file=sys.stderr)
+        return 1
+    for line in report.lines():
+        print(line)
+    return 0
+
+
 def _explore_run(args: argparse.Namespace) -> int:
     try:
         from ipalm.sim.exploration import (
@@ -830,6 +888,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _upload(args)
     if args.command == "demo":
         return _demo(args)
+    if args.command == "dataset":
+        return _dataset(args)
     if args.command == "explore" and args.explore_command == "run":
         return _explore_run(args)
     from ipalm.graph import IpalmError, StoreUnavailable
