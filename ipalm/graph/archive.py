@@ -109,6 +109,74 @@ def _info(name: str, size: int) -> tarfile.TarInfo:
     return info
 
 
+#: The header block ``tarfile`` writes for a member with an empty name and size 0 (mtime 0,
+#: mode 0644, no owner): every member's header is this with its name, size and checksum.
+_TEMPLATE = _info("", 0).tobuf(tarfile.PAX_FORMAT, "utf-8", "surrogateescape")
+_BLOCK = tarfile.BLOCKSIZE
+_RECORD = tarfile.RECORDSIZE
+_MAX_USTAR_SIZE = 8**11  # 8 GiB: the largest size the header's 12 octal digits hold
+
+
+def tar_header(name: str, size: int) -> bytes:
+    """The header block ``tarfile`` (PAX format) writes for a member of ``_info(name, size)``,
+    made from a template: an ASCII name under 100 bytes and a size under 8 GiB need no PAX
+    extended header, so only the name, the size and the checksum differ. Other members are
+    given to ``tarfile`` itself."""
+    raw = name.encode("ascii", "replace")
+    if len(raw) >= 100 or not name.isascii() or size >= _MAX_USTAR_SIZE:
+        return _info(name, size).tobuf(tarfile.PAX_FORMAT, "utf-8", "surrogateescape")
+    block = bytearray(_TEMPLATE)
+    block[0 : len(raw)] = raw
+    block[124:136] = b"%011o\0" % size
+    block[148:156] = b"        "
+    block[148:155] = b"%06o\0" % sum(block)
+    return bytes(block)
+
+
+class TarStream:
+    """A tar written straight to a stream, byte for byte what ``tarfile.open(fileobj=out,
+    mode="w|", format=PAX_FORMAT)`` writes for ``_info`` members, without its per-member
+    header objects (the archive's members are many and small)."""
+
+    def __init__(self, out: BinaryIO) -> None:
+        self.out = out
+        self.offset = 0
+
+    def _pad(self, size: int) -> None:
+        if size % _BLOCK:
+            self.out.write(b"\0" * (_BLOCK - size % _BLOCK))
+        self.offset += -(-size // _BLOCK) * _BLOCK
+
+    def add(self, name: str, data: bytes) -> None:
+        """A member holding ``data``."""
+        header = tar_header(name, len(data))
+        self.out.write(header)
+        self.offset += len(header)
+        self.out.write(data)
+        self._pad(len(data))
+
+    def add_file(self, name: str, path: Path) -> None:
+        """A member holding a file's bytes, copied in blocks of 1 MiB."""
+        with path.open("rb") as blob:
+            size = os.fstat(blob.fileno()).st_size
+            header = tar_header(name, size)
+            self.out.write(header)
+            self.offset += len(header)
+            left = size
+            while left > 0:
+                block = blob.read(min(left, 1 << 20))
+                if not block:
+                    raise OSError(f"{path}: shorter than its {size} bytes while it was read")
+                self.out.write(block)
+                left -= len(block)
+        self._pad(size)
+
+    def close(self) -> None:
+        """The end of the archive: two zero blocks, then zeros to a whole record."""
+        end = self.offset + 2 * _BLOCK
+        self.out.write(b"\0" * (2 * _BLOCK + (-end) % _RECORD))
+
+
 def _is_gzip(path: Path) -> bool:
     return path.suffix in (".gz", ".tgz")
 
@@ -126,43 +194,42 @@ def write_archive(
     members: dict[str, str] = {}
     counts: Counter[str] = Counter()
     written: set[str] = set()
-    with tarfile.open(fileobj=out, mode="w|", format=tarfile.PAX_FORMAT) as tar:
+    tar = TarStream(out)
 
-        def add(name: str, data: bytes) -> None:
-            tar.addfile(_info(name, len(data)), io.BytesIO(data))
-            members[name] = hashlib.sha256(data).hexdigest()
+    def add(name: str, data: bytes) -> None:
+        tar.add(name, data)
+        members[name] = hashlib.sha256(data).hexdigest()
 
-        add(
-            FORMAT_MEMBER,
-            canonical_json({"format": FORMAT, "format_version": FORMAT_VERSION}).encode(),
-        )
-        for index, chunk in enumerate(chunks):
-            for record in chunk.files:
-                if record.sha256 in written:
-                    continue
-                path = files.path_for(record.sha256)
-                name = f"files/{record.sha256}"
-                with path.open("rb") as blob:
-                    tar.addfile(_info(name, path.stat().st_size), blob)
-                members[name] = record.sha256
-                written.add(record.sha256)
-            body = b"".join(orjson.dumps(line, option=_SORTED) + b"\n" for line in chunk.lines)
-            add(f"entities/{index:06d}-{chunk.kind}.jsonl", body)
-            counts[chunk.kind] += len(chunk.lines)
-            if progress is not None:
-                progress(chunk)
-        manifest = {
-            "format": FORMAT,
-            "format_version": FORMAT_VERSION,
-            "ipalm_version": __version__,
-            "filters": {
-                "datasets": list(where.datasets),
-                "since": format_time(where.since) if where.since else None,
-            },
-            "counts": {kind: counts.get(kind, 0) for kind in KINDS} | {"files": len(written)},
-            "members": members,
-        }
-        add(MANIFEST_MEMBER, (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode())
+    add(
+        FORMAT_MEMBER,
+        canonical_json({"format": FORMAT, "format_version": FORMAT_VERSION}).encode(),
+    )
+    for index, chunk in enumerate(chunks):
+        for record in chunk.files:
+            if record.sha256 in written:
+                continue
+            name = f"files/{record.sha256}"
+            tar.add_file(name, files.path_for(record.sha256))
+            members[name] = record.sha256
+            written.add(record.sha256)
+        body = b"".join(orjson.dumps(line, option=_SORTED) + b"\n" for line in chunk.lines)
+        add(f"entities/{index:06d}-{chunk.kind}.jsonl", body)
+        counts[chunk.kind] += len(chunk.lines)
+        if progress is not None:
+            progress(chunk)
+    manifest = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "ipalm_version": __version__,
+        "filters": {
+            "datasets": list(where.datasets),
+            "since": format_time(where.since) if where.since else None,
+        },
+        "counts": {kind: counts.get(kind, 0) for kind in KINDS} | {"files": len(written)},
+        "members": members,
+    }
+    add(MANIFEST_MEMBER, (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode())
+    tar.close()
     return manifest
 
 

@@ -17,6 +17,8 @@ from ipalm.graph.archive import (
     FORMAT_MEMBER,
     MANIFEST_MEMBER,
     ArchiveError,
+    TarStream,
+    _info,
     dump_store,
     load_archive,
 )
@@ -124,6 +126,35 @@ def test_the_same_store_dumps_the_same_bytes(source: GraphStore, tmp_path: Path)
     assert manifest["format_version"] == 1 and manifest["ipalm_version"]
     assert manifest["counts"]["measurements"] == source.counts()["measurements"]
     assert manifest["counts"]["files"] == source.counts()["files"]
+
+
+def test_the_tar_writer_writes_what_tarfile_writes(tmp_path: Path) -> None:
+    """``TarStream`` (headers from a template) against ``tarfile``'s own stream writer: the
+    same bytes, for names and sizes of every shape, those that need a PAX header included."""
+    blob = tmp_path / "blob"
+    blob.write_bytes(bytes(range(256)) * 7)
+    members_ = [
+        ("format.json", b"{}"),
+        ("files/" + "ab" * 32, None),
+        ("entities/000001-measurements.jsonl", b"x" * 512),
+        ("entities/000002-users.jsonl", b""),
+        ("entities/" + "n" * 120 + ".jsonl", b"long name"),  # a PAX header
+        ("entities/caf\u00e9.jsonl", b"not ascii"),  # a PAX header
+        ("manifest.json", b"y" * 10_000),
+    ]
+    ours, theirs = io.BytesIO(), io.BytesIO()
+    writer = TarStream(ours)
+    with tarfile.open(fileobj=theirs, mode="w|", format=tarfile.PAX_FORMAT) as tar:
+        for name, data in members_:
+            if data is None:
+                writer.add_file(name, blob)
+                with blob.open("rb") as handle:
+                    tar.addfile(_info(name, blob.stat().st_size), handle)
+            else:
+                writer.add(name, data)
+                tar.addfile(_info(name, len(data)), io.BytesIO(data))
+    writer.close()
+    assert ours.getvalue() == theirs.getvalue()
 
 
 def test_an_archive_holds_no_password_hash_token_or_email(
