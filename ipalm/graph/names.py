@@ -29,6 +29,8 @@ INVISIBLE = frozenset("\u034f\u115f\u1160\u17b4\u17b5\u2800\u3164\uffa0")
 
 def refused_characters(text: str) -> list[str]:
     """The distinct characters of ``text`` a name may not hold, as ``U+XXXX`` codes, in order."""
+    if text.isascii() and text.isprintable():
+        return []  # printable ASCII holds no refused character (the ASCII ones are Cc)
     found = dict.fromkeys(
         c for c in text if c in INVISIBLE or unicodedata.category(c) in REFUSED_CATEGORIES
     )
