@@ -56,7 +56,10 @@ class FileStore:
 
     def exists(self, sha256: str) -> bool:
         """Whether the blob is stored."""
-        return is_sha256(sha256) and self.path_for(sha256).is_file()
+        # os.path rather than path_for's Path: a load asks this of every file it meets.
+        return is_sha256(sha256) and os.path.isfile(
+            os.path.join(self.root, sha256[:2], sha256[2:4], sha256)
+        )
 
     def put(self, data: bytes | BinaryIO) -> StoredBlob:
         """Store bytes (or a binary stream) and return their address.
@@ -110,7 +113,7 @@ class FileStore:
         try:
             for index, data in enumerate(contents):
                 sha = hashlib.sha256(data).hexdigest()
-                if sha in pending or self.path_for(sha).is_file():
+                if sha in pending or self.exists(sha):
                     results[index] = StoredBlob(sha, len(data), created=False)
                     continue
                 fd, tmp_name = tempfile.mkstemp(prefix=".incoming-", dir=self.root)
