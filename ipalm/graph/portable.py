@@ -688,11 +688,14 @@ def _exact(plan: MeasurementPlan, line: Mapping[str, Any]) -> MeasurementPlan:
     input units of estimates, normalised rotations), so that a load stores them bit for bit."""
     estimates = []
     for spec, entity in zip(plan.estimates, line.get("estimates") or (), strict=True):
-        elements = tuple(
-            replace(el, input_unit=src.get("input_unit"))
-            for el, src in zip(spec.elements, entity.get("elements") or (), strict=True)
-        )
-        estimates.append(replace(spec, elements=elements))
+        sources = entity.get("elements") or ()
+        pairs = list(zip(spec.elements, sources, strict=True))
+        if any(el.input_unit != src.get("input_unit") for el, src in pairs):
+            # (``dataclasses.replace`` costs more than the rest of this function: only where
+            # the input unit differs)
+            elements = tuple(replace(el, input_unit=src.get("input_unit")) for el, src in pairs)
+            spec = replace(spec, elements=elements)
+        estimates.append(spec)
 
     def pose(name: str) -> PoseRecord | None:
         p = line.get(name)
