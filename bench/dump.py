@@ -3,7 +3,8 @@
 Writes N documents shaped like the 2022 uploads (every one with a file or a long series) in
 batches (the store's batched-write speed, the figure a load is held to), dumps the store to an
 archive and loads the archive into an empty store of the same backend. Prints measurements/s
-for the batched write, the dump and the load, and the process's resident memory: its peak
+for the batched write, the dump (and a second dump, whose Neo4j read plans are warm) and the
+load, and the process's resident memory: its peak
 during the dump and during the load above what it was just before each (flat in N when the
 dump and the load stream).
 
@@ -112,6 +113,12 @@ def run(make: Callable[[str], GraphStore], n: int, batch: int, tmp: Path) -> Non
         f"  dump                  : {n / seconds:7.0f} measurements/s ({seconds:.2f} s;"
         f" CPU {cpu:.2f} s: {n / cpu:.0f}/s; {manifest['counts']['files']} files,"
         f" {size / 1e6:.1f} MB; peak RSS +{rss / 1e6:.1f} MB)"
+    )
+    # Again, with what the first dump warmed (Neo4j plans its page read on the first dump).
+    _, seconds, cpu, _ = timed(lambda: dump_store(source, archive))
+    print(
+        f"  dump again            : {n / seconds:7.0f} measurements/s ({seconds:.2f} s;"
+        f" CPU {cpu:.2f} s: {n / cpu:.0f}/s)"
     )
     target = make("target")
     report, seconds, cpu, rss = timed(lambda: load_archive(target, archive))
