@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import hashlib
 from collections import defaultdict
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import datetime
 from functools import partial
@@ -162,6 +162,13 @@ def _order(value: Any) -> bytes:
     return orjson.dumps(value, option=orjson.OPT_SORT_KEYS)
 
 
+def _canonical(parts: Iterable[JsonObject]) -> list[JsonObject]:
+    """Parts in the order of their canonical JSON; one part needs no key (most measurements
+    have one estimate, whose JSON with its elements is the dearest key to make)."""
+    items = list(parts)
+    return sorted(items, key=_order) if len(items) > 1 else items
+
+
 def _file(record: FileRecord | None) -> JsonObject | None:
     if record is None:
         return None
@@ -225,17 +232,14 @@ def object_entity(record: ObjectInstanceRecord) -> JsonObject:
 
 def measurement_entity(record: MeasurementRecord) -> JsonObject:
     """The entity of a measurement: its parts in a canonical order, no surrogate ids."""
-    setup = sorted(
-        (
-            {
-                "type": e.type,
-                "name": e.name,
-                "parameters": e.parameters,
-                "output_quantities": list(e.output_quantities),
-            }
-            for e in record.setup.elements
-        ),
-        key=_order,
+    setup = _canonical(
+        {
+            "type": e.type,
+            "name": e.name,
+            "parameters": e.parameters,
+            "output_quantities": list(e.output_quantities),
+        }
+        for e in record.setup.elements
     )
     outputs = sorted(
         (
@@ -251,40 +255,37 @@ def measurement_entity(record: MeasurementRecord) -> JsonObject:
         ),
         key=lambda o: (o["sensor"], o["quantity"]),
     )
-    estimates = sorted(
-        (
-            {
-                "property": e.property,
-                "kind": e.kind,
-                "method": e.method,
-                "ground_truth": e.ground_truth,
-                "algorithm": None
-                if e.algorithm is None
-                else {"repository": e.algorithm.repository, "version": e.algorithm.version},
-                "elements": sorted(
-                    (
-                        {
-                            "name": el.name,
-                            "mean": el.mean,
-                            "std": el.std,
-                            "unit": el.unit,
-                            "input_unit": el.input_unit,
-                            "other": el.other,
-                            "file": _file(el.file),
-                        }
-                        for el in e.elements
-                    ),
-                    key=lambda el: str(el["name"]),
+    estimates = _canonical(
+        {
+            "property": e.property,
+            "kind": e.kind,
+            "method": e.method,
+            "ground_truth": e.ground_truth,
+            "algorithm": None
+            if e.algorithm is None
+            else {"repository": e.algorithm.repository, "version": e.algorithm.version},
+            "elements": sorted(
+                (
+                    {
+                        "name": el.name,
+                        "mean": el.mean,
+                        "std": el.std,
+                        "unit": el.unit,
+                        "input_unit": el.input_unit,
+                        "other": el.other,
+                        "file": _file(el.file),
+                    }
+                    for el in e.elements
                 ),
-                "probabilities": sorted(
-                    ({"label": p.label, "p": p.p} for p in e.probabilities),
-                    key=lambda p: str(p["label"]),
-                ),
-                "other": e.other,
-            }
-            for e in record.estimates
-        ),
-        key=_order,
+                key=lambda el: str(el["name"]),
+            ),
+            "probabilities": sorted(
+                ({"label": p.label, "p": p.p} for p in e.probabilities),
+                key=lambda p: str(p["label"]),
+            ),
+            "other": e.other,
+        }
+        for e in record.estimates
     )
     return {
         "owner": record.owner,
