@@ -64,6 +64,7 @@ __all__ = [
     "FORMAT",
     "GRIPPER_FEATURES",
     "SCALAR_FEATURES",
+    "TRAINING_FEATURES",
     "GraspDataset",
     "SceneResult",
     "camera_poses",
@@ -113,8 +114,12 @@ GRIPPER_FEATURES: tuple[str, ...] = (
 """Scalars that describe the gripper a candidate was sampled for (from the registry, through
 ``GraspCandidates.config.gripper``): its stroke, pad width and length, finger depth (m) and
 the jaws' opening as a fraction of the stroke. ``scalar_features`` computes them for a model
-whose feature list names them; the shipped model, trained on the 2F-85 alone (where they are
-constants), does not. One model for every gripper learns through them (docs/grasping.md)."""
+whose feature list names them (the shipped model's does: ``TRAINING_FEATURES``). One model
+for every gripper learns through them (docs/grasping.md)."""
+
+TRAINING_FEATURES: tuple[str, ...] = (*SCALAR_FEATURES, *GRIPPER_FEATURES)
+"""The scalars of a model trained on several grippers' executions: ``SCALAR_FEATURES`` (the
+approach's tilt among them, as ``approach_up``) and ``GRIPPER_FEATURES``."""
 
 Progress = Callable[[str], None]
 
@@ -448,9 +453,13 @@ def label_scene(
     views: int = 1,
     per_scene: int = 30,
     n_points: int = DEFAULT_N_POINTS,
+    gripper: str = "robotiq_2f85",
+    feature_names: Sequence[str] = SCALAR_FEATURES,
 ) -> SceneResult:
     """Build one scene, sample candidates and execute up to ``per_scene`` of them (see the
-    module docstring); never raises for a scene that cannot be labelled (``reason``)."""
+    module docstring) with the registry's built-in ``gripper`` (sampled, forced and executed
+    with its geometry); the rows carry ``feature_names`` (``TRAINING_FEATURES`` adds the
+    gripper's). Never raises for a scene that cannot be labelled (``reason``)."""
     import pybullet as p
 
     from ipalm.grasping.candidates import (
@@ -459,13 +468,20 @@ def label_scene(
         grip_force_for,
         sample_candidates,
     )
+    from ipalm.grasping.evaluation import builtin_geometry
     from ipalm.grasping.execute import execute
     from ipalm.grasping.scoring import closing_region_batch
     from ipalm.sim.assets import load_model
     from ipalm.sim.scene import Scene
 
     t0 = time.perf_counter()
-    summary: dict[str, Any] = {"object": object_name, "scene_seed": scene_seed, "views": views}
+    summary: dict[str, Any] = {
+        "object": object_name,
+        "scene_seed": scene_seed,
+        "views": views,
+        "gripper": gripper,
+    }
+    geometry = builtin_geometry(gripper)
 
     def skip(reason: str) -> SceneResult:
         summary.update(reason=reason, seconds=round(time.perf_counter() - t0, 3))
@@ -491,7 +507,9 @@ def label_scene(
         if cloud.is_empty:
             return skip(f"empty cloud: {cloud.reason}")
         t_s = time.perf_counter()
-        candidates = sample_candidates(cloud, SamplerConfig(seed=scene_seed), props)
+        candidates = sample_candidates(
+            cloud, SamplerConfig(seed=scene_seed, gripper=geometry), props
+        )
         summary["candidates"] = len(candidates)
         summary["sample_s"] = round(time.perf_counter() - t_s, 3)
         if len(candidates) == 0:
@@ -504,7 +522,6 @@ def label_scene(
         labels = np.zeros(len(chosen), dtype=np.uint8)
         stages = []
         try:
-            geometry = chosen.config.gripper
             low, high = geometry.force_limits()
             for i, cand in enumerate(chosen):
                 force = grip_force_for(
@@ -526,11 +543,12 @@ def label_scene(
         rows = GraspDataset(
             points=points.astype(np.float32),
             counts=counts.astype(np.int64),
-            features=scalar_features(chosen, counts),
+            features=scalar_features(chosen, counts, feature_names),
             labels=labels,
             objects=np.array([name] * len(chosen), dtype="<U64"),
             scene_seeds=np.full(len(chosen), scene_seed, dtype=np.int64),
             stages=np.array(stages, dtype="<U16"),
+            feature_names=tuple(feature_names),
         )
     summary.update(
         executed=len(chosen),
@@ -594,6 +612,8 @@ def generate(
     n_points: int = DEFAULT_N_POINTS,
     workers: int = 1,
     progress: Progress | None = _stderr,
+    gripper: str = "robotiq_2f85",
+    feature_names: Sequence[str] = SCALAR_FEATURES,
 ) -> GraspDataset:
     """Label grasps of ``objects`` (names or ids ``load_model`` accepts) in
     ``poses_per_object`` seeded poses each (``scene_seeds``); see the module docstring.
@@ -602,6 +622,10 @@ def generate(
     scene, ``n_points`` points per closing region. ``workers`` processes, each pinned to one
     CPU (0: in this process, see the module docstring). ``progress`` gets one line per scene
     (None: silent). Scenes that give no grasp are listed in ``skipped`` with their reason.
+    ``gripper`` the registry's built-in gripper to sample and execute with, ``feature_names``
+    the scalars of the rows (``TRAINING_FEATURES`` adds the gripper's, for a model trained
+    on several grippers' data; give each gripper its own scene seeds, so that
+    ``learned.top1_by_scene`` keeps their scenes apart).
     """
     if views not in (1, 3):
         raise ValueError(f"views must be 1 or 3, got {views}")
@@ -624,7 +648,14 @@ def generate(
             f" ({s.get('seconds', 0):.1f} s; {time.perf_counter() - t0:.0f} s elapsed)"
         )
 
-    label = functools.partial(label_scene, views=views, per_scene=per_scene, n_points=n_points)
+    label = functools.partial(
+        label_scene,
+        views=views,
+        per_scene=per_scene,
+        n_points=n_points,
+        gripper=gripper,
+        feature_names=tuple(feature_names),
+    )
 
     def collect(job: tuple[str, int], res: SceneResult) -> None:
         results[job] = res
@@ -641,7 +672,11 @@ def generate(
             skipped.append((res.object_name, res.scene_seed, res.reason or "no grasp executed"))
         else:
             parts.append(res.rows)
-    data = GraspDataset.concatenate(parts) if parts else GraspDataset.empty(n_points)
+    data = (
+        GraspDataset.concatenate(parts)
+        if parts
+        else GraspDataset.empty(n_points, feature_names=feature_names)
+    )
     data.skipped = skipped
     data.scenes = scenes
     data.meta = {
@@ -651,6 +686,7 @@ def generate(
         "seed": seed,
         "scene_seeds": scene_seeds(poses_per_object, seed),
         "views": views,
+        "gripper": gripper,
         "per_scene": per_scene,
         "n_points": n_points,
         "workers": workers,

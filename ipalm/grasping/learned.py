@@ -55,6 +55,7 @@ from ipalm.grasping.candidates import GraspCandidates
 from ipalm.grasping.dataset import (
     DEFAULT_N_POINTS,
     SCALAR_FEATURES,
+    TRAINING_FEATURES,
     GraspDataset,
     generate,
     scalar_features,
@@ -883,6 +884,16 @@ def _add_generate_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--views", type=int, choices=(1, 3), default=1, help="depth views (default 1)")
     p.add_argument("--per-scene", type=int, default=15, help="executions per scene (default 15)")
     p.add_argument("--workers", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument(
+        "--gripper",
+        default="robotiq_2f85",
+        help="the registry's built-in gripper to sample and execute with (default robotiq_2f85)",
+    )
+    p.add_argument(
+        "--gripper-features",
+        action="store_true",
+        help="store the gripper's features too (TRAINING_FEATURES), for a model of several",
+    )
 
 
 def _generate(args: argparse.Namespace) -> GraspDataset:
@@ -894,6 +905,8 @@ def _generate(args: argparse.Namespace) -> GraspDataset:
         per_scene=args.per_scene,
         workers=args.workers,
         progress=_stderr,
+        gripper=args.gripper,
+        feature_names=TRAINING_FEATURES if args.gripper_features else SCALAR_FEATURES,
     )
     s = data.summary()
     _stderr(
