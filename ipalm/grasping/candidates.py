@@ -14,7 +14,12 @@ approaches x depths:
    to ``tilt_fraction`` x the friction cone's half-angle atan(mu). Only the seed contact has to
    be observed; the far contact is wherever the observed extent ends.
 3. **Approaches**: perpendicular to the closing axis, at ``approach_angles_deg`` from the
-   most downward such direction, so none comes from below (approach . up <= 0).
+   most downward such direction (default -90, -60, -30, 0, 30, 60, 90 deg: from above,
+   oblique, and from the side, horizontal at +-90), so none comes from below (approach . up
+   <= 0). A tilted or side approach is kept only where the table allows: the ``table`` check
+   below rejects any pose whose pads, phalanges or palm would come within
+   ``table_clearance`` of the table plane, and the ``collision`` check any whose swept
+   fingers or palm would meet the object's other points.
 4. **Depths**: the TCP ``depth_offsets`` metres along the approach from the seed (the seed
    always lies within the pads' length).
 5. **Centring**: in the fingers' swept column (|x| <= pad width / 2, from ``pregrasp`` metres
@@ -277,7 +282,10 @@ class SamplerConfig:
     n_seeds: int = 100
     n_tilts: int = 2
     tilt_fraction: float = 0.5
-    approach_angles_deg: tuple[float, ...] = (-72.0, -36.0, 0.0, 36.0, 72.0)
+    approach_angles_deg: tuple[float, ...] = (-90.0, -60.0, -30.0, 0.0, 30.0, 60.0, 90.0)
+    """Approach directions, degrees from the most downward direction perpendicular to the
+    closing axis: 0 from above (straight down when the closing axis is horizontal), +-90
+    horizontal (a side grasp); never from below."""
     depth_offsets: tuple[float, ...] = (-0.015, 0.0, 0.015)
     finger_clearance: float = 0.012
     min_clearance: float = 0.003
