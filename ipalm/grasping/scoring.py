@@ -204,23 +204,27 @@ def closing_region_batch(
     if k == 0 or len(pts) == 0 or n <= 0:
         return out, counts
     g = candidates.config.gripper
+    half_x = g.pad_width / 2 + margin
+    half_z = g.pad_length / 2 + margin
     chunk = max(1, 2_000_000 // len(pts))
     for start in range(0, k, chunk):
         stop = min(k, start + chunk)
         rot = candidates.rotation[start:stop]
         pos = candidates.position[start:stop]
-        # (p - t) R for every candidate: a batched matmul (several times faster than einsum).
-        local = (pts[None, :, :] - pos[:, None, :]) @ rot
-        mask = _region_mask(
-            local, candidates.opening[start:stop], g.pad_width, g.pad_length, margin
+        # (p - t) . r_i for each tool axis r_i: one (k, 3) x (3, N) product per axis, about
+        # three times faster than the batched (k, N, 3) x (3, 3) product
+        lx, ly, lz = (
+            rot[:, :, i] @ pts.T - np.sum(pos * rot[:, :, i], axis=1)[:, None] for i in range(3)
         )
+        half_y = candidates.opening[start:stop, None] / 2 + margin
+        mask = (np.abs(lx) <= half_x) & (np.abs(ly) <= half_y) & (np.abs(lz) <= half_z)
         for j in range(stop - start):
-            inside = local[j][mask[j]]
-            counts[start + j] = len(inside)
-            if len(inside) == 0:
+            idx = np.flatnonzero(mask[j])
+            counts[start + j] = len(idx)
+            if len(idx) == 0:
                 continue
-            pick = gen.choice(len(inside), size=n, replace=len(inside) < n)
-            out[start + j] = inside[pick]
+            pick = idx[gen.choice(len(idx), size=n, replace=len(idx) < n)]
+            out[start + j] = np.stack([lx[j, pick], ly[j, pick], lz[j, pick]], axis=1)
     return out, counts
 
 
