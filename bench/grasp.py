@@ -16,8 +16,12 @@ processing, sampling, scoring (vectorised, per scorer) and execution (per execut
 with the proposing time (cloud + sampling + scoring, rendering excluded) per view.
 
 ``--gripper`` names the registry's grippers to evaluate (default the 2F-85); with several, each
-gets its own table. Each (object, gripper)'s results are appended to ``--out`` (JSON lines) as
-it finishes; ``--resume`` skips those already there, so an interrupted run can go on.
+gets its own table, and one summary table follows with a row per gripper and number of views:
+the ceiling (some executed candidate held), top-1 and top-5 of each scorer with their Wilson
+intervals, the learned scorer's lead over the geometric one, the scenes without a candidate
+and the proposing time per view. The load average is printed at the start and at the end.
+Each (object, gripper)'s results are appended to ``--out`` (JSON lines) as it finishes;
+``--resume`` skips those already there, so an interrupted run can go on.
 
     python bench/grasp.py [--objects 025_mug ...] [--poses 10] [--workers 2] [--out F]
         [--gripper robotiq_2f85 robotiq_2f140 franka_hand]
@@ -28,6 +32,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import statistics
 import sys
 import time
@@ -49,6 +54,11 @@ from ipalm.grasping.learned import EVALUATION_OBJECTS
 TARGETS = (
     "learned top-1 >= 70 % (1 view), >= 85 % (3 views); learned >= geometric (+5 stretch);"
     " geometric >= random + 15; proposing <= 0.5 s per object per view (rendering excluded)"
+)
+GRIPPER_TARGETS = (
+    "(issue 25, point 4) 2F-140: ceiling >= 80 % and learned top-1 >= 72 % from one view;"
+    " 2F-85: learned top-1 >= 92 % of its ceiling; learned >= geometric + 3 points at every"
+    " setting; proposing <= 0.5 s per view (rendering excluded)"
 )
 
 
@@ -132,11 +142,7 @@ def print_table(rows: list[dict[str, Any]], top_k: int) -> None:
     for name in ("geometric", "learned"):
         cells = []
         for v in views:
-            values = [
-                (s.seconds["cloud"] + s.seconds["sampling"] + s.seconds[f"scoring_{name}"]) / v
-                for s in scenes
-                if s.views == v and f"scoring_{name}" in s.seconds
-            ]
+            values = _proposing([s for s in scenes if s.views == v], name)
             if values:
                 p95 = sorted(values)[int(0.95 * (len(values) - 1))]
                 cells.append(f"{statistics.fmean(values):.3f} (p95 {p95:.3f})")
@@ -151,6 +157,59 @@ def print_table(rows: list[dict[str, Any]], top_k: int) -> None:
         cells.append(f"{total / count:.3f} ({count:.0f} grasps)" if count else "-")
     print("| execution, per grasp | " + " | ".join(cells) + " |")
     print(f"\ntargets: {TARGETS}")
+
+
+def _proposing(scenes: list[SceneEvaluation], scorer: str) -> list[float]:
+    """Seconds per view of cloud + sampling + scoring with ``scorer``, one per scene."""
+    return [
+        (s.seconds["cloud"] + s.seconds["sampling"] + s.seconds[f"scoring_{scorer}"]) / s.views
+        for s in scenes
+        if f"scoring_{scorer}" in s.seconds
+    ]
+
+
+def print_summary(by_gripper: dict[str, list[dict[str, Any]]], top_k: int) -> None:
+    """One row per gripper and number of views: the ceiling, each scorer's top-1 and
+    top-``top_k`` with 95 % Wilson intervals, learned minus geometric (points), the scenes
+    without a candidate and the proposing time per view with the learned scorer."""
+    names = list(SCORER_NAMES)
+    head = ["gripper", "views", "scenes", "ceiling"]
+    for n in names:
+        head += [f"{n} top-1", f"{n} top-{top_k}"]
+    head += ["learned - geometric (top-1)", "no candidate", "proposing, learned, s/view"]
+    print("\n| " + " | ".join(head) + " |")
+    print("|" + " --- |" * len(head))
+    for gripper, rows in by_gripper.items():
+        scenes = [SceneEvaluation(**s) for row in rows for s in row["scenes"]]
+        for v in sorted({s.views for s in scenes}):
+            these = [s for s in scenes if s.views == v]
+            held = [any(any(o) for o in s.outcomes.values()) for s in these]
+            cells = [gripper, str(v), str(len(these)), _rate(held)]
+            for n in names:
+                cells += [
+                    _rate([s.top1(n) for s in these]),
+                    _rate([s.any_of_top(n, top_k) for s in these]),
+                ]
+            lead = (
+                100
+                * (sum(s.top1("learned") for s in these) - sum(s.top1("geometric") for s in these))
+                / max(len(these), 1)
+            )
+            times = _proposing(these, "learned")
+            p95 = sorted(times)[int(0.95 * (len(times) - 1))] if times else float("nan")
+            mean = statistics.fmean(times) if times else float("nan")
+            cells += [
+                f"{lead:+.1f}",
+                str(sum(s.candidates == 0 for s in these)),
+                f"{mean:.2f} (p95 {p95:.2f})",
+            ]
+            print("| " + " | ".join(cells) + " |")
+    print(f"\ntargets: {GRIPPER_TARGETS}")
+
+
+def _load_average() -> str:
+    one, five, fifteen = os.getloadavg()
+    return f"{one:.2f}, {five:.2f}, {fifteen:.2f}"
 
 
 def print_per_object(scenes: list[SceneEvaluation], views: list[int], top_k: int) -> None:
@@ -199,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [(o, g) for g in args.gripper for o in args.objects]
     todo = [job for job in jobs if _key(*job) not in done]
     t0 = time.perf_counter()
+    print(f"load average at the start: {_load_average()}", file=sys.stderr, flush=True)
     if not args.table_only and todo:
         evaluate = functools.partial(
             evaluate_for_gripper,
@@ -223,13 +283,21 @@ def main(argv: list[str] | None = None) -> int:
             )
 
         run_pinned(evaluate, todo, args.workers, collect)
+    by_gripper: dict[str, list[dict[str, Any]]] = {}
     for gripper in args.gripper:
         rows = [done[_key(o, gripper)] for o in args.objects if _key(o, gripper) in done]
+        by_gripper[gripper] = rows
         if len(args.gripper) > 1 or gripper != DEFAULT_GRIPPER:
             print(f"\n## {gripper} ({builtin_geometry(gripper).stroke * 1000:.0f} mm stroke)")
         print_table(rows, args.top_k)
+    if len(args.gripper) > 1:
+        print("\n## per gripper")
+        print_summary(by_gripper, args.top_k)
     if todo and not args.table_only:
-        print(f"wall time {time.perf_counter() - t0:.0f} s with {args.workers} workers")
+        print(
+            f"wall time {time.perf_counter() - t0:.0f} s with {args.workers} workers;"
+            f" load average at the end: {_load_average()}"
+        )
     return 0
 
 
