@@ -262,10 +262,13 @@ def test_without_a_pose_the_table_gives_the_frame_and_a_box_the_object(
     cam = np.linalg.inv(np.asarray(saved.frame.world_from_camera))
     in_camera = cam[:3, :3] @ target + cam[:3, 3]
     assert np.linalg.norm(np.asarray(best["camera"]["position"]) - in_camera) < 0.06
-    # the table was found without a pose: the grasp approaches from above (world down, seen
-    # from the camera)
+    # the table was found without a pose: no grasp approaches from below it (world down, seen
+    # from the camera; side grasps are horizontal to within the estimate's tilt), and some
+    # come from above
     down = cam[:3, :3] @ np.array([0.0, 0.0, -1.0])
-    assert float(np.dot(best["camera"]["approach"], down)) > 0.25
+    along_down = [float(np.dot(p["camera"]["approach"], down)) for p in answer["proposals"]]
+    assert min(along_down) > -0.05
+    assert max(along_down) > 0.25
 
 
 def test_an_object_instance_sets_the_force_and_stores_the_proposals(saved: Saved, api: Api) -> None:
