@@ -255,7 +255,9 @@ def main(argv: list[str] | None = None) -> int:
     done = _load(args.out) if (args.resume or args.table_only) else {}
     if not args.resume and not args.table_only:
         args.out.write_text("")
-    jobs = [(o, g) for g in args.gripper for o in args.objects]
+    # object by object, every gripper in turn: an interrupted run has all grippers on the same
+    # objects so far (--resume goes on)
+    jobs = [(o, g) for o in args.objects for g in args.gripper]
     todo = [job for job in jobs if _key(*job) not in done]
     t0 = time.perf_counter()
     print(f"load average at the start: {_load_average()}", file=sys.stderr, flush=True)
