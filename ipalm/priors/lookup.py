@@ -934,23 +934,56 @@ def floored_category_prior(
     store: _Reads, category: str, prop_name: str, exclude: Collection[str]
 ) -> PriorAnswer:
     """A category's proportions of a categorical property without the instances ``exclude``,
-    as an instance's prior: a label at 0 there raised to ``TABLE_FLOOR`` of the total (a label
-    the category's table does not cover, which the instance's own readings could otherwise
-    never raise)."""
+    as an instance's prior, with every label the category's table leaves at 0 given a start
+    that the instance's own readings can raise:
+
+    - a label below one the table covers (cardboard under paper) shares that label's
+      proportion: the nearest covered ancestor's share is split equally between it and the
+      labels at 0 below it (a table that says "paper" says nothing of which paper);
+    - any other label at 0 is raised to ``TABLE_FLOOR`` of the total, and so is a share split
+      below it.
+    """
     prior = _categorical_prior(store, category, prop_name, exclude=exclude)
     alpha = np.asarray(prior.alpha, dtype=np.float64)
-    if len(alpha) and (alpha <= 0.0).any():
-        alpha = np.where(alpha > 0.0, alpha, TABLE_FLOOR * alpha.sum())
-        prior = replace(prior, alpha=tuple(float(a) for a in alpha))
-    return prior
+    if not len(alpha) or not (alpha <= 0.0).any():
+        return prior
+    labels = [p.label for p in prior.probabilities]
+    shared = _shared_with_children(alpha, _inherits(store, _property(store, prop_name), labels))
+    # the floor also holds for a share split below it (a parent at the table's own floor)
+    raised = (shared != alpha) | (alpha <= 0.0)
+    alpha = np.where(raised, np.maximum(shared, TABLE_FLOOR * alpha.sum()), alpha)
+    return replace(
+        prior,
+        alpha=tuple(float(a) for a in alpha),
+        probabilities=_label_intervals(labels, alpha),
+    )
+
+
+def _shared_with_children(alpha: FloatArray, above: FloatArray) -> FloatArray:
+    """``alpha`` with each covered label's share split equally between it and the uncovered
+    labels (alpha 0) whose nearest covered ancestor it is; ``above[j, i]`` is 1 when ``i`` is
+    ``j`` or above it (``_inherits``). The total is kept."""
+    covered = alpha > 0.0
+    depth = above.sum(axis=1)
+    heirs: dict[int, list[int]] = {}
+    for j in np.flatnonzero(~covered):
+        ancestors = [int(i) for i in np.flatnonzero(above[j]) if i != j and covered[i]]
+        if ancestors:
+            heirs.setdefault(max(ancestors, key=lambda i: depth[i]), []).append(int(j))
+    out = alpha.copy()
+    for i, children in heirs.items():
+        share = alpha[i] / (1 + len(children))
+        out[i] = share
+        out[children] = share
+    return out
 
 
 def label_prior(
     store: _Reads, object_id: str, category: str | None, prop: PropertyDef
 ) -> PriorAnswer:
     """The prior of an instance's categorical property before its own evidence: its
-    category's proportions without it (a label at 0 there raised to ``TABLE_FLOOR`` of the
-    total), or, of no category, every instance's but its own."""
+    category's proportions without it (a label at 0 there given a start,
+    ``floored_category_prior``), or, of no category, every instance's but its own."""
     group = store.group(object_id)
     if category is not None:
         return floored_category_prior(store, category, prop.name, group)

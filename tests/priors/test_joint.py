@@ -14,7 +14,14 @@ from ipalm.graph.errors import NotFound
 from ipalm.graph.evidence import to_log
 from ipalm.graph.store import GraphStore
 from ipalm.priors.joint import CONTAINER_DENSITY, SOLID_SHARE, joint_belief, material_moments
-from ipalm.priors.lookup import _Reads, instance_belief
+from ipalm.priors.lookup import (
+    TABLE_FLOOR,
+    _categorical_prior,
+    _property,
+    _Reads,
+    instance_belief,
+    label_prior,
+)
 from ipalm.priors.seed import seed_reference_data
 from tests.priors.test_exploration import doc
 
@@ -259,3 +266,46 @@ def test_through_the_category_belief_a_label_its_table_leaves_out_is_floored_too
     )
     assert as_stated > 0.3
     assert through_belief == pytest.approx(as_stated, abs=0.01)
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
+def test_a_label_below_one_the_table_covers_shares_its_proportion(lab: GraphStore) -> None:
+    # the box's table covers paper and metal but not cardboard (under paper) nor steel and
+    # aluminium (under metal): each covered share is split equally with the labels at 0 below
+    # it, the total kept; enamel, under nothing the table covers, starts at the table's floor
+    reads = _Reads(lab)
+    table = _categorical_prior(reads, "box", "material")
+    before = dict(zip([p.label for p in table.probabilities], table.alpha, strict=True))
+    assert before["paper"] > 0 and before["metal"] > 0
+    assert before["cardboard"] == before["steel"] == before["aluminium"] == before["enamel"] == 0
+    box = {"maker": "lab", "common_name": "a box", "category": "box"}
+    reading = look("b0", {"cardboard": 0.9, "glass": 0.1})
+    reading["object_instance"] = box
+    lab.write_measurement(reading, "lab")
+    found = lab.find_object_instance(maker="lab", common_name="a box")
+    assert found is not None
+    prior = label_prior(reads, found.id, "box", _property(reads, "material"))
+    after = dict(zip([p.label for p in prior.probabilities], prior.alpha, strict=True))
+    assert after["paper"] == pytest.approx(before["paper"] / 2)
+    assert after["cardboard"] == pytest.approx(before["paper"] / 2)
+    for name in ("metal", "steel", "aluminium"):
+        assert after[name] == pytest.approx(before["metal"] / 3)
+    total = sum(before.values())
+    assert after["enamel"] == pytest.approx(TABLE_FLOOR * total)
+    assert sum(after.values()) == pytest.approx(
+        total
+        + TABLE_FLOOR
+        * total
+        * sum(
+            1 for k, v in before.items() if v == 0 and k not in ("cardboard", "steel", "aluminium")
+        )
+    )
+    # the served probabilities are those of the shared alphas
+    probs = {p.label: p.p for p in prior.probabilities}
+    assert probs["cardboard"] == pytest.approx(after["cardboard"] / sum(after.values()))
+    # one look saying cardboard then puts it above paper, in both beliefs
+    material = {p.label: p.p for p in instance_belief(lab, found.id, "material").probabilities}
+    assert material["cardboard"] > 2 * material["paper"]
+    assert material_map(lab, found.id)["cardboard"] == pytest.approx(
+        material["cardboard"], rel=1e-9
+    )
