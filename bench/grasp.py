@@ -21,10 +21,13 @@ the ceiling (some executed candidate held), top-1 and top-5 of each scorer with 
 intervals, the learned scorer's lead over the geometric one, the scenes without a candidate
 and the proposing time per view. The load average is printed at the start and at the end.
 Each (object, gripper)'s results are appended to ``--out`` (JSON lines) as it finishes;
-``--resume`` skips those already there, so an interrupted run can go on.
+``--resume`` skips those already there, so an interrupted run can go on. ``--weights`` ranks
+with another learned model's weights file (default the shipped ``scorer.pt``), e.g. a candidate
+before it is shipped; its path is printed with the tables and stored in ``--out``'s rows
+(``weights``, null for the shipped file).
 
     python bench/grasp.py [--objects 025_mug ...] [--poses 10] [--workers 2] [--out F]
-        [--gripper robotiq_2f85 robotiq_2f140 franka_hand]
+        [--gripper robotiq_2f85 robotiq_2f140 franka_hand] [--weights scorer.pt]
 """
 
 from __future__ import annotations
@@ -78,10 +81,13 @@ def _key(object_name: str, gripper: str) -> str:
     return object_name if gripper == DEFAULT_GRIPPER else f"{object_name}@{gripper}"
 
 
-def _row(request: str, evaluation: ObjectEvaluation, gripper: str) -> dict[str, Any]:
+def _row(
+    request: str, evaluation: ObjectEvaluation, gripper: str, weights: Path | None = None
+) -> dict[str, Any]:
     return {
         "request": request,
         "gripper": gripper,
+        "weights": None if weights is None else str(weights),
         "object": evaluation.object_name,
         "skipped": evaluation.skipped,
         "scenes": [s.to_dict() for s in evaluation.scenes],
@@ -247,7 +253,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--gripper", nargs="+", default=[DEFAULT_GRIPPER], help="registered grippers to evaluate"
     )
+    parser.add_argument(
+        "--weights",
+        type=Path,
+        default=None,
+        help="the learned scorer's weights file (default: the shipped scorer.pt)",
+    )
     args = parser.parse_args(argv)
+    if args.weights is not None and not args.weights.is_file():
+        parser.error(f"--weights {args.weights}: no such file")
     for name in args.gripper:
         builtin_geometry(name)  # an unknown name fails before any work
 
@@ -268,10 +282,11 @@ def main(argv: list[str] | None = None) -> int:
             views=tuple(args.views),
             first_seed=args.first_seed,
             top_k=args.top_k,
+            weights=args.weights,
         )
 
         def collect(job: tuple[Any, ...], evaluation: ObjectEvaluation) -> None:
-            row = _row(_key(*job), evaluation, job[1])
+            row = _row(_key(*job), evaluation, job[1], args.weights)
             done[_key(*job)] = row
             with args.out.open("a") as fh:
                 fh.write(json.dumps(row) + "\n")
@@ -285,6 +300,8 @@ def main(argv: list[str] | None = None) -> int:
             )
 
         run_pinned(evaluate, todo, args.workers, collect)
+    weights = "the shipped scorer.pt" if args.weights is None else str(args.weights)
+    print(f"learned scorer: {weights}")
     by_gripper: dict[str, list[dict[str, Any]]] = {}
     for gripper in args.gripper:
         rows = [done[_key(o, gripper)] for o in args.objects if _key(o, gripper) in done]

@@ -14,12 +14,16 @@ whose object falls off the table or is still moving is replaced by the next (how
 replaced is reported). Every kept pose is evaluated with each number of views; the pose is
 the same, since the scene's generator is used for the drop before the cameras.
 
+``weights`` (``evaluate_scene``, ``evaluate_object``): the learned scorer's weights file (None:
+the shipped weights), so that a candidate model is benchmarked exactly as the shipped one.
+
 ``wilson_interval(successes, n)`` is the 95 % Wilson score interval (scipy's
 ``binomtest(...).proportion_ci(method="wilson")``).
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -92,7 +96,9 @@ class ObjectEvaluation:
     skipped: list[tuple[int, str]]
 
 
-def _scorers(names: Sequence[str], seed: int) -> dict[str, Any]:
+def _scorers(
+    names: Sequence[str], seed: int, weights: str | os.PathLike[str] | None = None
+) -> dict[str, Any]:
     from ipalm.grasping.scoring import GeometricScorer, RandomScorer
 
     out: dict[str, Any] = {}
@@ -104,7 +110,7 @@ def _scorers(names: Sequence[str], seed: int) -> dict[str, Any]:
         elif name == "learned":
             from ipalm.grasping.learned import LearnedScorer
 
-            out[name] = LearnedScorer()
+            out[name] = LearnedScorer(weights_path=weights)
         else:
             raise ValueError(f"unknown scorer {name!r}: choose among {list(SCORER_NAMES)}")
     return out
@@ -118,11 +124,13 @@ def evaluate_scene(
     top_k: int = 5,
     scorers: Sequence[str] = SCORER_NAMES,
     gripper: str = DEFAULT_GRIPPER,
+    weights: str | os.PathLike[str] | None = None,
 ) -> SceneEvaluation:
     """Evaluate every scorer on one scene (module docstring) with the registry's ``gripper``
     (sampled, scored, forced and executed with its geometry). The reason is set, and nothing
     executed, when the pose is unusable (the caller then tries another seed) or there is no
-    candidate (a failure for every scorer)."""
+    candidate (a failure for every scorer). ``weights``: the learned scorer's weights file (None:
+    the shipped weights)."""
     import pybullet as p
 
     from ipalm.grasping.candidates import (
@@ -141,7 +149,7 @@ def evaluate_scene(
     geometry = builtin_geometry(gripper)
     model = load_model(object_name)
     result = SceneEvaluation(model.name, scene_seed, views)
-    by_name = _scorers(scorers, scene_seed)
+    by_name = _scorers(scorers, scene_seed, weights)
     props = ObjectProperties(
         mass_kg=model.true_mass_kg, source="truth" if model.mass_known else "default"
     )
@@ -210,10 +218,11 @@ def evaluate_object(
     max_tries: int = 40,
     scorers: Sequence[str] = SCORER_NAMES,
     gripper: str = DEFAULT_GRIPPER,
+    weights: str | os.PathLike[str] | None = None,
 ) -> ObjectEvaluation:
     """The first ``poses`` usable poses of the object from ``first_seed`` on, each evaluated
     with every number of ``views`` by ``gripper`` (module docstring); at most ``max_tries``
-    seeds."""
+    seeds. ``weights``: the learned scorer's weights file (None: the shipped weights)."""
     scenes: list[SceneEvaluation] = []
     skipped: list[tuple[int, str]] = []
     kept = 0
@@ -221,19 +230,20 @@ def evaluate_object(
     for seed in range(first_seed, first_seed + max_tries):
         if kept == poses:
             break
-        first = evaluate_scene(
-            object_name, seed, views[0], top_k=top_k, scorers=scorers, gripper=gripper
-        )
+        options: dict[str, Any] = {
+            "top_k": top_k,
+            "scorers": scorers,
+            "gripper": gripper,
+            "weights": weights,
+        }
+        first = evaluate_scene(object_name, seed, views[0], **options)
         name = first.object_name
         if first.reason is not None and first.reason.startswith("unusable pose"):
             skipped.append((seed, first.reason))
             continue
         kept += 1
         scenes.append(first)
-        scenes.extend(
-            evaluate_scene(object_name, seed, v, top_k=top_k, scorers=scorers, gripper=gripper)
-            for v in views[1:]
-        )
+        scenes.extend(evaluate_scene(object_name, seed, v, **options) for v in views[1:])
     return ObjectEvaluation(name, scenes, skipped)
 
 

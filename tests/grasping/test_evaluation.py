@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 pytest.importorskip("pybullet")
@@ -37,6 +39,17 @@ def test_a_scene_is_reproducible() -> None:
     first = evaluate_scene("061_foam_brick", 2, 1, top_k=2, scorers=("geometric",))
     again = evaluate_scene("061_foam_brick", 2, 1, top_k=2, scorers=("geometric",))
     assert first.candidates == again.candidates and first.outcomes == again.outcomes
+
+
+def test_the_learned_scorer_loads_the_weights_it_is_given(tmp_path: Path) -> None:
+    from ipalm.grasping.evaluation import _scorers
+    from ipalm.grasping.learned import default_weights
+
+    copy = tmp_path / "candidate.pt"
+    copy.write_bytes(default_weights().read_bytes())
+    assert _scorers(("learned",), 0, copy)["learned"].model.feature_names
+    with pytest.raises(FileNotFoundError):
+        _scorers(("learned",), 0, tmp_path / "missing.pt")
 
 
 def test_a_scene_without_candidates_is_a_failure_for_every_scorer() -> None:
