@@ -52,28 +52,49 @@ def _child(path: str, key: str | int) -> str:
     return f"{path}.{key}" if path else key
 
 
+#: A container met while checking: (node, depth, the entry of its parent, its key there).
+_Entry = tuple[Any, int, "_Entry | None", "str | int | None"]
+
+
+def _path(entry: _Entry) -> str:
+    """The path of a checked container, as ``variables.document.estimates[0]``."""
+    keys: list[str | int] = []
+    current: _Entry | None = entry
+    while current is not None and current[2] is not None:
+        keys.append(current[3])  # type: ignore[arg-type]
+        current = current[2]
+    path = ""
+    for key in reversed(keys):
+        path = _child(path, key)
+    return path
+
+
 def _check(value: Any) -> None:
-    """Raise JSONBodyError for the first duplicate key or over-deep nesting (iteratively)."""
-    stack: list[tuple[Any, str, int]] = [(value, "", 0)]
+    """Raise JSONBodyError for the first duplicate key or over-deep nesting (iteratively).
+
+    Only containers are visited (a series of 100,000 numbers costs one pass over the list),
+    and a path is only spelt out for the error that names it."""
+    stack: list[_Entry] = [(value, 0, None, None)]
     while stack:
-        node, path, depth = stack.pop()
+        entry = stack.pop()
+        node, depth = entry[0], entry[1]
         if not isinstance(node, dict | list):
             continue
         if depth >= MAX_DEPTH:
             raise JSONBodyError(
-                "BAD_USER_INPUT", f"nested deeper than {MAX_DEPTH} levels", path or "(body)"
+                "BAD_USER_INPUT", f"nested deeper than {MAX_DEPTH} levels", _path(entry) or "(body)"
             )
         if isinstance(node, _Object) and node.duplicates:
             key = node.duplicates[0]
             raise JSONBodyError(
                 "BAD_USER_INPUT",
                 f"the key {key!r} appears more than once in one object",
-                _child(path, key),
+                _child(_path(entry), key),
             )
-        if isinstance(node, dict):
-            stack += [(child, _child(path, k), depth + 1) for k, child in node.items()]
-        else:
-            stack += [(child, _child(path, i), depth + 1) for i, child in enumerate(node)]
+        children = node.items() if isinstance(node, dict) else enumerate(node)
+        stack += [
+            (child, depth + 1, entry, k) for k, child in children if isinstance(child, dict | list)
+        ]
 
 
 def loads(data: str | bytes) -> Any:

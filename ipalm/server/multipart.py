@@ -41,7 +41,11 @@ def place_files(operations: Any, files_map: Any, files: Mapping[str, Any]) -> An
     """A copy of ``operations`` with every file of ``files`` at the paths ``files_map`` gives."""
     if not isinstance(files_map, dict):
         raise JSONBodyError("BAD_REQUEST", "the multipart map must be a JSON object")
-    placed = copy.deepcopy(operations)
+    # Copied along the paths only: the containers a file is put into, and those above them
+    # (a deep copy of a document's long series cost more than the rest of the upload's
+    # parsing); ``operations`` itself is left as it was.
+    placed = copy.copy(operations)
+    owned = {id(placed)}
     for part, paths in files_map.items():
         if part not in files:
             raise JSONBodyError("BAD_REQUEST", f"multipart map: the file part {part!r} is missing")
@@ -55,6 +59,9 @@ def place_files(operations: Any, files_map: Any, files: Mapping[str, Any]) -> An
             for key in keys[:-1]:
                 container, k = _step(node, key, where, walked)
                 node = container[k]
+                if isinstance(node, dict | list) and id(node) not in owned:
+                    node = container[k] = copy.copy(node)
+                    owned.add(id(node))
                 walked = key if walked == "(operations)" else f"{walked}.{key}"
             container, k = _step(node, keys[-1], where, walked, last=True)
             current = container.get(k) if isinstance(container, dict) else container[k]
