@@ -15,7 +15,7 @@ from neo4j._sync.work.transaction import TransactionBase
 from ipalm.graph.model import MeasurementFilter
 from ipalm.graph.neo4j import Neo4jStore
 from ipalm.graph.store import GraphStore, UploadItem
-from tests.samples import legacy_shaped_document, sample_files
+from tests.samples import KINDS, legacy_shaped_document, sample_files
 
 pytestmark = pytest.mark.parametrize("bare_store", ["neo4j"], indirect=True)
 
@@ -53,7 +53,9 @@ def operators(plan: dict[str, Any]) -> Iterator[tuple[str, str]]:
 
 def scans(store: Neo4jStore, statement: Statement) -> list[str]:
     """The operators of the statement's plan that read nodes without an index seek, except
-    label scans of the vocabulary and the ordered index scan of a page by creation time."""
+    scans of the vocabulary (its label or the index of its names: with the name in the
+    parameters' map, the planner may read a few dozen categories rather than seek one) and
+    the ordered index scan of a page by creation time."""
     query, parameters = statement
     with store._driver.session(database=store.database) as session:
         plan = session.run("EXPLAIN " + query, parameters).consume().plan
@@ -61,6 +63,7 @@ def scans(store: Neo4jStore, statement: Statement) -> list[str]:
     found = []
     for operator, details in operators(plan):
         label = details.split(":")[-1]
+        vocabulary_index = any(f":{v}(name)" in details for v in VOCABULARY_LABELS)
         if (
             operator == "AllNodesScan"
             or (operator == "NodeByLabelScan" and label not in VOCABULARY_LABELS)
@@ -69,6 +72,7 @@ def scans(store: Neo4jStore, statement: Statement) -> list[str]:
                 "Scan" in operator
                 and operator != "NodeByLabelScan"
                 and "Measurement(created)" not in details
+                and not vocabulary_index
             )
         ):
             found.append(f"{operator} {details}")
@@ -122,3 +126,49 @@ def test_the_hot_statements_seek_through_indexes(
     store.get_measurements([m.id for m in page.items[:3]], True)
     store.get_measurements([page.items[0].id], False)
     check(store, list(sent), "measurements by id")
+
+
+def kinds_of_upload(index: int) -> list[dict[str, Any]]:
+    """Documents of every shape: each kind of the 2022 uploads (an image and a categorical
+    estimate, a recording and a material estimate, a short series and a density, three long
+    series and an elasticity), one with no estimate at all, and one naming its object by id."""
+    docs = [legacy_shaped_document(index + i, object_count=20, kind=k) for i, k in enumerate(KINDS)]
+    bare = legacy_shaped_document(index + 10, object_count=20, kind="density")
+    bare["estimates"] = []
+    return [*docs, bare]
+
+
+def test_every_statement_sends_one_map_and_uploads_of_any_shape_send_the_same_texts(
+    bare_store: GraphStore, sent: list[Statement]
+) -> None:
+    """Neo4j caches a plan per text and per the types of the parameters, a list's or a
+    string's type including a bucket of its length: so the texts must not depend on the
+    document, and the parameters travel in one map, whose type does not depend on its
+    content."""
+    store = bare_store
+    assert isinstance(store, Neo4jStore)
+    alice = store.create_user("alice", "alice@example.org", "Lab")
+    first = kinds_of_upload(0)
+    store.write_measurements([UploadItem(d, sample_files(d)) for d in first], alice)
+    object_id = store.list_measurements(None, 1, None, "created", False).items[0]
+    by_id = legacy_shaped_document(50, object_count=20, kind="density")
+    by_id["object_instance"] = {"id": object_id.object_instance.id}
+    sent.clear()
+    texts = []
+    for doc in [*kinds_of_upload(100), by_id]:
+        start = len(sent)
+        store.write_measurement(doc, alice, sample_files(doc))
+        texts.append([q for q, _ in sent[start:] if "ObjectInstance) WHERE o.id IN" not in q])
+    start = len(sent)
+    batch = kinds_of_upload(200)
+    store.write_measurements([UploadItem(d, sample_files(d)) for d in batch], alice)
+    texts.append([q for q, _ in sent[start:]])
+    assert all(t == texts[0] for t in texts), "\n".join(
+        " | ".join(q[:40] for q in t) for t in texts
+    )
+    store.get_measurements([m.id for m in store.list_measurements(None, 30).items])
+    store.get_measurements([object_id.id])
+    store.user_for_token("f" * 64)
+    assert sent and all(set(parameters) == {"p"} for _, parameters in sent), sent
+    assert all("$p." in q or "$" not in q for q, _ in sent)
+

@@ -3,8 +3,11 @@ brief outages, the schema's constraints and indexes, and the inspection of what 
 
 from __future__ import annotations
 
+import functools
 import logging
 import random
+import re
+import threading
 import time
 from abc import abstractmethod
 from collections.abc import Callable, Mapping, Sequence
@@ -172,6 +175,35 @@ BUMP_CONTENT_VERSION = (
 )
 
 
+_PARAMETER = re.compile(r"\$([A-Za-z_][A-Za-z0-9_]*)")
+
+
+@functools.lru_cache(maxsize=1024)
+def packed(query: str) -> tuple[str, frozenset[str]]:
+    """``query`` with every parameter ``$name`` read from one map parameter (``$p.name``), and
+    the names it reads.
+
+    Neo4j caches a plan per statement text and per the types of its parameters, and the type
+    of a list includes a bucket of its length (empty, one, a few, tens, ...): an upload with
+    one estimate more, a batch of another size or a page's loader with more ids was planned
+    again, 0.1-1.2 s each for the upload's statements, though the text was the same. A map's
+    type does not depend on what it holds, so every statement sent with its parameters in
+    ``$p`` has one plan, made once (at start, by ``warm_up``) and reused for every document.
+    """
+    return _PARAMETER.sub(r"$p.\1", query), frozenset(_PARAMETER.findall(query))
+
+
+def statement(query: str, params: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
+    """The text and parameters to send for ``query`` with ``params`` (``packed``); ValueError
+    naming the parameters the text reads that ``params`` lacks (in a map they would silently be
+    null)."""
+    text, names = packed(query)
+    missing = names.difference(params)
+    if missing:
+        raise ValueError(f"missing query parameters {sorted(missing)} for: {query[:80]}")
+    return text, {"p": params}
+
+
 class Neo4jConnection(GraphStore):
     """The Neo4j database: the driver, retried transactions, the schema and inspection."""
 
@@ -197,10 +229,25 @@ class Neo4jConnection(GraphStore):
         self._known_setups: dict[str, str] = {}
         self._known_algorithms: dict[str, str] = {}
         self._known_elements: dict[str, frozenset[str]] = {}
+        #: The transaction whose content version ``_run_last`` bumped, per thread.
+        self._counted = threading.local()
 
     def _run(self, tx: ManagedTransaction, query: str, **params: Any) -> list[neo4j.Record]:
         self.round_trips += 1
-        return list(tx.run(query, params))
+        return list(tx.run(*statement(query, params)))
+
+    def _run_last(self, tx: ManagedTransaction, query: str, **params: Any) -> list[neo4j.Record]:
+        """Run a write transaction's last statement with the content version's bump appended
+        (one round trip instead of two; ``_write`` then sends no bump of its own). The
+        statement's rows are aggregated away: it must return nothing."""
+        rows = self._run(
+            tx,
+            query + " WITH count(*) AS done " + BUMP_CONTENT_VERSION,
+            **params,
+            shard=random.randrange(CONTENT_VERSION_SHARDS),
+        )
+        self._counted.tx = tx
+        return rows
 
     def _check_if_down(self) -> None:
         """Fail fast while the server is known to be down.
@@ -238,9 +285,12 @@ class Neo4jConnection(GraphStore):
         self._check_if_down()
 
         def work_counted(tx: ManagedTransaction) -> T:
+            self._counted.tx = None  # a retried transaction starts afresh
             result = work(tx)
-            shard = random.randrange(CONTENT_VERSION_SHARDS)
-            tx.run(BUMP_CONTENT_VERSION, shard=shard).consume()
+            if self._counted.tx is not tx:
+                shard = random.randrange(CONTENT_VERSION_SHARDS)
+                tx.run(*statement(BUMP_CONTENT_VERSION, {"shard": shard})).consume()
+            self._counted.tx = None
             return result
 
         try:
@@ -266,7 +316,7 @@ class Neo4jConnection(GraphStore):
             try:
                 with self._session(neo4j.READ_ACCESS) as session:
                     self.round_trips += 1
-                    return list(session.run(query, params))
+                    return list(session.run(*statement(query, params)))
             except (DriverError, Neo4jError) as exc:
                 now = time.monotonic()
                 started = now if started is None else started
@@ -475,7 +525,7 @@ class Neo4jConnection(GraphStore):
                 "MATCH (n) WHERE NOT n:ContentVersion"
                 " CALL (n) { DETACH DELETE n } IN TRANSACTIONS OF 2000 ROWS"
             ).consume()
-            session.run(BUMP_CONTENT_VERSION, shard=0).consume()
+            session.run(*statement(BUMP_CONTENT_VERSION, {"shard": 0})).consume()
             if clear_query_plans:
                 session.run("CALL db.clearQueryCaches()").consume()
 
@@ -551,11 +601,16 @@ class Neo4jConnection(GraphStore):
 
     @abstractmethod
     def _update_evidence(
-        self, tx: ManagedTransaction, delta: EvidenceDelta, stored: Evidence, now: datetime
+        self,
+        tx: ManagedTransaction,
+        delta: EvidenceDelta,
+        stored: Evidence,
+        now: datetime,
+        last: bool = False,
     ) -> None:
         """Apply ``delta`` to the ``stored`` statistics it touches (locked and read by
-        ``LOCK_EVIDENCE``), write the changed ones and bump the priors' version
-        (``statistics``)."""
+        ``LOCK_EVIDENCE``), write the changed ones and bump the priors' version; ``last``: as
+        the transaction's last statement, with the content version's bump (``statistics``)."""
 
     @abstractmethod
     def _algorithm_ids(

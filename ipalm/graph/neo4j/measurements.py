@@ -143,7 +143,8 @@ class Neo4jMeasurements(Neo4jConnection):
         stored = self._create_measurements(
             tx, todo, object_ids, setup_keys, algorithm_ids, owner, now, evidence
         )
-        self._update_evidence(tx, evidence, stored, parse_time(now))
+        # the transaction's last statement: it bumps the content version too
+        self._update_evidence(tx, evidence, stored, parse_time(now), last=True)
         for i, upload, mid in todo:
             results[i] = WriteResult(mid, upload.plan.upload_id, True, tuple(warnings[i]))
         return [r for r in results if r is not None]
@@ -265,14 +266,14 @@ class Neo4jMeasurements(Neo4jConnection):
             self._measurement_param(upload, mid, object_ids[i], setup_keys[i], algorithm_ids)
             for i, upload, mid in todo
         ]
-        params = {"measurements": measurements, "owner": owner.id, "now": now}
-        if not evidence:
-            self._run(tx, CREATE_MEASUREMENTS, **params)
-            return {}, {}
+        # One text whatever the documents hold (no evidence: nothing is locked), so that one
+        # plan serves every upload.
         rows = self._run(
             tx,
             CREATE_MEASUREMENTS + " WITH count(*) AS created " + LOCK_EVIDENCE,
-            **params,
+            measurements=measurements,
+            owner=owner.id,
+            now=now,
             **evidence_keys(evidence),
         )
         return self._locked(rows[0])

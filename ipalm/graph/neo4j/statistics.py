@@ -83,14 +83,22 @@ class Neo4jStatistics(Neo4jConnection):
         )
 
     def _update_evidence(
-        self, tx: ManagedTransaction, delta: EvidenceDelta, stored: Evidence, now: datetime
+        self,
+        tx: ManagedTransaction,
+        delta: EvidenceDelta,
+        stored: Evidence,
+        now: datetime,
+        last: bool = False,
     ) -> None:
         """Apply ``delta`` to the ``stored`` statistics it touches, locked and read by
-        ``LOCK_EVIDENCE``, write the changed ones and bump the priors' version (one query)."""
-        if not delta:
+        ``LOCK_EVIDENCE``, write the changed ones and bump the priors' version (one query;
+        ``last``: the transaction's last statement, which bumps the content version too)."""
+        if not delta and not last:
             return
-        changed_c, changed_l = apply_delta(delta, *stored, now)
-        self._write_stats(tx, changed_c, changed_l, bump=True)
+        # As the last statement it runs without a delta too (writing nothing, leaving the
+        # priors' version): an upload then sends the same statements whatever it holds.
+        changed_c, changed_l = apply_delta(delta, *stored, now) if delta else ([], [])
+        self._write_stats(tx, changed_c, changed_l, bump=bool(delta), last=last)
 
     def priors_version(self) -> int:
         """The counter of changes to what priors are computed from.
@@ -110,14 +118,19 @@ class Neo4jStatistics(Neo4jConnection):
         continuous: Sequence[ContinuousStat],
         labels: Sequence[LabelStat],
         bump: bool = False,
+        last: bool = False,
     ) -> None:
-        """Write statistics rows (and, with ``bump``, bump the priors' version) in one query."""
-        self._run(
+        """Write statistics rows (and, with ``bump``, bump the priors' version) in one query;
+        ``last``: the transaction's last statement, which bumps the content version too
+        (``_run_last``). One text either way (``bump`` is a parameter)."""
+        (self._run_last if last else self._run)(
             tx,
             "CALL () { UNWIND $c AS r MERGE (p:PriorEvidence {key: r.key})"
             " SET p += r REMOVE p._LOCK_ }"
             " CALL () { UNWIND $l AS r MERGE (p:LabelEvidence {key: r.key})"
-            " SET p += r REMOVE p._LOCK_ }" + (" " + BUMP_PRIORS_VERSION if bump else ""),
+            " SET p += r REMOVE p._LOCK_ }"
+            " FOREACH (_ IN CASE WHEN $bump THEN [1] ELSE [] END | " + BUMP_PRIORS_VERSION + ")",
+            bump=bump,
             c=[
                 {
                     "key": r.key,
@@ -204,7 +217,7 @@ class Neo4jStatistics(Neo4jConnection):
         def work(tx: ManagedTransaction) -> None:
             self._run(tx, "MATCH (p:PriorEvidence) DELETE p")
             self._run(tx, "MATCH (p:LabelEvidence) DELETE p")
-            self._write_stats(tx, continuous, labels, bump=True)
+            self._write_stats(tx, continuous, labels, bump=True, last=True)
 
         self._write(work)
 
