@@ -3,6 +3,7 @@ brief outages, the schema's constraints and indexes, and the inspection of what 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import logging
 import random
@@ -204,6 +205,17 @@ def statement(query: str, params: Mapping[str, Any]) -> tuple[str, dict[str, Any
     return text, {"p": params}
 
 
+def pipelined_begin(session: neo4j.Session) -> contextlib.AbstractContextManager[Any]:
+    """Within it, a managed transaction's BEGIN is sent with its first statement rather than
+    alone: one network round trip less per transaction, as the driver's own ``execute_query``
+    does (its switch, a private attribute of the session; without it, BEGIN goes alone). The
+    driver's retries and errors are the same: a BEGIN refused fails the first statement."""
+    switch = getattr(session, "_pipelined_begin", None)
+    if isinstance(switch, contextlib.AbstractContextManager):
+        return switch
+    return contextlib.nullcontext()
+
+
 class Neo4jConnection(GraphStore):
     """The Neo4j database: the driver, retried transactions, the schema and inspection."""
 
@@ -274,7 +286,7 @@ class Neo4jConnection(GraphStore):
         """Run ``work`` in a managed read transaction (for reads of several queries)."""
         self._check_if_down()
         try:
-            with self._session(neo4j.READ_ACCESS) as session:
+            with self._session(neo4j.READ_ACCESS) as session, pipelined_begin(session):
                 return session.execute_read(work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
             raise self._unavailable(exc) from exc
@@ -294,7 +306,7 @@ class Neo4jConnection(GraphStore):
             return result
 
         try:
-            with self._session(neo4j.WRITE_ACCESS) as session:
+            with self._session(neo4j.WRITE_ACCESS) as session, pipelined_begin(session):
                 result = session.execute_write(work_counted if counted else work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
             raise self._unavailable(exc) from exc
