@@ -172,3 +172,49 @@ def test_every_statement_sends_one_map_and_uploads_of_any_shape_send_the_same_te
     assert sent and all(set(parameters) == {"p"} for _, parameters in sent), sent
     assert all("$p." in q or "$" not in q for q, _ in sent)
 
+
+def test_the_warm_up_sends_every_statement_of_the_hot_requests(
+    bare_store: GraphStore, sent: list[Statement], tmp_path: Any
+) -> None:
+    """What a server's first requests send (an upload of any shape, to new or stored objects,
+    setups and algorithms, its authentication, the versions the caches compare, pages and
+    details), the warm-up has sent before, so that their plans are made when they come."""
+    from ipalm.graph.files import FileStore
+
+    store = bare_store
+    assert isinstance(store, Neo4jStore)
+    alice = store.create_user("alice", "alice@example.org", "Lab")
+    # a fresh server process: nothing known about the stored setups and algorithms
+    server = Neo4jStore(store.uri, FileStore(tmp_path / "files"))
+    try:
+        sent.clear()
+        server.warm_up()
+        warmed = {q for q, _ in sent}
+        sent.clear()
+        docs = kinds_of_upload(0)
+        server.write_measurements([UploadItem(d, sample_files(d)) for d in docs], alice)
+        page = server.list_measurements(None, 50, None, "-created", False)
+        filling = legacy_shaped_document(300, object_count=20, kind="density")
+        filling["object_instance"] = {"maker": "lab", "common_name": "cup"}
+        later = dict(filling, upload_id="filled")
+        later["object_instance"] = {"maker": "lab", "common_name": "cup", "category": "mug"}
+        by_id = legacy_shaped_document(301, object_count=20, kind="mat-sound")
+        by_id["object_instance"] = {"id": page.items[0].object_instance.id}
+        for doc in (filling, later, by_id, kinds_of_upload(400)[4], docs[0]):
+            server.write_measurement(doc, alice, sample_files(doc))
+        server.write_measurements(
+            [UploadItem(d, sample_files(d)) for d in kinds_of_upload(500)], alice
+        )
+        server.user_for_token("f" * 64)
+        server.content_version()
+        server.priors_version()
+        for series in (True, False):
+            for order in ("created", "-created"):
+                found = server.list_measurements(None, 50, None, order, series)
+                server.list_measurements(None, 50, found.end_cursor, order, series)
+            server.get_measurements([m.id for m in found.items[:7]], series)
+            server.get_measurement(found.items[0].id)
+        hot = {q for q, _ in sent}
+        assert hot - warmed == set(), [q[:100] for q in hot - warmed]
+    finally:
+        server.close()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from ipalm.graph.neo4j import Neo4jStore
-from ipalm.graph.neo4j.warmup import DOCUMENTS
+from ipalm.graph.neo4j.warmup import DOCUMENT_FILES, DOCUMENTS
 from ipalm.graph.store import GraphStore, UploadItem
 from tests.samples import legacy_shaped_document, sample_files
 
@@ -27,6 +27,10 @@ def test_warming_up_stores_nothing(store: GraphStore) -> None:
     else:
         assert took == 0.0
     # the documents it plans are valid uploads: stored for real, they are accepted
-    results = store.write_measurements([UploadItem(d, {}) for d in DOCUMENTS], "alice")
-    assert [r.created for r in results] == [True, True]
-    assert store.counts()["measurements"] == counts["measurements"] + 2
+    items = [
+        UploadItem(d, {name: name.encode() for name in names})
+        for d, names in zip(DOCUMENTS, DOCUMENT_FILES, strict=True)
+    ]
+    results = store.write_measurements(items, "alice")
+    assert [r.created for r in results] == [True] * len(DOCUMENTS)
+    assert store.counts()["measurements"] == counts["measurements"] + len(DOCUMENTS)

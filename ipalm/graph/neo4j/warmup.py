@@ -1,10 +1,16 @@
 """Compiling the Neo4j query plans of the service's hot statements before the first request.
 
-Neo4j plans a statement the first time it sees its text (and the types of its parameters):
+Neo4j plans a statement the first time it sees its text and the types of its parameters:
 the first uploads and pages after a server start took 0.4-1.8 s where later ones take tens
-of milliseconds. ``warm_up`` runs, at start, the statements of an upload inside a transaction
-that is then rolled back (nothing is stored, the in-process caches of known setups are not
-touched), and the reads of a page and of a measurement by id, with and without series.
+of milliseconds. Every statement sends its parameters as one map (``connection.packed``), so
+a text has one plan whatever the document's shape, and running each text once plans it for
+every later document. ``warm_up`` runs, at start, the statements of an upload inside a
+transaction that is then rolled back (nothing is stored, the in-process caches of known
+setups are not touched), for documents that take every branch of the write (new objects of
+both identities, one filled in and moved to a category, new setups, elements and
+algorithms, estimates of both kinds, outputs with values and files, poses and a grasp), and
+the reads of a request: the token's user, objects by id, the content and priors versions,
+a page and a measurement by id, with and without series.
 """
 
 from __future__ import annotations
@@ -16,10 +22,13 @@ from typing import TYPE_CHECKING, Any
 from neo4j import ManagedTransaction
 
 from ipalm.graph.documents import parse_measurement_document
-from ipalm.graph.model import MeasurementFilter
+from ipalm.graph.model import FileRecord, MeasurementFilter, UserRecord
+from ipalm.graph.neo4j.connection import BUMP_CONTENT_VERSION
 from ipalm.graph.neo4j.measurements import PendingEntries
 from ipalm.graph.normalize import plan_measurement
+from ipalm.graph.paging import encode_cursor
 from ipalm.graph.store import PlannedUpload
+from ipalm.graph.timestamps import format_time, utc_now
 
 if TYPE_CHECKING:
     from ipalm.graph.neo4j.store import Neo4jStore
@@ -74,6 +83,73 @@ DOCUMENTS: tuple[dict[str, Any], ...] = (
             {"property": "mass", "elements": [{"mean": 20.0, "std": 1.0, "unit": "g"}]},
         ],
     },
+    {
+        # the object of the document before, filled in with a category (and so moved to it),
+        # with a grasp, a recording file and a material estimate
+        "upload_id": "ipalm-warm-up-3",
+        "object_instance": {
+            "maker": "ipalm",
+            "common_name": "warm-up sponge",
+            "category": "sponge",
+            "file": "ipalm-warm-up.ply",
+        },
+        "setup": [
+            {
+                "type": "microphone",
+                "name": "ipalm-warm-up-microphone",
+                "output_quantities": ["recording"],
+            }
+        ],
+        "method": "mat-sound",
+        "image": "ipalm-warm-up.png",
+        "grasp": {
+            "translation": [0.4, 0.0, 0.16],
+            "rotation": {"quaternion": [1.0, 0.0, 0.0, 0.0]},
+            "grasped": True,
+        },
+        "sensor_outputs": [
+            {
+                "sensor": "ipalm-warm-up-microphone",
+                "quantity": "recording",
+                "file": "ipalm-warm-up.wav",
+            }
+        ],
+        "estimates": [
+            {
+                "property": "material",
+                "probabilities": [{"label": "foam", "p": 0.5}, {"label": "plastic", "p": 0.5}],
+            },
+            {
+                "property": "size",
+                "elements": [
+                    {"name": "x", "mean": 10.0, "std": 1.0, "unit": "cm"},
+                    {"name": "y", "mean": 6.0, "std": 1.0, "unit": "cm"},
+                    {"name": "z", "mean": 4.0, "std": 1.0, "unit": "cm"},
+                ],
+            },
+        ],
+    },
+)
+
+#: The files the documents name, as records of blobs (never written: the transaction that
+#: refers to them is rolled back).
+FILES = {
+    name: FileRecord("0" * 64, 1, media, name)
+    for name, media in (
+        ("ipalm-warm-up.ply", "application/octet-stream"),
+        ("ipalm-warm-up.png", "image/png"),
+        ("ipalm-warm-up.wav", "audio/wav"),
+    )
+}
+
+#: The files each of ``DOCUMENTS`` names.
+DOCUMENT_FILES: tuple[tuple[str, ...], ...] = ((), (), tuple(FILES))
+
+#: The uploads' owner: never stored (the statements that match it find nothing, which plans
+#: them all the same), so that a store without users is warmed up too and no user's data is
+#: touched.
+OWNER = UserRecord(
+    "ipalm-warm-up", "ipalm-warm-up", "ipalm-warm-up@invalid", "ipalm", False, utc_now()
 )
 
 
@@ -82,30 +158,37 @@ class _RollBack(Exception):
 
 
 def warm_up(store: Neo4jStore) -> float:
-    """Run the hot statements once (the writes rolled back); the seconds it took. Does
-    nothing to a store without users (nothing can be uploaded to it yet)."""
+    """Run the hot statements once (the writes rolled back); the seconds it took."""
     started = time.perf_counter()
-    users = store._query("MATCH (u:User) RETURN u.username AS name LIMIT 1")
-    if users:
-        owner = store.require_user(users[0]["name"])
-        vocabulary = store.vocabulary()
-        uploads = [
-            PlannedUpload(plan_measurement(parse_measurement_document(d), vocabulary, ()), {})
-            for d in DOCUMENTS
-        ]
+    vocabulary = store.vocabulary()
+    uploads = [
+        PlannedUpload(
+            plan_measurement(parse_measurement_document(d), vocabulary, names),
+            {name: FILES[name] for name in names},
+        )
+        for d, names in zip(DOCUMENTS, DOCUMENT_FILES, strict=True)
+    ]
 
-        def work(tx: ManagedTransaction) -> None:
-            store._write_batch(tx, uploads, owner, PendingEntries())
-            raise _RollBack
+    def work(tx: ManagedTransaction) -> None:
+        store._write_batch(tx, uploads, OWNER, PendingEntries())
+        # the content version's own statement, which every other write ends with
+        store._run(tx, BUMP_CONTENT_VERSION, shard=0)
+        raise _RollBack
 
-        try:
-            store._write(work)
-        except _RollBack:
-            pass
-        except Exception:  # a warm-up that fails leaves the plans to the first request
-            log.warning("warming up the Neo4j upload statements failed", exc_info=True)
+    try:
+        store._write(work)
+    except _RollBack:
+        pass
+    except Exception:  # a warm-up that fails leaves the plans to the first request
+        log.warning("warming up the Neo4j upload statements failed", exc_info=True)
+    store.user_for_token("0" * 64)
+    store.get_object_instances(["ipalm-warm-up"])
+    store.content_version()
+    store.priors_version()
+    later = encode_cursor(format_time(utc_now()), "ipalm-warm-up")
     for series in (True, False):
         for order in ("created", "-created"):
-            store.list_measurements(MeasurementFilter(), 50, None, order, series)
+            for after in (None, later):  # the first page, and one after it
+                store.list_measurements(MeasurementFilter(), 50, after, order, series)
         store.get_measurements(["ipalm-warm-up"], series)
     return time.perf_counter() - started
