@@ -15,8 +15,10 @@ a page and a measurement by id, with and without series.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from neo4j import ManagedTransaction
@@ -157,6 +159,14 @@ class _RollBack(Exception):
     """Ends the warm-up's transaction without committing it."""
 
 
+def _rolled_back(
+    store: Neo4jStore, work: Callable[[ManagedTransaction], None], counted: bool = True
+) -> None:
+    """Run ``work``, which ends by raising _RollBack, in a write transaction rolled back."""
+    with contextlib.suppress(_RollBack):
+        store._write(work, counted=counted)
+
+
 def warm_up(store: Neo4jStore) -> float:
     """Run the hot statements once (the writes rolled back); the seconds it took."""
     started = time.perf_counter()
@@ -169,16 +179,39 @@ def warm_up(store: Neo4jStore) -> float:
         for d, names in zip(DOCUMENTS, DOCUMENT_FILES, strict=True)
     ]
 
+    sent: dict[str, dict[str, Any]] = {}
+    run = store._run
+
+    def recorded(tx: ManagedTransaction, query: str, **params: Any) -> list[Any]:
+        sent.setdefault(query, params)
+        return run(tx, query, **params)
+
     def work(tx: ManagedTransaction) -> None:
         store._write_batch(tx, uploads, OWNER, PendingEntries())
         # the content version's own statement, which every other write ends with
         store._run(tx, BUMP_CONTENT_VERSION, shard=0)
         raise _RollBack
 
+    def alone(query: str, params: dict[str, Any]) -> Callable[[ManagedTransaction], None]:
+        def work_alone(tx: ManagedTransaction) -> None:
+            run(tx, query, **params)
+            raise _RollBack
+
+        return work_alone
+
     try:
-        store._write(work)
-    except _RollBack:
-        pass
+        store._run = recorded  # type: ignore[method-assign]
+        try:
+            _rolled_back(store, work)
+        finally:
+            del store._run
+        # Neo4j keys a plan by whether the transaction has changed anything yet, too: in the
+        # transaction above every statement after the first write saw changes, but in an
+        # upload to stored objects, setups and algorithms the creating statement is the first
+        # to change anything. Each text again, alone in a transaction of its own, plans it
+        # without changes as well.
+        for query, params in sent.items():
+            _rolled_back(store, alone(query, params), counted=False)
     except Exception:  # a warm-up that fails leaves the plans to the first request
         log.warning("warming up the Neo4j upload statements failed", exc_info=True)
     store.user_for_token("0" * 64)
