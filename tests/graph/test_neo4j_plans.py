@@ -166,11 +166,23 @@ def test_every_statement_sends_one_map_and_uploads_of_any_shape_send_the_same_te
     assert all(t == texts[0] for t in texts), "\n".join(
         " | ".join(q[:40] for q in t) for t in texts
     )
+    writes = list(sent)
+    assert writes and all(set(parameters) == {"p"} for _, parameters in writes), writes
+    assert all("$p." in q or "$" not in q for q, _ in writes)
+    # reads: lists and maps in the map, scalars typed on their own (an index seek on
+    # ``o.id = $p.object`` was planned as a scan once the store held data)
+    sent.clear()
     store.get_measurements([m.id for m in store.list_measurements(None, 30).items])
     store.get_measurements([object_id.id])
+    store.list_measurements(MeasurementFilter(object_instance=object_id.object_instance.id))
     store.user_for_token("f" * 64)
-    assert sent and all(set(parameters) == {"p"} for _, parameters in sent), sent
-    assert all("$p." in q or "$" not in q for q, _ in sent)
+    assert sent
+    for q, parameters in sent:
+        inner = parameters.get("p", {})
+        outer = {k: v for k, v in parameters.items() if k != "p"}
+        assert not any(isinstance(v, (list, tuple, dict)) for v in outer.values()), q
+        assert all(isinstance(v, (list, tuple, dict)) for v in inner.values()), q
+        assert all(f"$p.{k}" in q for k in inner) and all(f"${k}" in q for k in outer), q
 
 
 def test_the_warm_up_sends_every_statement_of_the_hot_requests(

@@ -180,29 +180,48 @@ _PARAMETER = re.compile(r"\$([A-Za-z_][A-Za-z0-9_]*)")
 
 
 @functools.lru_cache(maxsize=1024)
-def packed(query: str) -> tuple[str, frozenset[str]]:
-    """``query`` with every parameter ``$name`` read from one map parameter (``$p.name``), and
-    the names it reads.
+def packed(query: str, containers: frozenset[str]) -> tuple[str, frozenset[str]]:
+    """``query`` with each parameter ``$name`` of ``containers`` read from one map parameter
+    (``$p.name``), and every name it reads.
 
     Neo4j caches a plan per statement text and per the types of its parameters, and the type
     of a list includes a bucket of its length (empty, one, a few, tens, ...): an upload with
     one estimate more, a batch of another size or a page's loader with more ids was planned
     again, 0.1-1.2 s each for the upload's statements, though the text was the same. A map's
-    type does not depend on what it holds, so every statement sent with its parameters in
-    ``$p`` has one plan, made once (at start, by ``warm_up``) and reused for every document.
+    type does not depend on what it holds, so lists and maps sent inside ``$p`` give one plan,
+    made once (at start, by ``warm_up``) and reused for every document. Scalars stay
+    parameters of their own: their types do not vary, and an index seek on ``n.id = $id``
+    needs the planner to know the value's type (``n.id = $p.id`` was planned as an index
+    scan on a store with data).
     """
-    return _PARAMETER.sub(r"$p.\1", query), frozenset(_PARAMETER.findall(query))
+    names = frozenset(_PARAMETER.findall(query))
+
+    def name(match: re.Match[str]) -> str:
+        return f"$p.{match.group(1)}" if match.group(1) in containers else match.group(0)
+
+    return _PARAMETER.sub(name, query), names
 
 
-def statement(query: str, params: Mapping[str, Any]) -> tuple[str, dict[str, Any]]:
-    """The text and parameters to send for ``query`` with ``params`` (``packed``); ValueError
-    naming the parameters the text reads that ``params`` lacks (in a map they would silently be
-    null)."""
-    text, names = packed(query)
+def statement(
+    query: str, params: Mapping[str, Any], scalars: bool = False
+) -> tuple[str, dict[str, Any]]:
+    """The text and parameters to send for ``query`` with ``params``: its lists and maps
+    inside the map ``p`` (``packed``), and its scalars too when ``scalars`` (a write's
+    statements, whose plans must not depend on a string's length; their lookups by id were
+    checked to seek with ``$p.x``), else as they are; ValueError naming the parameters the
+    text reads that ``params`` lacks (in a map they would silently be null)."""
+    containers = frozenset(
+        k for k, v in params.items() if scalars or isinstance(v, (list, tuple, dict))
+    )
+    text, names = packed(query, containers)
     missing = names.difference(params)
     if missing:
         raise ValueError(f"missing query parameters {sorted(missing)} for: {query[:80]}")
-    return text, {"p": params}
+    sent = {k: v for k, v in params.items() if k not in containers}
+    if "p" in sent:
+        raise ValueError(f"a query parameter may not be named 'p' (the map of lists): {query[:80]}")
+    sent["p"] = {k: params[k] for k in containers}
+    return text, sent
 
 
 def pipelined_begin(session: neo4j.Session) -> contextlib.AbstractContextManager[Any]:
@@ -246,7 +265,8 @@ class Neo4jConnection(GraphStore):
 
     def _run(self, tx: ManagedTransaction, query: str, **params: Any) -> list[neo4j.Record]:
         self.round_trips += 1
-        return list(tx.run(*statement(query, params)))
+        writing = getattr(self._counted, "writing", False)
+        return list(tx.run(*statement(query, params, scalars=writing)))
 
     def _run_last(self, tx: ManagedTransaction, query: str, **params: Any) -> list[neo4j.Record]:
         """Run a write transaction's last statement with the content version's bump appended
@@ -301,15 +321,19 @@ class Neo4jConnection(GraphStore):
             result = work(tx)
             if self._counted.tx is not tx:
                 shard = random.randrange(CONTENT_VERSION_SHARDS)
-                tx.run(*statement(BUMP_CONTENT_VERSION, {"shard": shard})).consume()
+                bump = {"shard": shard}
+                tx.run(*statement(BUMP_CONTENT_VERSION, bump, scalars=True)).consume()
             self._counted.tx = None
             return result
 
+        self._counted.writing = True
         try:
             with self._session(neo4j.WRITE_ACCESS) as session, pipelined_begin(session):
                 result = session.execute_write(work_counted if counted else work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
             raise self._unavailable(exc) from exc
+        finally:
+            self._counted.writing = False
         self.local_writes += 1
         return result
 
@@ -537,7 +561,7 @@ class Neo4jConnection(GraphStore):
                 "MATCH (n) WHERE NOT n:ContentVersion"
                 " CALL (n) { DETACH DELETE n } IN TRANSACTIONS OF 2000 ROWS"
             ).consume()
-            session.run(*statement(BUMP_CONTENT_VERSION, {"shard": 0})).consume()
+            session.run(*statement(BUMP_CONTENT_VERSION, {"shard": 0}, scalars=True)).consume()
             if clear_query_plans:
                 session.run("CALL db.clearQueryCaches()").consume()
 

@@ -1,17 +1,16 @@
 """Compiling the Neo4j query plans of the service's hot statements before the first request.
 
-Neo4j plans a statement the first time it sees its text and the types of its parameters:
-the first uploads and pages after a server start took 0.4-1.8 s where later ones take tens
-of milliseconds. Every statement sends its parameters as one map (``connection.packed``), so
-a text has one plan whatever the document's shape, and running each text once plans it for
-every later document. ``warm_up`` runs, at start, the statements of an upload inside a
-transaction that is then rolled back (nothing is stored, the in-process caches of known
-setups are not touched), for documents that take every branch of the write (new objects of
-both identities, one filled in and moved to a category, new setups, elements and
-algorithms, estimates of both kinds, outputs with values and files, poses and a grasp), and
-the reads of a request: the token's user, objects by id, the content and priors versions,
-a page and a measurement by id, with and without series.
-"""
+Neo4j plans a statement the first time it sees its text and the types of its parameters: the
+first uploads and pages after a server start took 0.4-1.8 s where later ones take tens of
+milliseconds. A write's statements send their parameters as one map, a read's its lists and
+maps (``connection.packed``), so a text has one plan whatever the document's shape, and running
+each text once plans it for every later document. ``warm_up`` runs, at start, the statements of
+an upload inside a transaction that is then rolled back (nothing is stored, the in-process
+caches of known setups are not touched), for documents that take every branch of the write (new
+objects of both identities, one filled in and moved to a category, new setups, elements and
+algorithms, estimates of both kinds, outputs with values and files, poses and a grasp), and the
+reads of a request: the token's user, objects by id, the content and priors versions, a page
+and a measurement by id, with and without series."""
 
 from __future__ import annotations
 
