@@ -3,8 +3,12 @@ brief outages, the schema's constraints and indexes, and the inspection of what 
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import logging
 import random
+import re
+import threading
 import time
 from abc import abstractmethod
 from collections.abc import Callable, Mapping, Sequence
@@ -172,6 +176,65 @@ BUMP_CONTENT_VERSION = (
 )
 
 
+_PARAMETER = re.compile(r"\$([A-Za-z_][A-Za-z0-9_]*)")
+
+
+@functools.lru_cache(maxsize=1024)
+def packed(query: str, containers: frozenset[str]) -> tuple[str, frozenset[str]]:
+    """``query`` with each parameter ``$name`` of ``containers`` read from one map parameter
+    (``$p.name``), and every name it reads.
+
+    Neo4j caches a plan per statement text and per the types of its parameters, and the type
+    of a list includes a bucket of its length (empty, one, a few, tens, ...): an upload with
+    one estimate more, a batch of another size or a page's loader with more ids was planned
+    again, 0.1-1.2 s each for the upload's statements, though the text was the same. A map's
+    type does not depend on what it holds, so lists and maps sent inside ``$p`` give one plan,
+    made once (at start, by ``warm_up``) and reused for every document. Scalars stay
+    parameters of their own: their types do not vary, and an index seek on ``n.id = $id``
+    needs the planner to know the value's type (``n.id = $p.id`` was planned as an index
+    scan on a store with data).
+    """
+    names = frozenset(_PARAMETER.findall(query))
+
+    def name(match: re.Match[str]) -> str:
+        return f"$p.{match.group(1)}" if match.group(1) in containers else match.group(0)
+
+    return _PARAMETER.sub(name, query), names
+
+
+def statement(
+    query: str, params: Mapping[str, Any], scalars: bool = False
+) -> tuple[str, dict[str, Any]]:
+    """The text and parameters to send for ``query`` with ``params``: its lists and maps
+    inside the map ``p`` (``packed``), and its scalars too when ``scalars`` (a write's
+    statements, whose plans must not depend on a string's length; their lookups by id were
+    checked to seek with ``$p.x``), else as they are; ValueError naming the parameters the
+    text reads that ``params`` lacks (in a map they would silently be null)."""
+    containers = frozenset(
+        k for k, v in params.items() if scalars or isinstance(v, (list, tuple, dict))
+    )
+    text, names = packed(query, containers)
+    missing = names.difference(params)
+    if missing:
+        raise ValueError(f"missing query parameters {sorted(missing)} for: {query[:80]}")
+    sent = {k: v for k, v in params.items() if k not in containers}
+    if "p" in sent:
+        raise ValueError(f"a query parameter may not be named 'p' (the map of lists): {query[:80]}")
+    sent["p"] = {k: params[k] for k in containers}
+    return text, sent
+
+
+def pipelined_begin(session: neo4j.Session) -> contextlib.AbstractContextManager[Any]:
+    """Within it, a managed transaction's BEGIN is sent with its first statement rather than
+    alone: one network round trip less per transaction, as the driver's own ``execute_query``
+    does (its switch, a private attribute of the session; without it, BEGIN goes alone). The
+    driver's retries and errors are the same: a BEGIN refused fails the first statement."""
+    switch = getattr(session, "_pipelined_begin", None)
+    if isinstance(switch, contextlib.AbstractContextManager):
+        return switch
+    return contextlib.nullcontext()
+
+
 class Neo4jConnection(GraphStore):
     """The Neo4j database: the driver, retried transactions, the schema and inspection."""
 
@@ -197,10 +260,26 @@ class Neo4jConnection(GraphStore):
         self._known_setups: dict[str, str] = {}
         self._known_algorithms: dict[str, str] = {}
         self._known_elements: dict[str, frozenset[str]] = {}
+        #: The transaction whose content version ``_run_last`` bumped, per thread.
+        self._counted = threading.local()
 
     def _run(self, tx: ManagedTransaction, query: str, **params: Any) -> list[neo4j.Record]:
         self.round_trips += 1
-        return list(tx.run(query, params))
+        writing = getattr(self._counted, "writing", False)
+        return list(tx.run(*statement(query, params, scalars=writing)))
+
+    def _run_last(self, tx: ManagedTransaction, query: str, **params: Any) -> list[neo4j.Record]:
+        """Run a write transaction's last statement with the content version's bump appended
+        (one round trip instead of two; ``_write`` then sends no bump of its own). The
+        statement's rows are aggregated away: it must return nothing."""
+        rows = self._run(
+            tx,
+            query + " WITH count(*) AS done " + BUMP_CONTENT_VERSION,
+            **params,
+            shard=random.randrange(CONTENT_VERSION_SHARDS),
+        )
+        self._counted.tx = tx
+        return rows
 
     def _check_if_down(self) -> None:
         """Fail fast while the server is known to be down.
@@ -227,7 +306,7 @@ class Neo4jConnection(GraphStore):
         """Run ``work`` in a managed read transaction (for reads of several queries)."""
         self._check_if_down()
         try:
-            with self._session(neo4j.READ_ACCESS) as session:
+            with self._session(neo4j.READ_ACCESS) as session, pipelined_begin(session):
                 return session.execute_read(work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
             raise self._unavailable(exc) from exc
@@ -238,16 +317,23 @@ class Neo4jConnection(GraphStore):
         self._check_if_down()
 
         def work_counted(tx: ManagedTransaction) -> T:
+            self._counted.tx = None  # a retried transaction starts afresh
             result = work(tx)
-            shard = random.randrange(CONTENT_VERSION_SHARDS)
-            tx.run(BUMP_CONTENT_VERSION, shard=shard).consume()
+            if self._counted.tx is not tx:
+                shard = random.randrange(CONTENT_VERSION_SHARDS)
+                bump = {"shard": shard}
+                tx.run(*statement(BUMP_CONTENT_VERSION, bump, scalars=True)).consume()
+            self._counted.tx = None
             return result
 
+        self._counted.writing = True
         try:
-            with self._session(neo4j.WRITE_ACCESS) as session:
+            with self._session(neo4j.WRITE_ACCESS) as session, pipelined_begin(session):
                 result = session.execute_write(work_counted if counted else work)
         except (ServiceUnavailable, SessionExpired, OSError) as exc:
             raise self._unavailable(exc) from exc
+        finally:
+            self._counted.writing = False
         self.local_writes += 1
         return result
 
@@ -266,7 +352,7 @@ class Neo4jConnection(GraphStore):
             try:
                 with self._session(neo4j.READ_ACCESS) as session:
                     self.round_trips += 1
-                    return list(session.run(query, params))
+                    return list(session.run(*statement(query, params)))
             except (DriverError, Neo4jError) as exc:
                 now = time.monotonic()
                 started = now if started is None else started
@@ -475,7 +561,7 @@ class Neo4jConnection(GraphStore):
                 "MATCH (n) WHERE NOT n:ContentVersion"
                 " CALL (n) { DETACH DELETE n } IN TRANSACTIONS OF 2000 ROWS"
             ).consume()
-            session.run(BUMP_CONTENT_VERSION, shard=0).consume()
+            session.run(*statement(BUMP_CONTENT_VERSION, {"shard": 0}, scalars=True)).consume()
             if clear_query_plans:
                 session.run("CALL db.clearQueryCaches()").consume()
 
@@ -551,11 +637,16 @@ class Neo4jConnection(GraphStore):
 
     @abstractmethod
     def _update_evidence(
-        self, tx: ManagedTransaction, delta: EvidenceDelta, stored: Evidence, now: datetime
+        self,
+        tx: ManagedTransaction,
+        delta: EvidenceDelta,
+        stored: Evidence,
+        now: datetime,
+        last: bool = False,
     ) -> None:
         """Apply ``delta`` to the ``stored`` statistics it touches (locked and read by
-        ``LOCK_EVIDENCE``), write the changed ones and bump the priors' version
-        (``statistics``)."""
+        ``LOCK_EVIDENCE``), write the changed ones and bump the priors' version; ``last``: as
+        the transaction's last statement, with the content version's bump (``statistics``)."""
 
     @abstractmethod
     def _algorithm_ids(
