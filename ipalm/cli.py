@@ -486,16 +486,21 @@ def _upload(args: argparse.Namespace) -> int:
     return 0 if summary.ok else 1
 
 
+def _needs_sim(command: str, exc: ImportError) -> int:
+    """Refuse ``command`` for want of the sim extra, naming what failed to import; exit 1."""
+    print(
+        f"ipalm {command} needs the sim extra (pip install -e '.[sim]' in the repository): {exc}",
+        file=sys.stderr,
+    )
+    return 1
+
+
 def _demo(args: argparse.Namespace) -> int:
     try:
         import ipalm.sim.lab  # noqa: F401
         from ipalm.demo import print_report, run_demo
     except ImportError as exc:
-        print(
-            f"ipalm demo needs the sim extra (pip install -e '.[sim]' in the repository): {exc}",
-            file=sys.stderr,
-        )
-        return 1
+        return _needs_sim("demo", exc)
     from ipalm.client import ClientError
     from ipalm.graph import StoreUnavailable
 
@@ -527,11 +532,7 @@ def _dataset(args: argparse.Namespace) -> int:
         import ipalm.sim.lab  # noqa: F401
         from ipalm.datasets import PILOT, build_in
     except ImportError as exc:
-        print(
-            f"ipalm dataset needs the sim extra (pip install -e '.[sim]' in the repository): {exc}",
-            file=sys.stderr,
-        )
-        return 1
+        return _needs_sim("dataset", exc)
     from dataclasses import replace
 
     from ipalm.demo import split_names
@@ -562,11 +563,7 @@ def _explore_run(args: argparse.Namespace) -> int:
             resolve_object,
         )
     except ImportError as exc:
-        print(
-            f"ipalm explore run needs the sim extra (pip install -e '.[sim]'): {exc}",
-            file=sys.stderr,
-        )
-        return 1
+        return _needs_sim("explore run", exc)
     import contextlib
 
     from ipalm.client import Client, ClientError
