@@ -204,7 +204,9 @@ def warm_up(store: Neo4jStore) -> float:
             _rolled_back(store, work)
         finally:
             del store._run
-        # Neo4j keys a plan by whether the transaction has changed anything yet, too: in the
+        # Neo4j appears to key a plan by whether the transaction has changed anything yet, too
+        # (measured: after the upload above alone, four statements were planned again on the
+        # first upload; not in Neo4j's documentation): in the
         # transaction above every statement after the first write saw changes, but in an
         # upload to stored objects, setups and algorithms the creating statement is the first
         # to change anything. Each text again, alone in a transaction of its own, plans it
