@@ -206,11 +206,10 @@ def warm_up(store: Neo4jStore) -> float:
             del store._run
         # Neo4j appears to key a plan by whether the transaction has changed anything yet, too
         # (measured: after the upload above alone, four statements were planned again on the
-        # first upload; not in Neo4j's documentation): in the
-        # transaction above every statement after the first write saw changes, but in an
-        # upload to stored objects, setups and algorithms the creating statement is the first
-        # to change anything. Each text again, alone in a transaction of its own, plans it
-        # without changes as well.
+        # first upload; Neo4j's documentation does not say so). In the transaction above every
+        # statement after the first write saw changes, but in an upload to stored objects,
+        # setups and algorithms the creating statement is the first to change anything. Each
+        # text again, alone in a transaction of its own, plans it without changes as well.
         for query, params in sent.items():
             _rolled_back(store, alone(query, params), counted=False)
     except Exception:  # a warm-up that fails leaves the plans to the first request
