@@ -16,7 +16,6 @@ Neo4j: the server named by IPALM_TEST_NEO4J_URI, else one started with tools/neo
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import os
 import sys
 import tempfile
@@ -25,29 +24,18 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from types import ModuleType
-from typing import Any, TypeVar
+from typing import TypeVar
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import store_ingest as _ingest  # a sibling script: bench/ is sys.path[0] when this one runs
+
 from ipalm.graph.archive import dump_store, load_archive
 from ipalm.graph.files import FileStore
 from ipalm.graph.registry import open_store
 from ipalm.graph.store import GraphStore
 
-BENCH = Path(__file__).resolve().parent
-
-
-def _load(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-_ingest = _load("store_ingest")
-neo4j_uri: Callable[[], Any] = _ingest.neo4j_uri
-items: Callable[[int, int], list[Any]] = _ingest.items
+neo4j_uri = _ingest.neo4j_uri
+items = _ingest.items
 
 T = TypeVar("T")
 PAGE = os.sysconf("SC_PAGE_SIZE")

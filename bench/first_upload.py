@@ -20,38 +20,27 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib.util
 import sys
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import http_api as _http  # a sibling script: bench/ is sys.path[0] when this one runs
+import store_ingest as _ingest
+
 from ipalm.graph.files import FileStore
 from ipalm.server.launch import serve
 from tests.samples import KINDS, legacy_shaped_document
 
-BENCH = Path(__file__).resolve().parent
 TARGET_MS = 100.0
 """The first Neo4j upload after start: at most (ms)."""
 
 
-def _load(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-_http = _load("http_api")
-_ingest = _load("store_ingest")
-percentile: Callable[[list[float], float], float] = _ingest.percentile
+percentile = _ingest.percentile
 
 
 def uploads_after_start(

@@ -16,18 +16,17 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import importlib.util
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import http_api  # a sibling script: bench/ is sys.path[0] when this one runs
 from strawberry.schema.schema import StrawberryGraphQLCoreExecutionContext
 
 import ipalm.schema.schema as schema_module
@@ -38,19 +37,7 @@ from ipalm.schema.ids import to_global_id
 from ipalm.schema.settings import Settings
 from ipalm.server.app import create_app
 
-BENCH = Path(__file__).resolve().parent
 TARGET_US_PER_FIELD = 4.0
-
-
-def _load(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-http_api = _load("http_api")
 
 
 def fields_in(value: Any) -> int:

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib.util
 import json
 import os
 import random
@@ -33,7 +32,6 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import httpx
@@ -41,6 +39,8 @@ import httpx
 # tests/samples.py generates the upload documents; the repository root is not on sys.path
 # when this script runs as bench/<name>.py.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import store_ingest as _ingest  # a sibling script: bench/ is sys.path[0] when this one runs
+
 from ipalm.graph import open_store
 from ipalm.graph.files import FileStore
 from ipalm.graph.globalids import expect_global_id
@@ -49,20 +49,8 @@ from ipalm.schema import auth
 from ipalm.server.launch import serve
 from tests.samples import legacy_shaped_document, sample_files
 
-BENCH = Path(__file__).resolve().parent
-
-
-def _load(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-_ingest = _load("store_ingest")
-neo4j_uri: Callable[[], Any] = _ingest.neo4j_uri
-percentile: Callable[[list[float], float], float] = _ingest.percentile
+neo4j_uri = _ingest.neo4j_uri
+percentile = _ingest.percentile
 
 WARMUP = 20
 BASELINE_2022 = {"b": "352 ms", "c": "19 ms", "d": "6.5/s"}

@@ -48,7 +48,6 @@ import argparse
 import base64
 import binascii
 import contextlib
-import importlib.util
 import os
 import random
 import shutil
@@ -58,12 +57,14 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import httpx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import http_api as _http  # a sibling script: bench/ is sys.path[0] when this one runs
+import store_ingest as _ingest
+
 from ipalm.graph.files import FileStore
 from ipalm.graph.globalids import STORE_ID
 from ipalm.graph.neo4j import Neo4jStore
@@ -77,19 +78,9 @@ PAGE_TARGET = 0.6
 """The page's p50 ratio ipalm / peer at most (issue 23)."""
 
 
-def _load(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-_http = _load("http_api")
-_ingest = _load("store_ingest")
-fill: Callable[[str, str, int], str] = _http.fill
-neo4j_uri: Callable[[], Any] = _ingest.neo4j_uri
-percentile: Callable[[list[float], float], float] = _ingest.percentile
+fill = _http.fill
+neo4j_uri = _ingest.neo4j_uri
+percentile = _ingest.percentile
 
 FILE = "{ sha256 size }"
 IPALM_PAGE = f"""query($after: String) {{ measurements(first: 50, after: $after) {{

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib.util
 import math
 import os
 import statistics
@@ -37,11 +36,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import httpx
 import numpy as np
+import store_ingest as _ingest  # a sibling script: bench/ is sys.path[0] when this one runs
 
 from ipalm.client import PRIOR_QUERY, PRIOR_UPDATED_QUERY, Client
 from ipalm.graph import open_store
@@ -49,20 +48,8 @@ from ipalm.graph.files import FileStore
 from ipalm.graph.store import GraphStore, UploadItem
 from ipalm.server.launch import serve
 
-BENCH = Path(__file__).resolve().parent
-
-
-def _load(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, BENCH / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-_ingest = _load("store_ingest")
-neo4j_uri: Callable[[], Any] = _ingest.neo4j_uri
-percentile: Callable[[list[float], float], float] = _ingest.percentile
+neo4j_uri = _ingest.neo4j_uri
+percentile = _ingest.percentile
 
 CATEGORY = "mug"
 BATCH = 500
