@@ -80,6 +80,11 @@ def timed(work: Callable[[], T]) -> tuple[T, float, float, int]:
 
 def run(make: Callable[[str], GraphStore], n: int, batch: int, tmp: Path) -> None:
     """Write, dump and load on one backend (``make(name)`` gives an empty, set-up store)."""
+    # One document written first, elsewhere, so that the timed write does not include what
+    # the process does once (the units registry, the statements' first preparation).
+    warm = make("warm")
+    warm.create_user("bench", "bench@example.org", "bench")
+    warm.write_measurements(items(1, 9), "bench")
     source = make("source")
     source.create_user("bench", "bench@example.org", "bench")
     docs = items(n, 3)

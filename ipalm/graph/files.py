@@ -8,6 +8,7 @@ path component that comes from outside is a hex digest, checked before use.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import os
@@ -47,6 +48,7 @@ class FileStore:
     ) -> None:
         self.root = Path(root)
         self.max_bytes = max_bytes
+        self._known_dirs: set[str] = set()
 
     def path_for(self, sha256: str) -> Path:
         """Where the blob ``sha256`` lives. Raises ValueError for anything but a hex digest."""
@@ -108,32 +110,47 @@ class FileStore:
             if len(data) > self.max_bytes:
                 raise PayloadTooLarge(f"file is larger than the limit of {self.max_bytes} bytes")
         results: list[StoredBlob | None] = [None] * len(contents)
-        pending: dict[str, tuple[Path, int]] = {}
-        self.root.mkdir(parents=True, exist_ok=True)
+        # Plain strings rather than Paths: a load stores thousands of small files here.
+        pending: dict[str, tuple[str, int]] = {}
+        root = os.fspath(self.root)
+        os.makedirs(root, exist_ok=True)
         try:
             for index, data in enumerate(contents):
                 sha = hashlib.sha256(data).hexdigest()
                 if sha in pending or self.exists(sha):
                     results[index] = StoredBlob(sha, len(data), created=False)
                     continue
-                fd, tmp_name = tempfile.mkstemp(prefix=".incoming-", dir=self.root)
+                fd, tmp_name = tempfile.mkstemp(prefix=".incoming-", dir=root)
                 with os.fdopen(fd, "wb") as out:
                     out.write(data)
-                pending[sha] = (Path(tmp_name), len(data))
+                pending[sha] = (tmp_name, len(data))
                 results[index] = StoredBlob(sha, len(data), created=True)
             if pending:
-                _sync_all(self.root, [tmp for tmp, _ in pending.values()])
-                parents = set()
+                _sync_all(self.root, [Path(tmp) for tmp, _ in pending.values()])
+                parents: set[str] = set()
                 for sha, (tmp, _) in pending.items():
-                    target = self.path_for(sha)
-                    target.parent.mkdir(parents=True, exist_ok=True)
-                    os.replace(tmp, target)
-                    parents.add(target.parent)
-                _sync_all(self.root, sorted(parents | {p.parent for p in parents}))
+                    parent = os.path.join(root, sha[:2], sha[2:4])
+                    self._rename_into(tmp, parent, sha)
+                    parents.add(parent)
+                grandparents = {os.path.dirname(p) for p in parents}
+                _sync_all(self.root, [Path(p) for p in sorted(parents | grandparents)])
         finally:
             for tmp, _ in pending.values():
-                tmp.unlink(missing_ok=True)
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(tmp)
         return [r for r in results if r is not None]
+
+    def _rename_into(self, tmp: str, parent: str, sha256: str) -> None:
+        """Move a written temporary file to ``parent/sha256``, making ``parent`` first unless
+        this store has already seen it exist."""
+        if parent not in self._known_dirs:
+            os.makedirs(parent, exist_ok=True)
+            self._known_dirs.add(parent)
+        try:
+            os.replace(tmp, os.path.join(parent, sha256))
+        except FileNotFoundError:  # the directory was removed under this store since
+            os.makedirs(parent, exist_ok=True)
+            os.replace(tmp, os.path.join(parent, sha256))
 
     def open(self, sha256: str) -> BinaryIO:
         """Open a stored blob for reading. Raises FileNotFoundError if it is not stored."""

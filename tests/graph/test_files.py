@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import shutil
 from pathlib import Path
 
 import pytest
@@ -34,6 +35,18 @@ def test_put_many_stores_each_content_once(tmp_path: Path) -> None:
     assert blobs[3].sha256 == existing.sha256
     assert sorted(store) == sorted({b.sha256 for b in blobs})
     assert store.read(blobs[1].sha256) == b"b"
+
+
+def test_put_many_remakes_a_directory_removed_under_it(tmp_path: Path) -> None:
+    store = FileStore(tmp_path)
+    first, second = store.put_many([b"a", b"b"])
+    # The store has seen the directories exist; someone removes one behind its back.
+    shutil.rmtree(tmp_path / first.sha256[:2])
+    assert not store.exists(first.sha256)
+    again = store.put_many([b"a", b"b"])
+    assert [b.created for b in again] == [True, False]
+    assert store.read(first.sha256) == b"a"
+    assert store.read(second.sha256) == b"b"
 
 
 def test_no_temporary_files_are_left_behind(tmp_path: Path) -> None:
