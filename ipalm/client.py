@@ -88,7 +88,8 @@ NEXT_ACTIONS_QUERY: Final = """query Next($object: ID!, $goal: [String!]!, $acti
   nextActions(objectInstance: $object, goal: $goal, actions: $actions, first: $first) {
     objectInstanceId goal stop notes
     goals { property kind value threshold reached note }
-    ranking { action setupId method gain costSeconds gainPerSecond modelSources notes
+    ranking { action setupId method gain unconditionalGain successProbability costSeconds
+              gainPerSecond modelSources notes
       goals { property gain via entropyBefore expectedEntropyAfter logStdBefore logStdAfter
               cvBefore cvAfter outcomes { report probability topLabel topProbability } } }
   }

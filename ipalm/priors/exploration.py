@@ -16,9 +16,11 @@ offers. For each, per goal property (``docs/exploration.md`` states every rule):
 - continuous goal the action reads: ``0.5 ln(1 + s^2 / sigma^2)`` in the log domain.
 
 The gains of several goals are summed (treated as independent: a weighing's gain on
-``material,mass`` counts the mass twice, once directly and once through the material). The
-cost is a declared default per method (``DEFAULT_COSTS``). Ranked by gain per second, then
-gain.
+``material,mass`` counts the mass twice, once directly and once through the material). An
+action that holds the object in a gripper gains that sum only when its grasp succeeds: its
+expected gain is the sum times its chance of success (``ipalm.priors.grasp``: the object's
+size belief against the gripper's stroke). The cost is a declared default per method
+(``DEFAULT_COSTS``). Ranked by expected gain per second, then expected gain.
 """
 
 from __future__ import annotations
@@ -36,6 +38,8 @@ from ipalm.graph.evidence import ContinuousStat, LabelStat
 from ipalm.graph.model import PropertyDef
 from ipalm.graph.store import GraphStore
 from ipalm.priors import information
+from ipalm.priors.continuous import PredictiveDistribution
+from ipalm.priors.grasp import GraspChance, grasp_chance, needs_grasp, size_beliefs
 from ipalm.priors.joint import JointBelief, _joint_belief
 from ipalm.priors.lookup import _instance_belief, _property, _Reads
 from ipalm.priors.sensors import (
@@ -115,7 +119,9 @@ class GoalGain:
 
 @dataclass(frozen=True)
 class ActionGain:
-    """One ranked action: its total gain on the goal, its cost and the per-goal details."""
+    """One ranked action: its expected gain on the goal (weighed by its chance of success),
+    its cost, the per-goal details (each given success), the gain given success and the
+    chance of success (``ipalm.priors.grasp``)."""
 
     action: ActionKey
     gain: float
@@ -124,6 +130,8 @@ class ActionGain:
     goals: tuple[GoalGain, ...]
     model_sources: tuple[str, ...]
     notes: tuple[str, ...]
+    unconditional_gain: float = 0.0
+    success_probability: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -354,6 +362,7 @@ def next_actions(
             chosen[key] = available[key]
         available = chosen
 
+    chance = _Chances(reads, object_id)
     ranking = []
     for key in sorted(available, key=lambda k: (k.setup_id or "", k.method)):
         by_prop = available[key]
@@ -431,15 +440,20 @@ def next_actions(
         total = float(sum(x.gain for x in gains))
         cost = declared_cost(key.method)
         action_notes.append(f"cost: the declared {cost:g} s of a {key.method!r} action")
+        success = chance(key)
+        action_notes.extend(success.notes)
+        expected = success.probability * total
         ranking.append(
             ActionGain(
                 key,
-                total,
+                expected,
                 cost,
-                total / cost,
+                expected / cost,
                 tuple(gains),
                 tuple(sources),
                 tuple(dict.fromkeys(action_notes)),
+                total,
+                success.probability,
             )
         )
     for g in goals:
@@ -461,6 +475,25 @@ def next_actions(
         all(s.reached for s in states),
         tuple(notes),
     )
+
+
+class _Chances:
+    """The chance of success of each action on one object: its size belief read once, on
+    the first action that needs a grasp."""
+
+    def __init__(self, store: _Reads, object_id: str) -> None:
+        self.store = store
+        self.object_id = object_id
+        self._sizes: tuple[PredictiveDistribution | None, PredictiveDistribution | None] | None
+        self._sizes = None
+
+    def __call__(self, key: ActionKey) -> GraspChance:
+        setup = None
+        if key.setup_id is not None:
+            (setup,) = self.store.store.get_setups([key.setup_id])
+        if self._sizes is None and needs_grasp(key.method, setup):
+            self._sizes = size_beliefs(self.store, self.object_id)
+        return grasp_chance(self.store, key.method, setup, self._sizes or (None, None))
 
 
 def _state(g: _Goal) -> GoalState:

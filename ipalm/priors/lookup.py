@@ -1238,14 +1238,26 @@ def _instance_belief(
             components = (np.ones(1), np.array([x]), np.array([math.sqrt(v)]))
         else:
             w, mu, sd = components
-            var = sd**2
-            post_var = 1.0 / (1.0 / var + 1.0 / v)
-            post_mean = post_var * (mu / var + x / v)
-            log_w = np.log(w) - 0.5 * np.log(var + v) - 0.5 * (x - mu) ** 2 / (var + v)
-            components = (np.exp(log_w - log_w.max()), post_mean, np.sqrt(post_var))
+            components = condition(w, mu, sd, x, v)
     if components is None:
         return replace(answer, no_data=True, distribution=None)
     return _answer(PredictiveDistribution(*components), answer)
+
+
+def condition(
+    w: npt.NDArray[np.float64],
+    mu: npt.NDArray[np.float64],
+    sd: npt.NDArray[np.float64],
+    x: float,
+    v: float,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """A mixture of normals (weights, means, sds; log space) conditioned on a reading ``x`` of
+    variance ``v``: each component's normal posterior, reweighted by its evidence."""
+    var = sd**2
+    post_var = 1.0 / (1.0 / var + 1.0 / v)
+    post_mean = post_var * (mu / var + x / v)
+    log_w = np.log(w) - 0.5 * np.log(var + v) - 0.5 * (x - mu) ** 2 / (var + v)
+    return np.exp(log_w - log_w.max()), post_mean, np.sqrt(post_var)
 
 
 def prior_updated(store: GraphStore, category: str | None, property_name: str) -> datetime | None:

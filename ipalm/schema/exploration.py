@@ -169,9 +169,20 @@ class RankedAction:
     )
     setup_id: strawberry.ID | None
     method: str
-    gain: float = strawberry.field(description="Expected information gain on the goal, nats.")
+    gain: float = strawberry.field(
+        description="Expected information gain on the goal, nats: the gain given success times"
+        " successProbability."
+    )
+    unconditional_gain: float = strawberry.field(
+        description="The information gain on the goal if the action succeeds, nats (the sum of"
+        " the goals' gains)."
+    )
+    success_probability: float = strawberry.field(
+        description="P(the action succeeds), in [0, 1]: for an action that grasps the object,"
+        " the object's size belief against the gripper's stroke; 1 for any other."
+    )
     cost_seconds: float
-    gain_per_second: float
+    gain_per_second: float = strawberry.field(description="gain / costSeconds.")
     goals: list[GoalGainType]
     model_sources: list[str]
     notes: list[str]
@@ -243,6 +254,8 @@ def _ranked(a: ActionGain) -> RankedAction:
         else None,
         method=a.action.method,
         gain=a.gain,
+        unconditional_gain=a.unconditional_gain,
+        success_probability=a.success_probability,
         cost_seconds=a.cost_seconds,
         gain_per_second=a.gain_per_second,
         goals=[_goal_type(g) for g in a.goals],
