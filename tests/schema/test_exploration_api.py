@@ -32,7 +32,8 @@ query N($o: ID!, $goal: [String!]!, $actions: [String!], $first: Int) {
     objectInstanceId goal stop notes
     goals { property kind value threshold reached note }
     ranking {
-      action setupId method gain costSeconds gainPerSecond modelSources notes
+      action setupId method gain unconditionalGain successProbability costSeconds
+      gainPerSecond modelSources notes
       goals { property gain via entropyBefore expectedEntropyAfter logStdBefore logStdAfter
               cvBefore cvAfter outcomes { report probability topLabel topProbability } }
     }
@@ -183,6 +184,25 @@ def test_next_actions_for_the_bananas_material(api: Api) -> None:
     assert density["goals"][0]["via"] == "ctu-matrix:density"
     first = api.gql(NEXT, {"o": banana(api), "goal": ["material"], "first": 2})["nextActions"]
     assert [a["action"] for a in first["ranking"]] == names[:2]
+
+
+def test_a_grasping_action_gains_its_gain_given_success_times_its_chance(api: Api) -> None:
+    out = api.gql(NEXT, {"o": banana(api), "goal": ["material"]})["nextActions"]
+    assert all_finite(out)
+    by_name = {a["action"]: a for a in out["ranking"]}
+    for a in out["ranking"]:
+        assert 0.0 <= a["successProbability"] <= 1.0
+        assert a["gain"] == pytest.approx(a["unconditionalGain"] * a["successProbability"])
+        assert a["unconditionalGain"] == pytest.approx(sum(g["gain"] for g in a["goals"]))
+    # listening and looking hold nothing: certain to succeed, whatever the gripper
+    sound = by_name[f"mat-sound@{setup_2022(api)}"]
+    assert sound["successProbability"] == 1.0
+    assert not any(n.startswith("grasp:") for n in sound["notes"])
+    # the CTU lab's density is measured in its gripper (assumed the 2F-85, noted); the banana
+    # (the YCB table: 198 x 69 x 37 mm, measured closely) fits its 85 - 12 = 73 mm
+    density = by_name["ctu:density"]
+    assert density["successProbability"] > 0.99
+    assert any("assumed robotiq_2f85" in n for n in density["notes"])
 
 
 def test_a_certain_belief_gains_nothing(api: Api) -> None:

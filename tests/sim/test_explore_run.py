@@ -84,7 +84,7 @@ def test_the_eig_loop_acts_uploads_and_narrows_the_goal(lab: Lab) -> None:
         lab.client,
         lab.uploader,
         "005_tomato_soup_can",
-        ["material", "mass"],
+        ["mass"],
         budget=2,
         policy="eig",
         seed=1,
@@ -97,11 +97,12 @@ def test_the_eig_loop_acts_uploads_and_narrows_the_goal(lab: Lab) -> None:
     assert len(steps) == 2 and steps[0].startswith("step 1: ")
     actions = [s.action for s in run.steps]
     assert set(actions) <= set(ACTIONS) and all(s.failed is None for s in run.steps)
-    # Weighing is the largest gain on a goal holding mass; the loop takes it within two steps.
+    # Weighing is the only action of the lab that reads mass, and the can (70 mm across) fits
+    # the stroke: the loop takes it within two steps.
     assert "weigh" in actions
     weighed = run.steps[actions.index("weigh")]
-    mass_before = weighed.before[1]
-    mass_after = weighed.after[1]
+    mass_before = weighed.before[0]
+    mass_after = weighed.after[0]
     assert mass_after.median is not None and mass_before.log_std is not None
     assert mass_after.median == pytest.approx(run.truth["mass_kg"], rel=0.05)
     assert (mass_after.log_std or 0.0) < mass_before.log_std / 10
@@ -119,6 +120,33 @@ def test_the_eig_loop_acts_uploads_and_narrows_the_goal(lab: Lab) -> None:
         {"s": setup_id},
     )["sensorModel"]
     assert models and all(m["objects"] >= 2 for m in models), models
+
+
+def test_the_eig_loop_looks_rather_than_weigh_an_object_it_believes_too_wide(lab: Lab) -> None:
+    # The mug (105 x 93 x 81 mm) does not fit the 73 mm the 2F-85 takes. Before any reading the
+    # size belief is every category's; the first look's category reading makes it the mug's.
+    run = explore(
+        lab.client,
+        lab.uploader,
+        "025_mug",
+        ["material", "mass"],
+        budget=2,
+        policy="eig",
+        seed=2,
+        work_dir=lab.work,
+        stop_at_hint=False,
+        echo=lambda _: None,
+    )
+    assert [s.action for s in run.steps] == ["look", "look"]
+    assert all(s.failed is None for s in run.steps)
+    answer = lab.client.next_actions(run.object_id, ["material", "mass"], first=100)
+    setup_id = simulated_setup_id(lab.client)
+    rows = {r["method"]: r for r in answer["ranking"] if r["setupId"] == setup_id}
+    weigh, look = rows["mass"], rows["mat-vision"]
+    # given success the weighing would rank first; its chance of failing ranks it below a look
+    assert weigh["unconditionalGain"] / weigh["costSeconds"] > look["gainPerSecond"]
+    assert weigh["gainPerSecond"] < look["gainPerSecond"]
+    assert 0.0 < weigh["successProbability"] < 0.5 and look["successProbability"] == 1.0
 
 
 def test_a_failed_action_is_recorded_with_its_reason_and_never_uploaded(lab: Lab) -> None:
