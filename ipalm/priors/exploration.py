@@ -35,7 +35,7 @@ import numpy.typing as npt
 
 from ipalm.graph.errors import DocumentError, FieldError, NotFound
 from ipalm.graph.evidence import ContinuousStat, LabelStat
-from ipalm.graph.model import PropertyDef
+from ipalm.graph.model import PropertyDef, SetupRecord
 from ipalm.graph.store import GraphStore
 from ipalm.priors import information
 from ipalm.priors.continuous import PredictiveDistribution
@@ -479,18 +479,21 @@ def next_actions(
 
 class _Chances:
     """The chance of success of each action on one object: its size belief read once, on
-    the first action that needs a grasp."""
+    the first action that needs a grasp, and each setup once."""
 
     def __init__(self, store: _Reads, object_id: str) -> None:
         self.store = store
         self.object_id = object_id
         self._sizes: tuple[PredictiveDistribution | None, PredictiveDistribution | None] | None
         self._sizes = None
+        self._setups: dict[str, SetupRecord | None] = {}
 
     def __call__(self, key: ActionKey) -> GraspChance:
         setup = None
         if key.setup_id is not None:
-            (setup,) = self.store.store.get_setups([key.setup_id])
+            if key.setup_id not in self._setups:
+                (self._setups[key.setup_id],) = self.store.store.get_setups([key.setup_id])
+            setup = self._setups[key.setup_id]
         if self._sizes is None and needs_grasp(key.method, setup):
             self._sizes = size_beliefs(self.store, self.object_id)
         return grasp_chance(self.store, key.method, setup, self._sizes or (None, None))
