@@ -1,5 +1,6 @@
 """Failure-aware gains: a grasping action's P(success), from the object's size belief against the
-gripper's stroke, weighs its expected gain in nextActions (hand-computed CDFs, real stores)."""
+gripper's stroke, weighs its expected gain in nextActions (hand-computed CDFs; SQLite and, when
+IPALM_TEST_NEO4J_URI names a server, Neo4j)."""
 
 from __future__ import annotations
 
@@ -95,7 +96,6 @@ def weigh_of(ranking: tuple[ActionGain, ...]) -> ActionGain:
     return next(a for a in ranking if a.action.method == "weigh")
 
 
-@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
 def test_success_is_the_pose_mixture_of_the_size_cdfs_at_the_stroke(lab: GraphStore) -> None:
     # y = 80 mm (lying, too wide for 73 mm but not surely), z = 70 mm (standing, fits)
     oid = measured(lab, "probe", (0.2, 0.08, 0.07))
@@ -113,7 +113,6 @@ def test_success_is_the_pose_mixture_of_the_size_cdfs_at_the_stroke(lab: GraphSt
     assert any("P(success) 0.4" in n and "robotiq_2f85" in n for n in weigh.notes)
 
 
-@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
 def test_an_object_far_wider_than_the_stroke_drops_the_weighing(lab: GraphStore) -> None:
     oid = measured(lab, "crate", (0.4, 0.3, 0.25))
     ranking = next_actions(lab, oid, ["material", "mass"]).ranking
@@ -129,7 +128,6 @@ def test_an_object_far_wider_than_the_stroke_drops_the_weighing(lab: GraphStore)
     assert ctu and all(a.success_probability < 1e-6 for a in ctu)
 
 
-@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
 def test_an_object_far_narrower_than_the_stroke_keeps_its_gain(lab: GraphStore) -> None:
     oid = measured(lab, "pen", (0.14, 0.012, 0.01))
     ranking = next_actions(lab, oid, ["material", "mass"]).ranking
@@ -139,7 +137,6 @@ def test_an_object_far_narrower_than_the_stroke_keeps_its_gain(lab: GraphStore) 
     assert ranking[0] == weigh
 
 
-@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
 def test_with_no_size_known_anywhere_success_is_the_documented_fallback(
     lab: GraphStore,
 ) -> None:
@@ -157,7 +154,6 @@ def test_with_no_size_known_anywhere_success_is_the_documented_fallback(
         assert all(a.success_probability == 1.0 for a in looks) and len(looks) == len(goal) - 1
 
 
-@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
 def test_a_scale_needs_no_grasp_and_a_wider_gripper_takes_more(lab: GraphStore) -> None:
     oid = measured(lab, "pot", (0.2, 0.1, 0.09))  # too wide for 73 mm, fits 140 - 12 mm
     scale = [{"type": "sensor", "name": "scale"}]
