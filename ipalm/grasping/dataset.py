@@ -62,14 +62,19 @@ __all__ = [
     "DEFAULT_N_POINTS",
     "EXCLUDED_FEATURES",
     "FORMAT",
+    "GEOMETRIC_FEATURES",
+    "GEOMETRIC_TERMS",
+    "GEOMETRIC_TRAINING_FEATURES",
     "GRIPPER_FEATURES",
     "SCALAR_FEATURES",
     "TRAINING_FEATURES",
     "GraspDataset",
     "SceneResult",
     "camera_poses",
+    "derive_features",
     "drop_and_settle",
     "generate",
+    "geometric_columns",
     "label_scene",
     "observe",
     "render_views",
@@ -77,6 +82,7 @@ __all__ = [
     "scalar_features",
     "scene_seeds",
     "source_digests",
+    "stored_candidates",
 ]
 
 FORMAT = "ipalm-grasp-dataset/1"
@@ -121,6 +127,29 @@ TRAINING_FEATURES: tuple[str, ...] = (*SCALAR_FEATURES, *GRIPPER_FEATURES)
 """The scalars of a model trained on several grippers' executions: ``SCALAR_FEATURES`` (the
 approach's tilt among them, as ``approach_up``) and ``GRIPPER_FEATURES``."""
 
+GEOMETRIC_TERMS: tuple[str, ...] = (
+    "antipodal",
+    "fc_margin",
+    "centre",
+    "above",
+    "depth",
+    "points",
+    "occ",
+)
+"""The weighted terms of ``scoring.GeometricScorer`` (``GeometricScorer.terms``), in order."""
+
+GEOMETRIC_FEATURES: tuple[str, ...] = (
+    "geometric_score",
+    *(f"geometric_{t}" for t in GEOMETRIC_TERMS),
+)
+"""The ``GeometricScorer``'s score and its seven weighted terms (``geometric_centre`` ...), as
+scalars for a learned model: with them it can at worst reproduce the geometric ranking.
+Computed from the sampler's features (``geometric_columns``), so they cost no cloud access;
+``derive_features`` adds them to a dataset saved without them."""
+
+GEOMETRIC_TRAINING_FEATURES: tuple[str, ...] = (*TRAINING_FEATURES, *GEOMETRIC_FEATURES)
+"""``TRAINING_FEATURES`` and ``GEOMETRIC_FEATURES``: the scalars of the shipped model."""
+
 Progress = Callable[[str], None]
 
 
@@ -149,9 +178,12 @@ def scalar_features(
         "gripper_pad_length": g.pad_length,
         "gripper_finger_depth": g.finger_depth,
     }
+    geometric = geometric_columns(candidates) if any(n in GEOMETRIC_FEATURES for n in names) else {}
     out = np.zeros((k, len(names)), dtype=np.float64)
     for j, name in enumerate(names):
-        if name in constants:
+        if name in geometric:
+            col = geometric[name]
+        elif name in constants:
             col = np.full(k, constants[name], dtype=np.float64)
         elif name == "opening_fraction":
             col = np.asarray(candidates.opening, dtype=np.float64) / g.stroke
@@ -168,6 +200,62 @@ def scalar_features(
         out[:, j] = col
     out[~np.isfinite(out)] = 0.0
     return out.astype(np.float32)
+
+
+def geometric_columns(candidates: GraspCandidates) -> dict[str, np.ndarray]:
+    """``GEOMETRIC_FEATURES`` of the candidates by name: the default ``GeometricScorer``'s
+    score (``geometric_score``) and its weighted terms (``geometric_<term>``), (K,) each."""
+    from ipalm.grasping.scoring import GeometricScorer
+
+    terms = GeometricScorer().terms(candidates)
+    out = {f"geometric_{t}": np.asarray(terms[t], dtype=np.float64) for t in GEOMETRIC_TERMS}
+    out["geometric_score"] = np.sum([out[f"geometric_{t}"] for t in GEOMETRIC_TERMS], axis=0)
+    return out
+
+
+def stored_candidates(data: GraspDataset) -> GraspCandidates:
+    """Pose-less ``GraspCandidates`` carrying a dataset's stored scalars: the width, the
+    opening and the sampler features the geometric score needs (``points_between`` from
+    ``log_points_between``); enough for ``GeometricScorer`` and ``geometric_columns``."""
+    col = {n: data.features[:, i].astype(np.float64) for i, n in enumerate(data.feature_names)}
+    k = len(data)
+    feats = {
+        name: col[name]
+        for name in ("antipodality", "fc_margin", "com_distance", "approach_up", "depth", "occ")
+    }
+    feats["points_between"] = np.expm1(col["log_points_between"])
+    return GraspCandidates(
+        position=np.zeros((k, 3)),
+        orientation=np.zeros((k, 4)),
+        rotation=np.zeros((k, 3, 3)),
+        width=col["width"],
+        opening=col["opening"],
+        features=feats,
+    )
+
+
+def derive_features(data: GraspDataset, names: Sequence[str]) -> GraspDataset:
+    """The dataset with exactly the columns ``names``, in that order: stored columns are
+    kept, ``GEOMETRIC_FEATURES`` are computed from the stored scalars (``stored_candidates``).
+    Raises ``KeyError`` naming a column that is neither stored nor derivable."""
+    stored = {n: i for i, n in enumerate(data.feature_names)}
+    derived = (
+        geometric_columns(stored_candidates(data))
+        if any(n in GEOMETRIC_FEATURES and n not in stored for n in names)
+        else {}
+    )
+    cols = []
+    for name in names:
+        if name in stored:
+            cols.append(data.features[:, stored[name]].astype(np.float64))
+        elif name in derived:
+            cols.append(derived[name])
+        else:
+            raise KeyError(f"the dataset has no feature {name!r} and cannot derive it")
+    out = data.subset(np.arange(len(data)))
+    out.features = np.stack(cols, axis=1).astype(np.float32).reshape(len(data), len(names))
+    out.feature_names = tuple(names)
+    return out
 
 
 def _feature(candidates: GraspCandidates, name: str) -> np.ndarray:

@@ -54,11 +54,14 @@ from torch import nn
 from ipalm.grasping.candidates import GraspCandidates
 from ipalm.grasping.dataset import (
     DEFAULT_N_POINTS,
+    GEOMETRIC_FEATURES,
     SCALAR_FEATURES,
     TRAINING_FEATURES,
     GraspDataset,
+    derive_features,
     generate,
     scalar_features,
+    stored_candidates,
 )
 from ipalm.grasping.scoring import GeometricScorer, ScoringContext, closing_region_batch
 
@@ -79,10 +82,16 @@ __all__ = [
     "flip_points",
     "flush_subnormal",
     "geometric_scores",
+    "gripper_names",
     "is_evaluation_object",
     "load",
     "main",
+    "pair_loss",
+    "ranking_by_gripper",
     "save",
+    "scene_batches",
+    "scene_index",
+    "scene_keys",
     "split_by_object",
     "top1_by_scene",
     "train",
@@ -530,29 +539,97 @@ def auc(labels: np.ndarray, scores: np.ndarray) -> float:
     return float((ranks[y].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
 
 
+def scene_keys(data: GraspDataset) -> list[tuple[str, int, float]]:
+    """Each row's scene: (object, scene seed, gripper stroke in m, 0 when the rows carry no
+    ``gripper_stroke``). Two grippers' executions of the same pose are two scenes."""
+    names = list(data.feature_names)
+    stroke = (
+        np.round(data.features[:, names.index("gripper_stroke")].astype(np.float64), 6)
+        if "gripper_stroke" in names
+        else np.zeros(len(data))
+    )
+    return [
+        (str(o), int(k), float(g))
+        for o, k, g in zip(data.objects, data.scene_seeds, stroke, strict=True)
+    ]
+
+
+def scene_index(data: GraspDataset) -> np.ndarray:
+    """(N,) int64: each row's scene (``scene_keys``) as an index into the sorted scenes."""
+    keys = scene_keys(data)
+    order = {k: i for i, k in enumerate(sorted(set(keys)))}
+    return np.asarray([order[k] for k in keys], dtype=np.int64)
+
+
 def top1_by_scene(data: GraspDataset, scores: np.ndarray) -> dict[str, float]:
-    """Per scene (object, scene seed) of ``data``: the success rate of its best-scored
-    executed grasp (``top1``), of a uniformly random one (``random``, the mean label), and of
-    an oracle (``ceiling``: the scene had a successful grasp at all), averaged over scenes;
-    ``scenes`` their number. The candidates are only those that were executed, so this ranks
-    up to ``per_scene`` random candidates per scene, not a sampler's full set."""
+    """Per scene (``scene_keys``: object, scene seed and gripper) of ``data``: the success
+    rate of its best-scored executed grasp (``top1``), of a uniformly random one (``random``,
+    the mean label), and of an oracle (``ceiling``: the scene had a successful grasp at all),
+    averaged over scenes; ``scene_auc``, the mean ``auc`` within the scenes that hold both a
+    held and a dropped grasp (``mixed_scenes`` of them); ``scenes`` their number. The
+    candidates are only those that were executed, so this ranks up to ``per_scene`` random
+    candidates per scene, not a sampler's full set."""
     s = np.asarray(scores, dtype=np.float64).reshape(-1)
-    keys = sorted({(str(o), int(k)) for o, k in zip(data.objects, data.scene_seeds, strict=True)})
-    top, rand, ceil = [], [], []
-    for obj, seed in keys:
-        idx = np.nonzero((data.objects == obj) & (data.scene_seeds == seed))[0]
+    scene = scene_index(data)
+    top, rand, ceil, aucs = [], [], [], []
+    for k in range(int(scene.max()) + 1 if len(scene) else 0):
+        idx = np.flatnonzero(scene == k)
         y = data.labels[idx].astype(np.float64)
         top.append(y[int(np.argmax(s[idx]))])
         rand.append(float(y.mean()))
         ceil.append(float(y.max()))
-    if not keys:
-        return {"scenes": 0.0, "top1": math.nan, "random": math.nan, "ceiling": math.nan}
+        if 0 < y.sum() < len(y):
+            aucs.append(auc(y, s[idx]))
+    if not top:
+        return {
+            "scenes": 0.0,
+            "top1": math.nan,
+            "random": math.nan,
+            "ceiling": math.nan,
+            "scene_auc": math.nan,
+            "mixed_scenes": 0.0,
+        }
     return {
-        "scenes": float(len(keys)),
+        "scenes": float(len(top)),
         "top1": float(np.mean(top)),
         "random": float(np.mean(rand)),
         "ceiling": float(np.mean(ceil)),
+        "scene_auc": float(np.mean(aucs)) if aucs else math.nan,
+        "mixed_scenes": float(len(aucs)),
     }
+
+
+def gripper_names(data: GraspDataset) -> np.ndarray:
+    """(N,) the built-in gripper of each row, from its ``gripper_stroke`` (``"stroke 85 mm"``
+    for a stroke no built-in gripper has; ``"?"`` for rows without the gripper features)."""
+    from ipalm.graph.grippers import builtin_grippers
+
+    names = list(data.feature_names)
+    if "gripper_stroke" not in names:
+        return np.full(len(data), "?")
+    by_stroke = {round(g.stroke_m, 6): g.name for g in builtin_grippers()}
+    strokes = np.round(data.features[:, names.index("gripper_stroke")].astype(np.float64), 6)
+    return np.asarray(
+        [by_stroke.get(float(v), f"stroke {1000 * v:.0f} mm") for v in strokes], dtype=str
+    )
+
+
+def ranking_by_gripper(data: GraspDataset, scores: np.ndarray) -> dict[str, dict[str, float]]:
+    """Per gripper (``gripper_names``): its grasps, held rate, ``auc`` and the per-scene
+    figures of ``top1_by_scene``."""
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    grippers = gripper_names(data)
+    out: dict[str, dict[str, float]] = {}
+    for name in sorted(set(grippers.tolist())):
+        mask = grippers == name
+        part = data.subset(mask)
+        out[name] = {
+            "grasps": float(mask.sum()),
+            "held": part.positive_rate,
+            "auc": auc(part.labels, s[mask]),
+            **top1_by_scene(part, s[mask]),
+        }
+    return out
 
 
 def _bce(labels: np.ndarray, logits: np.ndarray) -> float:
@@ -564,28 +641,8 @@ def _bce(labels: np.ndarray, logits: np.ndarray) -> float:
 
 def geometric_scores(data: GraspDataset) -> np.ndarray:
     """The ``GeometricScorer`` score of every grasp of a dataset (a baseline for ``auc``),
-    from the stored scalars."""
-    names = list(data.feature_names)
-    col = {n: data.features[:, i].astype(np.float64) for i, n in enumerate(names)}
-    k = len(data)
-    feats = {
-        "antipodality": col["antipodality"],
-        "fc_margin": col["fc_margin"],
-        "com_distance": col["com_distance"],
-        "approach_up": col["approach_up"],
-        "depth": col["depth"],
-        "points_between": np.expm1(col["log_points_between"]),
-        "occ": col["occ"],
-    }
-    cands = GraspCandidates(
-        position=np.zeros((k, 3)),
-        orientation=np.zeros((k, 4)),
-        rotation=np.zeros((k, 3, 3)),
-        width=col["width"],
-        opening=col["opening"],
-        features=feats,
-    )
-    return GeometricScorer().score(cands, ScoringContext())
+    from the stored scalars (``dataset.stored_candidates``)."""
+    return GeometricScorer().score(stored_candidates(data), ScoringContext())
 
 
 # -- training -------------------------------------------------------------------------------
@@ -647,8 +704,9 @@ class TrainReport:
     ``val_geometric_auc`` is the ``GeometricScorer``'s AUC on the same validation grasps,
     ``val_majority_accuracy`` the accuracy of always predicting the commoner label, and
     ``val_top1`` the per-scene top-1 success among the executed grasps (``top1_by_scene``) of
-    the learned (``learned``) and the geometric (``geometric``) scores, with ``random`` and
-    ``ceiling``.
+    the learned (``learned``) and the geometric (``geometric``) scores, with ``random``,
+    ``ceiling`` and each one's mean AUC within the scenes, and ``val_by_gripper`` the same per
+    gripper (``ranking_by_gripper``) for ``learned`` and ``geometric``.
     """
 
     model: LearnedModel
@@ -662,6 +720,7 @@ class TrainReport:
     val_geometric_auc: float
     val_majority_accuracy: float
     val_top1: dict[str, float]
+    val_by_gripper: dict[str, dict[str, dict[str, float]]]
     n_parameters: int
     seconds: float
     settings: dict[str, Any]
@@ -685,6 +744,7 @@ class TrainReport:
                 "val_geometric_auc": self.val_geometric_auc,
                 "val_majority_accuracy": self.val_majority_accuracy,
                 "val_top1": self.val_top1,
+                "val_by_gripper": self.val_by_gripper,
                 "n_parameters": self.n_parameters,
                 "seconds": self.seconds,
                 "settings": self.settings,
@@ -702,6 +762,39 @@ def _versions() -> dict[str, str]:
     return out
 
 
+def scene_batches(
+    scenes: np.ndarray, batch_size: int, rng: np.random.Generator
+) -> list[np.ndarray]:
+    """Row indices in mini-batches of whole scenes: the scenes (``scenes``, one id per row) in
+    a random order, each batch closed once it holds at least ``batch_size`` rows."""
+    ids = np.unique(scenes)
+    rows = {int(k): np.flatnonzero(scenes == k) for k in ids}
+    out: list[np.ndarray] = []
+    current: list[np.ndarray] = []
+    size = 0
+    for k in rng.permutation(ids):
+        current.append(rows[int(k)])
+        size += len(current[-1])
+        if size >= batch_size:
+            out.append(np.concatenate(current))
+            current, size = [], 0
+    if current:
+        out.append(np.concatenate(current))
+    return out
+
+
+def pair_loss(logits: torch.Tensor, labels: torch.Tensor, scenes: torch.Tensor) -> torch.Tensor:
+    """The mean of log(1 + exp(z_dropped - z_held)) over every (held, dropped) pair of grasps
+    of the same scene (RankNet's loss: what top-1 within a scene needs is the held grasp
+    above the dropped one); 0 when the batch holds no such pair."""
+    same = scenes[:, None] == scenes[None, :]
+    pairs = same & (labels[:, None] > 0.5) & (labels[None, :] < 0.5)
+    if not bool(pairs.any()):
+        return logits.sum() * 0.0
+    diff = logits[:, None] - logits[None, :]
+    return nn.functional.softplus(-diff[pairs]).mean()
+
+
 def train(
     dataset: GraspDataset,
     *,
@@ -717,6 +810,8 @@ def train(
     flip: bool = True,
     cosine: bool = True,
     threads: int | None = 1,
+    feature_names: Sequence[str] | None = None,
+    rank_weight: float = 0.0,
     allow_evaluation_objects: bool = False,
     progress: Progress | None = None,
 ) -> TrainReport:
@@ -725,12 +820,19 @@ def train(
     ``val_objects`` as in ``split_by_object``; ``flip`` the 180 deg augmentation; ``cosine``
     a cosine decay of the learning rate from ``lr`` to 0 over the epochs; ``threads``
     torch's intra-op threads during training (restored afterwards; None: leave; see
-    ``THREADS_NOTE`` for why the default is 1). The model
-    sees the dataset's ``feature_names``. Raises ``ValueError`` for data of
-    ``EVALUATION_OBJECTS`` (unless ``allow_evaluation_objects``) or an empty training split.
+    ``THREADS_NOTE`` for why the default is 1). The model sees ``feature_names`` (default:
+    the dataset's own; columns the dataset lacks are derived by ``dataset.derive_features``,
+    e.g. ``GEOMETRIC_FEATURES``). ``rank_weight`` > 0 adds a within-scene ranking loss
+    (``pair_loss``, weighted by it) to the cross-entropy, on mini-batches of whole scenes
+    (``scene_batches``). Raises ``ValueError`` for data of ``EVALUATION_OBJECTS`` (unless
+    ``allow_evaluation_objects``) or an empty training split.
     """
     if epochs < 1:
         raise ValueError("epochs must be at least 1")
+    if rank_weight < 0:
+        raise ValueError("rank_weight must be at least 0")
+    if feature_names is not None and tuple(feature_names) != dataset.feature_names:
+        dataset = derive_features(dataset, feature_names)
     names = dataset.object_names()
     banned = [n for n in names if is_evaluation_object(n)]
     if banned and not allow_evaluation_objects:
@@ -765,21 +867,29 @@ def train(
         pts_t = torch.from_numpy(np.ascontiguousarray(tr.points, dtype=np.float32))
         feat_t = torch.from_numpy(np.ascontiguousarray(tr.features, dtype=np.float32))
         y_t = torch.from_numpy(tr.labels.astype(np.float32))
+        scene_t = torch.from_numpy(scene_index(tr))
         sign = torch.tensor([-1.0, -1.0, 1.0])
         history: list[EpochStats] = []
         for epoch in range(1, epochs + 1):
             te = time.perf_counter()
             net.train()
-            order = rng.permutation(len(tr))
+            if rank_weight > 0:
+                batches = scene_batches(scene_t.numpy(), batch_size, rng)
+            else:
+                order = rng.permutation(len(tr))
+                batches = [order[i : i + batch_size] for i in range(0, len(order), batch_size)]
             total, seen = 0.0, 0
-            for start in range(0, len(order), batch_size):
-                idx = torch.from_numpy(order[start : start + batch_size])
+            for batch in batches:
+                idx = torch.from_numpy(batch)
                 p = pts_t[idx]
                 if flip:
                     flips = torch.from_numpy(rng.random(len(idx)) < 0.5)
                     p = torch.where(flips[:, None, None], p * sign, p)
                 opt.zero_grad()
-                loss = loss_fn(net(p, feat_t[idx]), y_t[idx])
+                z = net(p, feat_t[idx])
+                loss = loss_fn(z, y_t[idx])
+                if rank_weight > 0:
+                    loss = loss + rank_weight * pair_loss(z, y_t[idx], scene_t[idx])
                 loss.backward()
                 opt.step()
                 total += float(loss.item()) * len(idx)
@@ -809,25 +919,37 @@ def train(
     net.eval()
     val_rate = va.positive_rate if len(va) else math.nan
     top1: dict[str, float] = {}
+    by_gripper: dict[str, dict[str, dict[str, float]]] = {}
     geo = geometric_scores(va) if len(va) else np.zeros(0)
     if len(va):
-        learned_top = top1_by_scene(va, model.logits(va.points, va.features, symmetric=flip))
+        z_val = model.logits(va.points, va.features, symmetric=flip)
+        learned_top = top1_by_scene(va, z_val)
+        geo_top = top1_by_scene(va, geo)
         top1 = {
             "scenes": learned_top["scenes"],
             "learned": learned_top["top1"],
-            "geometric": top1_by_scene(va, geo)["top1"],
+            "geometric": geo_top["top1"],
             "random": learned_top["random"],
             "ceiling": learned_top["ceiling"],
+            "learned_scene_auc": learned_top["scene_auc"],
+            "geometric_scene_auc": geo_top["scene_auc"],
+        }
+        by_gripper = {
+            "learned": ranking_by_gripper(va, z_val),
+            "geometric": ranking_by_gripper(va, geo),
         }
     settings = {
         "epochs": epochs,
+        "rank_weight": rank_weight,
         "seed": seed,
         "batch_size": batch_size,
         "lr": lr,
         "weight_decay": weight_decay,
         "optimizer": "Adam",
         "lr_schedule": "cosine to 0" if cosine else "constant",
-        "loss": "binary cross-entropy on logits",
+        "loss": "binary cross-entropy on logits"
+        + (f" + {rank_weight} x within-scene pairwise logistic loss" if rank_weight > 0 else ""),
+        "batches": "whole scenes" if rank_weight > 0 else "shuffled grasps",
         "flip_augmentation": flip,
         "threads": threads,
         "val_objects": val_objects if not isinstance(val_objects, Sequence) else list(val_names),
@@ -844,6 +966,7 @@ def train(
         val_geometric_auc=auc(va.labels, geo) if len(va) else math.nan,
         val_majority_accuracy=max(val_rate, 1 - val_rate) if len(va) else math.nan,
         val_top1=top1,
+        val_by_gripper=by_gripper,
         n_parameters=net.n_parameters(),
         seconds=time.perf_counter() - t0,
         settings=settings,
@@ -860,6 +983,7 @@ def train(
         "val_geometric_auc": report.val_geometric_auc,
         "val_majority_accuracy": report.val_majority_accuracy,
         "val_top1": top1,
+        "val_by_gripper": by_gripper,
         "history": [asdict(h) for h in history],
         "n_parameters": report.n_parameters,
         "dataset": _plain(dataset.meta),
@@ -946,6 +1070,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     t.add_argument("--batch-size", type=int, default=64)
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    t.add_argument(
+        "--geometric-features",
+        action="store_true",
+        help="train on the data's features plus GEOMETRIC_FEATURES (derived from the stored ones)",
+    )
+    t.add_argument(
+        "--rank-weight",
+        type=float,
+        default=0.0,
+        help="weight of the within-scene pairwise ranking loss (default 0: cross-entropy only)",
+    )
     t.add_argument("--report", help="write the training report (JSON) here")
     i = sub.add_parser("info", help="print a weights file's metadata (default: the shipped one)")
     i.add_argument("weights", nargs="?")
@@ -986,6 +1121,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         batch_size=args.batch_size,
         lr=args.lr,
         threads=args.threads,
+        feature_names=_with_geometric(data.feature_names) if args.geometric_features else None,
+        rank_weight=args.rank_weight,
         progress=_stderr,
     )
     path = save(report.model, args.out)
@@ -1004,9 +1141,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{t1['learned']:.3f}, geometric {t1['geometric']:.3f}, random {t1['random']:.3f}, "
             f"ceiling {t1['ceiling']:.3f}"
         )
+    for gripper, m in report.val_by_gripper.get("learned", {}).items():
+        g = report.val_by_gripper["geometric"][gripper]
+        _stderr(
+            f"{gripper}: {m['grasps']:.0f} validation grasps, AUC {m['auc']:.3f} (geometric "
+            f"{g['auc']:.3f}), AUC within scenes {m['scene_auc']:.3f} ({g['scene_auc']:.3f}), "
+            f"top-1 {m['top1']:.3f} ({g['top1']:.3f}) over {m['scenes']:.0f} scenes"
+        )
     if args.report:
         Path(args.report).write_text(json.dumps(report.to_dict(), indent=2) + "\n")
     return 0
+
+
+def _with_geometric(names: Sequence[str]) -> tuple[str, ...]:
+    """``names`` followed by those ``GEOMETRIC_FEATURES`` they lack."""
+    return (*names, *(n for n in GEOMETRIC_FEATURES if n not in names))
 
 
 def _is_number(text: str) -> bool:

@@ -27,8 +27,14 @@ from ipalm.grasping.candidates import FEATURES, GraspCandidates  # noqa: E402
 from ipalm.grasping.cloud import ObjectCloud  # noqa: E402
 from ipalm.grasping.dataset import (  # noqa: E402
     EXCLUDED_FEATURES,
+    GEOMETRIC_FEATURES,
+    GEOMETRIC_TERMS,
+    GEOMETRIC_TRAINING_FEATURES,
+    GRIPPER_FEATURES,
     SCALAR_FEATURES,
+    TRAINING_FEATURES,
     GraspDataset,
+    derive_features,
     generate,
     scalar_features,
 )
@@ -45,11 +51,16 @@ from ipalm.grasping.learned import (  # noqa: E402
     is_evaluation_object,
     load,
     main,
+    pair_loss,
+    ranking_by_gripper,
     save,
+    scene_batches,
+    scene_index,
     split_by_object,
+    top1_by_scene,
     train,
 )
-from ipalm.grasping.scoring import ScoringContext, rank  # noqa: E402
+from ipalm.grasping.scoring import GeometricScorer, ScoringContext, rank  # noqa: E402
 
 
 def synthetic(n: int = 480, n_objects: int = 8, seed: int = 0) -> GraspDataset:
@@ -188,6 +199,81 @@ def test_flip_augmentation_is_a_symmetry_of_the_scores(tiny_report: TrainReport)
     )
 
 
+def test_pair_loss_is_ranknet_within_scenes() -> None:
+    z = torch.tensor([2.0, 0.0, 1.0, 5.0])
+    y = torch.tensor([1.0, 0.0, 0.0, 1.0])
+    scenes = torch.tensor([0, 0, 1, 2])
+    # one (held, dropped) pair in scene 0; scenes 1 and 2 hold one class each
+    assert float(pair_loss(z, y, scenes)) == pytest.approx(math.log1p(math.exp(-2.0)))
+    assert float(pair_loss(z, y, torch.tensor([0, 1, 2, 3]))) == 0.0
+    both = pair_loss(z, y, torch.zeros(4, dtype=torch.int64))
+    pairs = [(0, 1), (0, 2), (3, 1), (3, 2)]
+    expected = np.mean([math.log1p(math.exp(-(float(z[i]) - float(z[j])))) for i, j in pairs])
+    assert float(both) == pytest.approx(expected)
+
+
+def test_scene_batches_keep_scenes_whole() -> None:
+    scenes = np.repeat(np.arange(20), np.arange(1, 21))
+    batches = scene_batches(scenes, 16, np.random.default_rng(0))
+    rows = np.concatenate(batches)
+    assert sorted(rows.tolist()) == list(range(len(scenes)))
+    for b in batches:
+        for k in set(scenes[b].tolist()):
+            assert set(np.flatnonzero(scenes == k)) <= set(b.tolist())
+    assert all(len(b) >= 16 for b in batches[:-1])
+
+
+def test_top1_counts_each_grippers_executions_as_a_scene() -> None:
+    names = (*SCALAR_FEATURES, *GRIPPER_FEATURES)
+    features = np.zeros((8, len(names)), dtype=np.float32)
+    features[:, names.index("gripper_stroke")] = [0.085] * 4 + [0.08] * 4
+    data = GraspDataset(
+        points=np.zeros((8, 4, 3), dtype=np.float32),
+        counts=np.zeros(8, dtype=np.int64),
+        features=features,
+        labels=np.array([1, 0, 0, 0, 0, 0, 1, 1], dtype=np.uint8),
+        objects=np.full(8, "077_rubiks_cube"),
+        scene_seeds=np.zeros(8, dtype=np.int64),
+        stages=np.full(8, "close"),
+        feature_names=names,
+    )
+    scores = np.array([0.9, 0.1, 0.2, 0.3, 0.8, 0.1, 0.2, 0.3])
+    assert len(set(scene_index(data).tolist())) == 2
+    t = top1_by_scene(data, scores)
+    assert t["scenes"] == 2 and t["top1"] == 0.5 and t["ceiling"] == 1.0
+    assert t["scene_auc"] == pytest.approx((1.0 + 0.5) / 2)  # the Franka scene: 2 of 4 pairs
+    per = ranking_by_gripper(data, scores)
+    assert set(per) == {"robotiq_2f85", "franka_hand"}
+    assert per["robotiq_2f85"]["top1"] == 1.0 and per["franka_hand"]["top1"] == 0.0
+
+
+def test_training_with_geometric_features_and_ranking_loss() -> None:
+    data = synthetic()
+    data.scene_seeds = np.arange(len(data), dtype=np.int64) // 12
+    a = train(
+        data,
+        epochs=4,
+        seed=0,
+        val_objects=2,
+        feature_names=(*SCALAR_FEATURES, *GEOMETRIC_FEATURES),
+        rank_weight=1.0,
+    )
+    assert a.model.feature_names[-len(GEOMETRIC_FEATURES) :] == GEOMETRIC_FEATURES
+    assert a.history[-1].train_loss < a.history[0].train_loss
+    assert a.settings["rank_weight"] == 1.0 and a.settings["batches"] == "whole scenes"
+    again = train(
+        data,
+        epochs=4,
+        seed=0,
+        val_objects=2,
+        feature_names=a.model.feature_names,
+        rank_weight=1.0,
+    )
+    assert [e.train_loss for e in again.history] == [e.train_loss for e in a.history]
+    with pytest.raises(KeyError, match="cannot derive"):
+        train(data, epochs=1, seed=0, val_objects=2, feature_names=("not_a_feature",))
+
+
 def test_cli_train_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     data_path = synthetic(n=120, n_objects=4).save(tmp_path / "d.npz")
     out = tmp_path / "s.pt"
@@ -197,6 +283,12 @@ def test_cli_train_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert (tmp_path / "r.json").exists()
     assert main(["info", str(out)]) == 0
     assert '"n_parameters"' in capsys.readouterr().out
+    geo = tmp_path / "g.pt"
+    extra = ["--geometric-features", "--rank-weight", "0.5", "--val-objects", "1"]
+    assert (
+        main(["train", "--data", str(data_path), "--out", str(geo), "--epochs", "1", *extra]) == 0
+    )
+    assert load(geo).feature_names == (*SCALAR_FEATURES, *GEOMETRIC_FEATURES)
 
 
 # -- data ------------------------------------------------------------------------------------
@@ -223,6 +315,43 @@ def test_scalar_features_follow_the_sampler(scene: tuple[GraspCandidates, Object
     assert x.shape == (len(cands), len(SCALAR_FEATURES)) and np.isfinite(x).all()
     with pytest.raises(KeyError, match="no feature"):
         scalar_features(cands, np.zeros(len(cands)), ("not_a_feature",))
+
+
+def test_geometric_features_are_the_geometric_score_and_its_terms(
+    scene: tuple[GraspCandidates, ObjectCloud],
+) -> None:
+    cands, _ = scene
+    assert (
+        "geometric_score",
+        *(f"geometric_{t}" for t in GEOMETRIC_TERMS),
+    ) == GEOMETRIC_FEATURES
+    assert set(GEOMETRIC_TERMS) == set(GeometricScorer().terms(cands))
+    assert (*TRAINING_FEATURES, *GEOMETRIC_FEATURES) == GEOMETRIC_TRAINING_FEATURES
+    assert len(GEOMETRIC_TRAINING_FEATURES) == 30
+    counts = np.full(len(cands), 10)
+    x = scalar_features(cands, counts, GEOMETRIC_FEATURES).astype(np.float64)
+    geo = GeometricScorer().score(cands, ScoringContext())
+    assert np.allclose(x[:, 0], geo, atol=1e-5)
+    assert np.allclose(x[:, 1:].sum(axis=1), geo, atol=1e-5)
+    assert np.allclose(x[:, GEOMETRIC_FEATURES.index("geometric_occ")], -cands.features["occ"])
+    # the same columns derived from a dataset's stored scalars, as for data saved without them
+    stored = scalar_features(cands, counts, TRAINING_FEATURES)
+    n = len(cands)
+    data = GraspDataset(
+        points=np.zeros((n, 4, 3), dtype=np.float32),
+        counts=counts,
+        features=stored,
+        labels=np.zeros(n, dtype=np.uint8),
+        objects=np.full(n, "077_rubiks_cube"),
+        scene_seeds=np.zeros(n, dtype=np.int64),
+        stages=np.full(n, "close"),
+        feature_names=TRAINING_FEATURES,
+    )
+    derived = derive_features(data, GEOMETRIC_TRAINING_FEATURES)
+    direct = scalar_features(cands, counts, GEOMETRIC_TRAINING_FEATURES)
+    assert derived.feature_names == GEOMETRIC_TRAINING_FEATURES
+    assert np.allclose(derived.features, direct, atol=1e-5)
+    assert np.array_equal(derived.features[:, : len(TRAINING_FEATURES)], stored)
 
 
 def test_generate_labels_a_small_scene(tmp_path: Path) -> None:
