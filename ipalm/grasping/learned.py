@@ -78,6 +78,7 @@ __all__ = [
     "LearnedScorer",
     "TrainReport",
     "auc",
+    "blend",
     "default_weights",
     "flip_points",
     "flush_subnormal",
@@ -323,6 +324,9 @@ class LearnedModel:
     feature_names: tuple[str, ...] = SCALAR_FEATURES
     n_points: int = DEFAULT_N_POINTS
     metadata: dict[str, Any] = field(default_factory=dict)
+    geometric_weight: float = 0.0
+    """``LearnedScorer`` ranks by the network's logit plus this times the ``GeometricScorer``
+    score (``blend``); 0: the network alone."""
 
     def logits(
         self,
@@ -372,6 +376,22 @@ class LearnedModel:
         return save(self, path)
 
 
+def blend(logits: np.ndarray, geometric: np.ndarray, weight: float) -> np.ndarray:
+    """The ranking logit of a learned model with a geometric weight: ``logits + weight *
+    geometric`` (the ``GeometricScorer`` scores), (K,) float64.
+
+    Why: on held-out training objects, ranking a scene's full candidate set (the benchmark's
+    protocol, not the random executed candidates of the validation AUC), the network alone
+    sometimes put a candidate unlike its training data first where the geometric score would
+    not have; the geometric term keeps the top of the ranking where both agree. With a weight
+    the sigmoid of the result is a ranking score, not a calibrated probability.
+    """
+    z = np.asarray(logits, dtype=np.float64)
+    if weight == 0.0:
+        return z
+    return z + float(weight) * np.asarray(geometric, dtype=np.float64)
+
+
 def save(model: LearnedModel, path: str | os.PathLike[str]) -> Path:
     """Write the weights, the normalisation, the feature names and the metadata to one ``.pt``
     (a plain dict: tensors, lists, strings, numbers; see the module docstring)."""
@@ -383,6 +403,7 @@ def save(model: LearnedModel, path: str | os.PathLike[str]) -> Path:
         "state_dict": {k: v.detach().clone() for k, v in model.net.state_dict().items()},
         "feature_names": list(model.feature_names),
         "n_points": int(model.n_points),
+        "geometric_weight": float(model.geometric_weight),
         "metadata": _plain(model.metadata),
     }
     torch.save(payload, out)
@@ -439,6 +460,7 @@ def load(path: str | os.PathLike[str] | Any) -> LearnedModel:
         feature_names=names,
         n_points=int(payload["n_points"]),
         metadata=dict(payload.get("metadata", {})),
+        geometric_weight=float(payload.get("geometric_weight", 0.0)),
     )
 
 
@@ -460,7 +482,8 @@ def _load_default() -> LearnedModel:
 
 
 class LearnedScorer:
-    """The ``Scorer`` of a trained ``GraspNet``: the predicted success probability.
+    """The ``Scorer`` of a trained ``GraspNet``: the sigmoid of its logit, plus the model's
+    ``geometric_weight`` times the ``GeometricScorer`` score when that is not 0 (``blend``).
 
     ``weights_path`` None loads the shipped weights (``default_weights``; a clear
     ``FileNotFoundError`` when they are missing). ``score`` crops every candidate's closing
@@ -468,7 +491,8 @@ class LearnedScorer:
     scores all candidates in one forward pass (two with ``symmetric``). The crops are drawn
     from a generator seeded with ``seed`` at every call, so the same candidates get the same
     scores. ``threads``: torch's intra-op threads while scoring (restored afterwards; None:
-    leave them; ``THREADS_NOTE``).
+    leave them; ``THREADS_NOTE``). ``geometric_weight`` replaces the weights file's own
+    (None: keep it).
     """
 
     def __init__(
@@ -478,8 +502,11 @@ class LearnedScorer:
         symmetric: bool = True,
         seed: int = 0,
         threads: int | None = 1,
+        geometric_weight: float | None = None,
     ) -> None:
         self.model = _load_default() if weights_path is None else load(weights_path)
+        if geometric_weight is not None:
+            self.model.geometric_weight = float(geometric_weight)
         self.symmetric = symmetric
         self.seed = seed
         self.threads = threads
@@ -499,7 +526,8 @@ class LearnedScorer:
         return points, scalar_features(candidates, counts, self.model.feature_names)
 
     def score(self, candidates: GraspCandidates, context: ScoringContext) -> np.ndarray:
-        """(K,) predicted probabilities that each candidate lifts and holds the object."""
+        """(K,) scores in (0, 1): the predicted probabilities that each candidate lifts and
+        holds the object, blended with the geometric score by ``geometric_weight``."""
         if len(candidates) == 0:
             return np.zeros(0)
         points, features = self.inputs(candidates, context)
@@ -508,10 +536,13 @@ class LearnedScorer:
             torch.set_num_threads(self.threads)
         torch.set_flush_denormal(True)  # SUBNORMAL_NOTE
         try:
-            return self.model.probabilities(points, features, symmetric=self.symmetric)
+            z = self.model.logits(points, features, symmetric=self.symmetric)
         finally:
             torch.set_flush_denormal(False)
             torch.set_num_threads(old)
+        w = self.model.geometric_weight
+        geometric = GeometricScorer().score(candidates, context) if w else np.zeros(len(z))
+        return np.asarray(1.0 / (1.0 + np.exp(-blend(z, geometric, w))), dtype=np.float64)
 
 
 # -- metrics --------------------------------------------------------------------------------
@@ -812,6 +843,7 @@ def train(
     threads: int | None = 1,
     feature_names: Sequence[str] | None = None,
     rank_weight: float = 0.0,
+    geometric_weight: float = 0.0,
     allow_evaluation_objects: bool = False,
     progress: Progress | None = None,
 ) -> TrainReport:
@@ -824,8 +856,10 @@ def train(
     the dataset's own; columns the dataset lacks are derived by ``dataset.derive_features``,
     e.g. ``GEOMETRIC_FEATURES``). ``rank_weight`` > 0 adds a within-scene ranking loss
     (``pair_loss``, weighted by it) to the cross-entropy, on mini-batches of whole scenes
-    (``scene_batches``). Raises ``ValueError`` for data of ``EVALUATION_OBJECTS`` (unless
-    ``allow_evaluation_objects``) or an empty training split.
+    (``scene_batches``). ``geometric_weight`` is stored in the model (``blend``; it does not
+    change training) and its blended ranking is reported too. Raises ``ValueError`` for data
+    of ``EVALUATION_OBJECTS`` (unless ``allow_evaluation_objects``) or an empty training
+    split.
     """
     if epochs < 1:
         raise ValueError("epochs must be at least 1")
@@ -938,9 +972,14 @@ def train(
             "learned": ranking_by_gripper(va, z_val),
             "geometric": ranking_by_gripper(va, geo),
         }
+        if geometric_weight:
+            blended = blend(z_val, geo, geometric_weight)
+            top1["blended"] = top1_by_scene(va, blended)["top1"]
+            by_gripper["blended"] = ranking_by_gripper(va, blended)
     settings = {
         "epochs": epochs,
         "rank_weight": rank_weight,
+        "geometric_weight": geometric_weight,
         "seed": seed,
         "batch_size": batch_size,
         "lr": lr,
@@ -971,6 +1010,7 @@ def train(
         seconds=time.perf_counter() - t0,
         settings=settings,
     )
+    model.geometric_weight = float(geometric_weight)
     model.metadata = {
         "train_objects": train_names,
         "val_objects": val_names,
@@ -1081,6 +1121,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=0.0,
         help="weight of the within-scene pairwise ranking loss (default 0: cross-entropy only)",
     )
+    t.add_argument(
+        "--geometric-weight",
+        type=float,
+        default=0.0,
+        help="rank by the logit plus this times the geometric score (default 0: the network)",
+    )
     t.add_argument("--report", help="write the training report (JSON) here")
     i = sub.add_parser("info", help="print a weights file's metadata (default: the shipped one)")
     i.add_argument("weights", nargs="?")
@@ -1123,6 +1169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         threads=args.threads,
         feature_names=_with_geometric(data.feature_names) if args.geometric_features else None,
         rank_weight=args.rank_weight,
+        geometric_weight=args.geometric_weight,
         progress=_stderr,
     )
     path = save(report.model, args.out)
@@ -1141,13 +1188,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{t1['learned']:.3f}, geometric {t1['geometric']:.3f}, random {t1['random']:.3f}, "
             f"ceiling {t1['ceiling']:.3f}"
         )
-    for gripper, m in report.val_by_gripper.get("learned", {}).items():
-        g = report.val_by_gripper["geometric"][gripper]
-        _stderr(
-            f"{gripper}: {m['grasps']:.0f} validation grasps, AUC {m['auc']:.3f} (geometric "
-            f"{g['auc']:.3f}), AUC within scenes {m['scene_auc']:.3f} ({g['scene_auc']:.3f}), "
-            f"top-1 {m['top1']:.3f} ({g['top1']:.3f}) over {m['scenes']:.0f} scenes"
-        )
+    for kind, per in report.val_by_gripper.items():
+        for gripper, m in per.items():
+            _stderr(
+                f"{kind}, {gripper}: {m['grasps']:.0f} validation grasps, AUC {m['auc']:.3f}, "
+                f"AUC within scenes {m['scene_auc']:.3f}, top-1 {m['top1']:.3f} over "
+                f"{m['scenes']:.0f} scenes"
+            )
     if args.report:
         Path(args.report).write_text(json.dumps(report.to_dict(), indent=2) + "\n")
     return 0
