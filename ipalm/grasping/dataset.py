@@ -162,9 +162,10 @@ def scalar_features(
     ``SCALAR_FEATURES``; a trained model passes its own list).
 
     ``region_counts`` (K,) is the number of cloud points in each closing region (the second
-    result of ``scoring.closing_region_batch``). Non-finite values (e.g. an infinite table
-    clearance without a table) become 0. Raises ``KeyError`` naming a feature the candidates
-    do not carry.
+    result of ``scoring.closing_region_batch``). ``GRIPPER_FEATURES`` come from the
+    candidates' gripper geometry and ``GEOMETRIC_FEATURES`` from ``geometric_columns``.
+    Non-finite values (e.g. an infinite table clearance without a table) become 0. Raises
+    ``KeyError`` naming a feature the candidates do not carry.
     """
     k = len(candidates)
     counts = np.asarray(region_counts, dtype=np.float64).reshape(-1)

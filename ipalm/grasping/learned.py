@@ -7,7 +7,9 @@ per-point MLP shared by all points (3 -> 32 -> 64 -> 128, ReLU) and a max-pool o
 points; the 128 pooled values are concatenated with the candidate's ``SCALAR_FEATURES``
 (``dataset.scalar_features``, standardised with the training set's mean and standard
 deviation, stored in the model as buffers) and an MLP (-> 128 -> 64 -> 1, ReLU, dropout 0.1)
-gives the logit of "this grasp lifts the object and holds it through the shake".
+gives the logit of "this grasp lifts the object and holds it through the shake". A weights
+file may store a ``geometric_weight``: ``LearnedScorer`` then ranks by the logit plus that
+times the ``GeometricScorer`` score (``blend``).
 
 Symmetry: the parallel jaw is unchanged by a 180 deg rotation about the approach axis, which
 maps the gripper-frame point (x, y, z) to (-x, -y, z) (``flip_points``). Training applies that
@@ -16,7 +18,8 @@ frame's axes, and are left as they are); scoring (``symmetric=True``, the defaul
 logits of the points and of their flip, so a grasp and its flipped twin get the same score.
 
 Training (``train``): Adam with a cosine learning-rate decay, binary cross-entropy on the
-logits, mini-batches of 64, weight decay 1e-4, a seeded split
+logits (plus, with ``rank_weight``, a within-scene pairwise loss on batches of whole scenes:
+``pair_loss``, ``scene_batches``), mini-batches of 64, weight decay 1e-4, a seeded split
 **by object** (``split_by_object``: no validation object contributes a single training
 grasp), seeded everything (``torch.manual_seed``, deterministic algorithms, a numpy generator
 for the shuffles and flips, subnormal floats flushed to zero: ``SUBNORMAL_NOTE``), a fixed

@@ -46,6 +46,7 @@ from ipalm.grasping.learned import (  # noqa: E402
     LearnedScorer,
     TrainReport,
     auc,
+    blend,
     default_weights,
     flip_points,
     is_evaluation_object,
@@ -377,11 +378,38 @@ def test_shipped_weights_score_a_scene(scene: tuple[GraspCandidates, ObjectCloud
     scorer = LearnedScorer()
     meta = scorer.model.metadata
     assert not any(is_evaluation_object(o) for o in meta["train_objects"] + meta["val_objects"])
+    # the shipped file's inputs (MODEL_CARD.md): the 22 scalars, the gripper's last; it ranks
+    # by the network alone (no geometric weight stored)
+    assert scorer.model.feature_names == TRAINING_FEATURES
+    assert len(TRAINING_FEATURES) == 22 and TRAINING_FEATURES[-5:] == GRIPPER_FEATURES
+    assert scorer.model.net.n_features == 22 and scorer.model.geometric_weight == 0.0
     s = scorer.score(cands, ScoringContext(cloud=cloud))
     assert s.shape == (len(cands),)
     assert np.isfinite(s).all() and (s >= 0).all() and (s <= 1).all()
     assert np.array_equal(s, scorer.score(cands, ScoringContext(cloud=cloud)))
     assert np.array_equal(s, LearnedScorer().score(cands, ScoringContext()))
+
+
+def test_geometric_weight_blends_the_geometric_score(
+    scene: tuple[GraspCandidates, ObjectCloud], tmp_path: Path
+) -> None:
+    cands, cloud = scene
+    ctx = ScoringContext(cloud=cloud)
+    plain = LearnedScorer(geometric_weight=0.0)
+    z = plain.model.logits(*plain.inputs(cands, ctx))
+    assert np.allclose(plain.score(cands, ctx), 1 / (1 + np.exp(-z)))
+    geo = GeometricScorer().score(cands, ctx)
+    mixed = LearnedScorer(geometric_weight=2.0)
+    expected = 1 / (1 + np.exp(-(z + 2.0 * geo)))
+    assert np.allclose(mixed.score(cands, ctx), expected)
+    assert np.array_equal(blend(z, geo, 0.0), z)
+    # the weight travels with the weights file; a file without one (older) loads as 0
+    path = save(mixed.model, tmp_path / "w.pt")
+    assert load(path).geometric_weight == 2.0
+    raw = torch.load(path, weights_only=True)
+    del raw["geometric_weight"]
+    torch.save(raw, tmp_path / "old.pt")
+    assert load(tmp_path / "old.pt").geometric_weight == 0.0
 
 
 def test_learned_scorer_plugs_into_rank(scene: tuple[GraspCandidates, ObjectCloud]) -> None:
