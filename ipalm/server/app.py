@@ -329,7 +329,9 @@ class IpalmGraphQL(GraphQL[Context, None]):
             if time.monotonic() - started > limit:
                 raise TimeoutError  # finished between two checks of the clock, but too late
             result = task.result()
-            result.data = _encoded_series(result.data)
+            if context.samples.used >= _ENCODE_IN_WORKER:
+                # (walking a response costs about a third of a page of 50 that has no series)
+                result.data = _encoded_series(result.data)
             return result
 
         try:
