@@ -14,9 +14,7 @@ import hashlib
 import os
 import re
 import tempfile
-import threading
 from collections.abc import Iterator, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -26,8 +24,6 @@ from ipalm.graph.errors import PayloadTooLarge
 DEFAULT_MAX_FILE_BYTES = 256 * 1024 * 1024
 _SHA256 = re.compile(r"^[0-9a-f]{64}$")
 _CHUNK = 1024 * 1024
-#: Threads storing uploads' files while their transactions run (each waits in fsync).
-WRITER_THREADS = 4
 
 
 def is_sha256(text: str) -> bool:
@@ -53,9 +49,6 @@ class FileStore:
         self.root = Path(root)
         self.max_bytes = max_bytes
         self._known_dirs: set[str] = set()
-        self._writers: ThreadPoolExecutor | None = None
-        self._writers_pid = 0
-        self._writers_lock = threading.Lock()
 
     def path_for(self, sha256: str) -> Path:
         """Where the blob ``sha256`` lives. Raises ValueError for anything but a hex digest."""
@@ -103,23 +96,8 @@ class FileStore:
         finally:
             tmp.unlink(missing_ok=True)
 
-    def put_many_in_background(
-        self, contents: Sequence[bytes], digests: Sequence[str]
-    ) -> Future[list[StoredBlob]]:
-        """``put_many`` on one of this store's writer threads, so that the caller can go on
-        (a write transaction runs meanwhile, and waits for the future before it commits)."""
-        with self._writers_lock:
-            # (a forked child has the executor but not its threads: it makes its own)
-            if self._writers is None or self._writers_pid != os.getpid():
-                self._writers = ThreadPoolExecutor(WRITER_THREADS, "ipalm-files")
-                self._writers_pid = os.getpid()
-            return self._writers.submit(self.put_many, contents, digests)
-
-    def put_many(
-        self, contents: Sequence[bytes], digests: Sequence[str] | None = None
-    ) -> list[StoredBlob]:
-        """Store several contents with two file-system syncs in all instead of two per file
-        (``digests``: their SHA-256s, when the caller has computed them already).
+    def put_many(self, contents: Sequence[bytes]) -> list[StoredBlob]:
+        """Store several contents with two file-system syncs in all instead of two per file.
 
         The temporary files are written, synced together (``syncfs``), renamed into place and
         the directory entries synced together, which keeps each blob atomic and durable at a
@@ -138,7 +116,7 @@ class FileStore:
         os.makedirs(root, exist_ok=True)
         try:
             for index, data in enumerate(contents):
-                sha = digests[index] if digests is not None else hashlib.sha256(data).hexdigest()
+                sha = hashlib.sha256(data).hexdigest()
                 if sha in pending or self.exists(sha):
                     results[index] = StoredBlob(sha, len(data), created=False)
                     continue

@@ -8,10 +8,9 @@ the same documents. ``ipalm.graph.registry.open_store`` picks a backend from a U
 
 from __future__ import annotations
 
-import hashlib
 import mimetypes
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import datetime
 from typing import Any, ClassVar
@@ -93,21 +92,10 @@ class UploadItem:
 
 @dataclass(frozen=True, slots=True)
 class PlannedUpload:
-    """A planned document with its files, what a backend writes. The files are stored, or
-    (``files_durable`` given) being stored: it returns once they are, and a backend calls it
-    (``wait_for_files``) before it commits a transaction that refers to them."""
+    """A planned document with its files already stored: what a backend writes."""
 
     plan: MeasurementPlan
     files: Mapping[str, FileRecord]
-    files_durable: Callable[[], object] | None = None
-
-
-def wait_for_files(uploads: Iterable[PlannedUpload]) -> None:
-    """Return once the files of every upload are stored (raising what storing them raised):
-    a backend calls it last in a write transaction, before the commit."""
-    for upload in uploads:
-        if upload.files_durable is not None:
-            upload.files_durable()
 
 
 #: One caller's planned uploads and their owner: a job of the uploads' group commit.
@@ -402,26 +390,18 @@ class GraphStore(ABC):
             ]
             if missing:
                 raise DocumentError(missing)
-        # Blobs are written on the file store's writer thread while the transaction runs,
-        # which waits for them before it commits. Should it fail, they stay unreferenced:
+        # Blobs are written before the transaction. Should it fail, they stay unreferenced:
         # invisible, harmless (content-addressed) and left for garbage collection, never
         # deleted here, since a concurrent upload may be referring to the same content.
         contents = [
             (i, key, data) for i, item in enumerate(items) for key, data in item.files.items()
         ]
-        digests = [hashlib.sha256(data).hexdigest() for _, _, data in contents]
+        blobs = self.files.put_many([data for _, _, data in contents])
         records: list[dict[str, FileRecord]] = [{} for _ in items]
-        for (i, key, data), digest in zip(contents, digests, strict=True):
+        for (i, key, _), blob in zip(contents, blobs, strict=True):
             media = items[i].media_types.get(key) or mimetypes.guess_type(key)[0]
-            records[i][key] = FileRecord(digest, len(data), media, key)
-        durable = None
-        if contents:
-            durable = self.files.put_many_in_background(
-                [data for _, _, data in contents], digests
-            ).result
-        uploads = [
-            PlannedUpload(plan, recs, durable) for plan, recs in zip(plans, records, strict=True)
-        ]
+            records[i][key] = FileRecord(blob.sha256, blob.size, media, key)
+        uploads = [PlannedUpload(plan, recs) for plan, recs in zip(plans, records, strict=True)]
         results = self.upload_commits.run((uploads, user))
         positive = {p.name for p in vocabulary.properties.values() if p.positive}
         return [

@@ -47,7 +47,7 @@ from ipalm.graph.normalize import (
     canonical_json,
     dumps_or_none,
 )
-from ipalm.graph.store import PlannedUpload, wait_for_files
+from ipalm.graph.store import PlannedUpload
 from ipalm.graph.timestamps import format_time, new_id, parse_time, utc_now
 from ipalm.graph.validation import ground_truth_of_owner
 
@@ -77,9 +77,7 @@ class Neo4jMeasurements(Neo4jConnection):
 
         def work(tx: ManagedTransaction) -> list[WriteResult]:
             pending.clear()  # a retried transaction starts afresh
-            results = self._write_batch(tx, uploads, owner, pending)
-            wait_for_files(uploads)  # the commit follows
-            return results
+            return self._write_batch(tx, uploads, owner, pending)
 
         for attempt in range(3):
             try:

@@ -42,7 +42,7 @@ from ipalm.graph.sqlite.rows import (
     placeholders,
     samples_to_blob,
 )
-from ipalm.graph.store import PlannedUpload, wait_for_files
+from ipalm.graph.store import PlannedUpload
 from ipalm.graph.timestamps import format_time, new_id, parse_time, read_stored_time, utc_now
 from ipalm.graph.validation import ground_truth_of_owner
 
@@ -128,7 +128,6 @@ class SQLiteMeasurements(SQLiteConnection):
                 raise DocumentError(errors)
             self._insert_rows(rows, owner, now)
             self._apply_evidence(evidence, parse_time(now))
-            wait_for_files(uploads)
         self._known_setups.update(pending_setups)
         self._known_elements.update(pending_elements)
         self._known_algorithms.update(pending_algorithms)
