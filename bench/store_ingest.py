@@ -58,7 +58,9 @@ def neo4j_uri() -> Iterator[str]:
 
 
 def percentile(values: list[float], q: float) -> float:
-    """The q-quantile (0..1) of values, by linear interpolation."""
+    """The q-quantile (0..1) of values, by linear interpolation (of one value: that value)."""
+    if len(values) == 1:
+        return values[0]
     return statistics.quantiles(values, n=100, method="inclusive")[round(q * 100) - 1]
 
 
