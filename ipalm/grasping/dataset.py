@@ -148,7 +148,9 @@ Computed from the sampler's features (``geometric_columns``), so they cost no cl
 ``derive_features`` adds them to a dataset saved without them."""
 
 GEOMETRIC_TRAINING_FEATURES: tuple[str, ...] = (*TRAINING_FEATURES, *GEOMETRIC_FEATURES)
-"""``TRAINING_FEATURES`` and ``GEOMETRIC_FEATURES``: the scalars of the shipped model."""
+"""``TRAINING_FEATURES`` and ``GEOMETRIC_FEATURES``: the scalars of a model trained with
+``--geometric-features`` (the shipped one takes ``TRAINING_FEATURES`` and blends the geometric
+score instead)."""
 
 Progress = Callable[[str], None]
 
