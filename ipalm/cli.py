@@ -320,6 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     copy.add_argument("--source-files", help="file store of the source (default: $IPALM_FILES)")
     copy.add_argument("--target-files", help="file store of the target (default: $IPALM_FILES)")
     _map_user_arg(copy)
+    _jobs_arg(copy)
 
     dump = commands.add_parser("dump", help="write the store's content to a portable archive")
     dump.add_argument("archive", type=Path, help="the archive to write (.tar, or .tar.gz)")
@@ -340,6 +341,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     load.add_argument("archive", type=Path, help="the archive to load")
     _map_user_arg(load)
+    _jobs_arg(load)
     _store_arg(load)
     return parser
 
@@ -352,6 +354,27 @@ def _map_user_arg(parser: argparse.ArgumentParser) -> None:
         metavar="OLD=NEW",
         help="store what OLD owns in the archive as NEW's, an existing user (repeatable);"
         " other missing users are created inactive",
+    )
+
+
+def _job_count(text: str) -> int:
+    try:
+        jobs = int(text)
+    except ValueError:
+        jobs = 0
+    if not 1 <= jobs <= 64:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of processes from 1 to 64")
+    return jobs
+
+
+def _jobs_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--jobs",
+        type=_job_count,
+        default=None,
+        metavar="N",
+        help="worker processes writing the measurements (default: one per CPU, at most 4;"
+        " 1 writes everything in this process)",
     )
 
 
@@ -373,16 +396,18 @@ def _portable(args: argparse.Namespace) -> int:
 
     from ipalm.graph import open_store
     from ipalm.graph.archive import dump_store, load_archive
-    from ipalm.graph.portable import Chunk, DumpFilter, copy_store
+    from ipalm.graph.loading import copy_store, default_jobs
+    from ipalm.graph.portable import DumpFilter
     from ipalm.graph.timestamps import check_time
 
+    jobs = getattr(args, "jobs", None) or default_jobs()
     with ExitStack() as stack:
         progress = stack.enter_context(Progress(disable=not sys.stderr.isatty(), transient=True))
         task = progress.add_task("entities", total=None)
 
-        def advance(chunk: Chunk) -> None:
-            progress.update(task, description=chunk.kind)
-            progress.advance(task, len(chunk.lines))
+        def advance(kind: str, count: int) -> None:
+            progress.update(task, description=kind)
+            progress.advance(task, count)
 
         if args.command == "store":
             source = stack.enter_context(open_store(args.source, args.source_files))
@@ -390,13 +415,13 @@ def _portable(args: argparse.Namespace) -> int:
             for store in (source, target):
                 store.check_reachable()
                 store.setup()
-            report = copy_store(source, target, _user_map(args.map_user), advance)
+            report = copy_store(source, target, _user_map(args.map_user), advance, jobs=jobs)
         else:
             store = stack.enter_context(open_store(args.store, args.files))
             store.check_reachable()
             store.setup()
             if args.command == "load":
-                report = load_archive(store, args.archive, _user_map(args.map_user), advance)
+                report = load_archive(store, args.archive, _user_map(args.map_user), advance, jobs)
             else:
                 from datetime import datetime
 

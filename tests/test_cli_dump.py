@@ -38,12 +38,12 @@ def test_dump_then_load_then_copy(tmp_path: Path) -> None:
     assert f"measurements {manifest['counts']['measurements']}" in dumped.stdout
 
     burl, bfiles = _store(tmp_path / "b")
-    loaded = run_ipalm("load", str(archive), "--store", burl, "--files", bfiles)
+    loaded = run_ipalm("load", str(archive), "--store", burl, "--files", bfiles, "--jobs", "2")
     assert loaded.returncode == 0, loaded.stderr
     assert f"measurements: {manifest['counts']['measurements']} written, 0 present" in (
         loaded.stdout
     )
-    again = run_ipalm("load", str(archive), "--store", burl, "--files", bfiles)
+    again = run_ipalm("load", str(archive), "--store", burl, "--files", bfiles, "--jobs", "1")
     assert "measurements: 0 written" in again.stdout
 
     curl, cfiles = _store(tmp_path / "c")
@@ -66,6 +66,9 @@ def test_bad_arguments_and_archives_are_one_line_errors(tmp_path: Path) -> None:
     assert not (tmp_path / "x.tar").exists()
     mapping = run_ipalm("load", "x.tar", "--map-user", "alice", "--store", url, "--files", files)
     assert mapping.returncode == 1 and "--map-user 'alice': give OLD=NEW" in mapping.stderr
+    for jobs in ("0", "many", "65"):
+        bad = run_ipalm("load", "x.tar", "--jobs", jobs, "--store", url, "--files", files)
+        assert bad.returncode == 2 and "--jobs" in bad.stderr and repr(jobs) in bad.stderr
     (tmp_path / "junk.tar").write_bytes(b"not a tar at all" * 100)
     junk = run_ipalm("load", str(tmp_path / "junk.tar"), "--store", url, "--files", files)
     assert junk.returncode == 1

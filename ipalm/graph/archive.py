@@ -25,7 +25,7 @@ import re
 import tarfile
 import zlib
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Container, Iterable, Iterator
 from contextlib import ExitStack
 from functools import partial
 from pathlib import Path
@@ -35,6 +35,7 @@ import orjson
 
 from ipalm import __version__
 from ipalm.graph.files import FileStore
+from ipalm.graph.loading import load_chunks
 from ipalm.graph.normalize import canonical_json
 from ipalm.graph.paging import MAX_PAGE_SIZE
 from ipalm.graph.portable import (
@@ -42,9 +43,11 @@ from ipalm.graph.portable import (
     BlobBuffer,
     Chunk,
     DumpFilter,
+    EncodedChunk,
     Loader,
     LoadError,
     LoadReport,
+    ProgressCallback,
     iter_chunks,
 )
 from ipalm.graph.store import GraphStore
@@ -186,7 +189,7 @@ def write_archive(
     chunks: Iterable[Chunk],
     files: FileStore,
     where: DumpFilter | None = None,
-    progress: Callable[[Chunk], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> dict[str, Any]:
     """Write the chunks and the files they refer to as an archive to ``out`` (a stream);
     the manifest written. Memory: one chunk at a time, plus the hashes of the files written."""
@@ -216,7 +219,7 @@ def write_archive(
         add(f"entities/{index:06d}-{chunk.kind}.jsonl", body)
         counts[chunk.kind] += len(chunk.lines)
         if progress is not None:
-            progress(chunk)
+            progress(chunk.kind, len(chunk.lines))
     manifest = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -238,7 +241,7 @@ def dump_to_path(
     chunks: Iterable[Chunk],
     files: FileStore,
     where: DumpFilter | None = None,
-    progress: Callable[[Chunk], None] | None = None,
+    progress: ProgressCallback | None = None,
 ) -> dict[str, Any]:
     """Write an archive to a file (gzip for a ``.gz``/``.tgz`` name); the manifest.
 
@@ -268,7 +271,7 @@ def dump_store(
     store: GraphStore,
     path: Path,
     where: DumpFilter | None = None,
-    progress: Callable[[Chunk], None] | None = None,
+    progress: ProgressCallback | None = None,
     page: int = MAX_PAGE_SIZE,
 ) -> dict[str, Any]:
     """``ipalm dump``: write what ``where`` keeps of ``store`` (all by default) with its
@@ -436,10 +439,12 @@ class ArchiveReader:
         self.manifest = manifest
         return manifest
 
-    def chunks(self, files: FileStore) -> Iterator[tuple[str, Chunk]]:
+    def chunks(
+        self, files: FileStore, encoded: Container[str] = ()
+    ) -> Iterator[tuple[str, Chunk | EncodedChunk]]:
         """The entity chunks with their member names, after ``verify``; each file member is
         stored in ``files`` (unless there) before the chunks after it. A member that changed
-        since ``verify`` is refused."""
+        since ``verify`` is refused. Chunks of the kinds in ``encoded`` are not parsed."""
         assert self.manifest is not None, "verify first"
         listed: dict[str, str] = self.manifest["members"]
         blobs = BlobBuffer(files)
@@ -462,22 +467,25 @@ class ArchiveReader:
             data = self._read(info, handle, MAX_CHUNK_BYTES)
             if hashlib.sha256(data).hexdigest() != listed.get(name):
                 raise ArchiveError(f"member {name!r}: changed since it was checked")
-            yield name, self._chunk(name, data)
+            match = _CHUNK_NAME.match(name)
+            assert match is not None
+            if match.group(2) in encoded:
+                yield name, EncodedChunk(match.group(2), data)
+            else:
+                yield name, self._chunk(name, data)
 
 
 def load_archive(
     store: GraphStore,
     path: Path,
     map_user: dict[str, str] | None = None,
-    progress: Callable[[Chunk], None] | None = None,
+    progress: ProgressCallback | None = None,
+    jobs: int = 1,
 ) -> LoadReport:
     """Load an archive into ``store``: check all of it first (nothing is written if any
-    member, checksum or entity is wrong), then write it chunk by chunk (see ``Loader``)."""
+    member, checksum or entity is wrong), then write it chunk by chunk (see ``Loader``), the
+    measurements by ``jobs`` worker processes (``loading.load_chunks``)."""
     loader = Loader(store, map_user)
     reader = ArchiveReader(path)
     reader.verify(loader.check, store.files.max_bytes)
-    for name, chunk in reader.chunks(store.files):
-        loader.load(chunk, name)
-        if progress is not None:
-            progress(chunk)
-    return loader.finish()
+    return load_chunks(loader, reader.chunks(store.files, {"measurements"}), progress, jobs)

@@ -17,7 +17,6 @@ from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import datetime
-from functools import partial
 from typing import Any
 
 import orjson
@@ -113,6 +112,10 @@ class DumpFilter:
     since: datetime | None = None
 
 
+#: What a dump or a load reports as it goes: the kind and the number of entities just done.
+ProgressCallback = Callable[[str, int], None]
+
+
 @dataclass(slots=True)
 class Chunk:
     """Entities of one kind, at most one page of them, and the files they refer to."""
@@ -120,6 +123,41 @@ class Chunk:
     kind: str
     lines: list[JsonObject]
     files: list[FileRecord] = field(default_factory=list)
+
+
+@dataclass(frozen=True, slots=True)
+class EncodedChunk:
+    """A chunk's entities as JSON Lines, one object a line, parsed only where they are written
+    (a worker process of a parallel load gets the bytes, which cost far less to send)."""
+
+    kind: str
+    data: bytes
+
+    @classmethod
+    def encode(cls, chunk: Chunk) -> EncodedChunk:
+        """The entities of ``chunk`` as JSON Lines (its file list is not carried)."""
+        return cls(chunk.kind, b"".join(orjson.dumps(line) + b"\n" for line in chunk.lines))
+
+    @property
+    def count(self) -> int:
+        """The number of entities."""
+        return self.data.count(b"\n")
+
+    def decode(self) -> Chunk:
+        """The entities parsed (the bytes are JSON Lines that were checked already)."""
+        return Chunk(self.kind, [orjson.loads(line) for line in self.data.splitlines()])
+
+
+@dataclass(slots=True)
+class ChunkOutcome:
+    """What writing one chunk of measurements did, sent back from a worker process of a
+    parallel load (``Loader.write_measurements`` and ``Loader.merge``)."""
+
+    written: dict[str, int]
+    present: dict[str, int]
+    notes: list[str]
+    measurement_ids: dict[tuple[str, str], str]
+    created_objects: list[str]
 
 
 class BlobBuffer:
@@ -762,6 +800,11 @@ class Loader:
         self._measurement_ids: dict[tuple[str, str], str] = {}
         self._pending_objects: dict[str, JsonObject] = {}
         self._created_objects: set[str] = set()
+        # An object with a file is created, with its file, by its first measurement in the
+        # archive: (chunk, line) of that measurement by object, found by ``check``; and the
+        # objects with a file each measurement chunk refers to.
+        self._first_use: dict[str, tuple[str, int]] = {}
+        self._file_refs: dict[str, set[str]] = defaultdict(set)
         self._started = False
         for old, new in self.map_user.items():
             if store.get_user(new) is None:
@@ -796,7 +839,7 @@ class Loader:
                 raise LoadError(f"{at}: duplicated {chunk.kind} entity {key}")
             self._seen.add(digest)
             try:
-                self._check_line(chunk.kind, line, at)
+                self._check_line(chunk.kind, line, at, where, n)
             except (DocumentError, KeyError, TypeError, ValueError, IndexError) as exc:
                 if isinstance(exc, LoadError):
                     raise
@@ -808,7 +851,7 @@ class Loader:
         if username not in self._users and username not in self.map_user:
             raise LoadError(f"{at}: user {username!r} is not among the archive's users")
 
-    def _check_line(self, kind: str, line: JsonObject, at: str) -> None:
+    def _check_line(self, kind: str, line: JsonObject, at: str, where: str, n: int) -> None:
         if kind == "users":
             if not isinstance(line["username"], str) or not line["username"]:
                 raise LoadError(f"{at}: a username is a non-empty text")
@@ -832,8 +875,12 @@ class Loader:
             self._objects[line["key"]] = {"file": line.get("file")}
         elif kind == "measurements":
             self._known_user(line["owner"], at)
-            if line["object"] not in self._objects:
-                raise LoadError(f"{at}: object {line['object']} is not among the archive's objects")
+            key = line["object"]
+            if key not in self._objects:
+                raise LoadError(f"{at}: object {key} is not among the archive's objects")
+            if self._objects[key].get("file"):
+                self._first_use.setdefault(key, (where, n))
+                self._file_refs[where].add(key)
             for part in ("setup", "sensor_outputs", "estimates"):
                 if not isinstance(line.get(part) or [], list):
                     raise LoadError(f"{at}: {part} of a measurement entity is a list")
@@ -863,16 +910,54 @@ class Loader:
 
     # -- loading -----------------------------------------------------------------------------
 
-    def load(self, chunk: Chunk, where: str = "") -> None:
-        """Write one checked chunk (its files must be in the target's file store already);
-        a measurement the store refuses is a LoadError naming ``where`` and the entity, and
-        nothing of its chunk is written."""
+    def load(self, chunk: Chunk, where: str) -> None:
+        """Write one chunk checked under the same ``where`` (its files must be in the target's
+        file store already); a measurement the store refuses is a LoadError naming ``where``
+        and the entity, and nothing of its chunk is written."""
         if chunk.kind not in ("objects", "measurements") and self._pending_objects:
             self._flush_objects()
         if chunk.kind == "measurements":
-            self._load_measurements(chunk.lines, where or "measurements")
+            self._load_measurements(chunk.lines, where)
         else:
             getattr(self, f"_load_{chunk.kind}")(chunk.lines)
+
+    def write_measurements(self, chunk: Chunk, where: str) -> ChunkOutcome:
+        """Write one checked chunk of measurements, as ``load`` does, and return what it did
+        instead of adding it to this loader's report: a loader copied into a worker process
+        writes, the loader it was copied from ``merge``s."""
+        report, ids, pending = self.report, self._measurement_ids, set(self._pending_objects)
+        self.report, self._measurement_ids = LoadReport(), {}
+        try:
+            self._load_measurements(chunk.lines, where)
+            return ChunkOutcome(
+                dict(self.report.written),
+                dict(self.report.present),
+                self.report.notes,
+                self._measurement_ids,
+                sorted(pending - set(self._pending_objects)),
+            )
+        finally:
+            self.report, self._measurement_ids = report, ids
+
+    def merge(self, outcome: ChunkOutcome) -> None:
+        """Add what a chunk written elsewhere (``write_measurements``) did to this loader."""
+        for kind, n in outcome.written.items():
+            self.report.written[kind] += n
+        for kind, n in outcome.present.items():
+            self.report.present[kind] += n
+        self.report.notes.extend(outcome.notes)
+        self._measurement_ids.update(outcome.measurement_ids)
+        for key in outcome.created_objects:
+            self._pending_objects.pop(key, None)
+
+    def waits_for(self, where: str) -> set[str]:
+        """The measurement chunks that must be written before the chunk checked as ``where``:
+        those whose measurement creates an object (with its file) that this chunk refers to."""
+        return {
+            self._first_use[key][0]
+            for key in self._file_refs.get(where, ())
+            if key in self._pending_objects
+        } - {where}
 
     def finish(self) -> LoadReport:
         """Write what is left (objects with a file that no measurement created); the report."""
@@ -995,13 +1080,13 @@ class Loader:
         # Every document of the chunk is planned before any is written.
         by_owner: dict[str, list[tuple[JsonObject, PlannedUpload]]] = defaultdict(list)
         creating: dict[str, list[str]] = defaultdict(list)
-        claimed: set[str] = set()  # a pending object is created by its first measurement
         for n, line in enumerate(lines, 1):
             owner = self.owner(line["owner"]) or ""
-            full = line["object"] in self._pending_objects and line["object"] not in claimed
+            key = line["object"]
+            # a pending object is created by its first measurement in the archive
+            full = key in self._pending_objects and self._first_use.get(key) == (where, n)
             if full:
-                claimed.add(line["object"])
-                creating[owner].append(line["object"])
+                creating[owner].append(key)
             by_owner[owner].append((line, self._plan(line, n, where, full)))
         for upload in (u for group in by_owner.values() for _, u in group):
             for record in upload.files.values():
@@ -1209,39 +1294,16 @@ def _proposal_input(line: Mapping[str, Any]) -> GraspProposalInput:
     )
 
 
-def copy_store(
-    source: GraphStore,
-    target: GraphStore,
-    map_user: Mapping[str, str] | None = None,
-    progress: Callable[[Chunk], None] | None = None,
-    where: DumpFilter | None = None,
-) -> LoadReport:
-    """Copy every entity of ``source`` (that ``where`` keeps) into ``target``, with no archive
-    in between: the chunks are all checked first (nothing written on a problem), then written,
-    their files copied blob by blob before the chunk that needs them."""
-    loader = Loader(target, map_user)
-    for i, chunk in enumerate(iter_chunks(source, where)):
-        loader.check(chunk, f"{chunk.kind} chunk {i}")
-    blobs = BlobBuffer(target.files)
-    for i, chunk in enumerate(iter_chunks(source, where)):
-        for record in chunk.files:
-            blobs.add(record.sha256, partial(source.files.read, record.sha256))
-        blobs.flush()
-        loader.load(chunk, f"{chunk.kind} chunk {i}")
-        if progress is not None:
-            progress(chunk)
-    return loader.finish()
-
-
 __all__ = [
     "KINDS",
     "BlobBuffer",
     "Chunk",
+    "ChunkOutcome",
     "DumpFilter",
+    "EncodedChunk",
     "LoadError",
     "LoadReport",
     "Loader",
-    "copy_store",
     "iter_chunks",
     "logical_digest",
 ]

@@ -188,6 +188,12 @@ class GraphStore(ABC):
         """
         return None
 
+    def reopen(self) -> GraphStore:
+        """A new store object on the same data with connections of its own, for use in
+        another process (the worker processes of a parallel load). NotImplementedError where
+        a backend cannot; callers then do the work in this process."""
+        raise NotImplementedError(f"{type(self).__name__} cannot be opened again")
+
     @abstractmethod
     def close(self) -> None:
         """Release connections."""

@@ -194,14 +194,14 @@ def test_a_load_stopped_midway_keeps_whole_batches_and_resumes(
 ) -> None:
     seen: list[int] = []
 
-    def crash(chunk: Chunk) -> None:
-        if chunk.kind == "measurements":
-            seen.append(len(chunk.lines))
+    def crash(kind: str, count: int) -> None:
+        if kind == "measurements":
+            seen.append(count)
             if len(seen) == 3:
                 raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        load_archive(bare_store, archive, progress=crash)
+        load_archive(bare_store, archive, progress=crash, jobs=1)
     assert bare_store.counts()["measurements"] == sum(seen) < source.counts()["measurements"]
     report = load_archive(bare_store, archive)
     assert report.present["measurements"] == sum(seen)
@@ -415,8 +415,8 @@ def test_a_measurement_the_store_refuses_stops_the_load_at_its_batch(
 
 
 def test_a_dump_that_fails_leaves_no_archive(source: GraphStore, tmp_path: Path) -> None:
-    def fail(chunk: Chunk) -> None:
-        if chunk.kind == "measurements":
+    def fail(kind: str, count: int) -> None:
+        if kind == "measurements":
             raise RuntimeError("disk full")
 
     with pytest.raises(RuntimeError):

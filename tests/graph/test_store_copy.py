@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from ipalm.graph.model import MeasurementFilter
-from ipalm.graph.portable import copy_store, logical_digest
+from ipalm.graph.loading import copy_store
+from ipalm.graph.portable import logical_digest
 from ipalm.graph.registry import open_store
 from ipalm.graph.store import GraphStore
 from ipalm.priors.lookup import category_prior
@@ -66,7 +67,7 @@ def test_sqlite_to_neo4j_to_sqlite_keeps_everything(
     lab_store: GraphStore, tmp_path: Path, request: pytest.FixtureRequest
 ) -> None:
     neo4j = make_store("neo4j", tmp_path / "neo4j", request)
-    first = copy_store(lab_store, neo4j)
+    first = copy_store(lab_store, neo4j, jobs=2)
     assert first.written["measurements"] == lab_store.counts()["measurements"]
     back = open_store(f"sqlite:///{tmp_path}/back.db", str(tmp_path / "back-files"))
     request.addfinalizer(back.close)

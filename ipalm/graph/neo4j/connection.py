@@ -244,6 +244,7 @@ class Neo4jConnection(GraphStore):
         super().__init__(files)
         uri, auth, self.database = parse_url(url)
         self.uri = uri
+        self._opened_with = url  # with its credentials, for ``reopen``
         self._max_retry_time = max_retry_time
         self._driver = GraphDatabase.driver(
             uri,
@@ -386,6 +387,14 @@ class Neo4jConnection(GraphStore):
     def url(self) -> str:
         """The URL ``open_store`` takes to open this same store (credentials left out)."""
         return self.uri
+
+    def reopen(self) -> GraphStore:
+        """The same server and database with a driver of the new object's own."""
+        return type(self)(
+            self._opened_with,
+            FileStore(self.files.root, self.files.max_bytes),
+            self._max_retry_time,
+        )
 
     def setup(self) -> None:
         """Create the constraints and indexes (idempotent) and load the built-in properties."""

@@ -280,6 +280,10 @@ class SQLiteConnection(GraphStore):
         """The URL ``open_store`` takes to open this same store (credentials left out)."""
         return f"sqlite:///{self.path.resolve()}"
 
+    def reopen(self) -> GraphStore:
+        """The same file and file store, with connections of the new object's own."""
+        return type(self)(self.url, FileStore(self.files.root, self.files.max_bytes))
+
     def setup(self) -> None:
         """Apply pending migrations in order, each in its own transaction, and load properties."""
         self.schema_version()

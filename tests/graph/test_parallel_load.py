@@ -1,0 +1,129 @@
+"""``ipalm load --jobs N``: measurements written by worker processes store what a load in one
+process stores, on each backend; objects created with their file by their first measurement
+across workers; a measurement a worker refuses stops the load naming its line."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from ipalm.graph.archive import dump_store, load_archive
+from ipalm.graph.loading import MeasurementWriters
+from ipalm.graph.portable import Loader, LoadError, logical_digest
+from ipalm.graph.registry import open_store
+from ipalm.graph.store import GraphStore, UploadItem
+from tests.graph.test_archive import measurement_chunks, members, write_members
+from tests.portable_data import populate
+from tests.samples import legacy_shaped_document, sample_files
+
+
+def sqlite_store(root: Path) -> GraphStore:
+    """An empty SQLite store under ``root``."""
+    store = open_store(f"sqlite:///{root}/ipalm.db", str(root / "files"))
+    store.setup()
+    return store
+
+
+@pytest.fixture(scope="module")
+def source(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GraphStore]:
+    """One of every kind of entity (``tests/portable_data``)."""
+    store = sqlite_store(tmp_path_factory.mktemp("source"))
+    populate(store)
+    yield store
+    store.close()
+
+
+@pytest.fixture(scope="module")
+def archive(source: GraphStore, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The source in chunks of 10 entities: its measurements span several chunks."""
+    path = tmp_path_factory.mktemp("archive") / "store.tar"
+    dump_store(source, path, page=10)
+    return path
+
+
+def test_workers_write_what_one_process_writes(
+    bare_store: GraphStore, source: GraphStore, archive: Path, tmp_path: Path
+) -> None:
+    assert MeasurementWriters.usable(Loader(bare_store), 2)
+    assert len(measurement_chunks(members(archive))) > 4
+    alone = sqlite_store(tmp_path / "alone")
+    try:
+        expected = load_archive(alone, archive, jobs=1)
+    finally:
+        alone.close()
+    report = load_archive(bare_store, archive, jobs=2)
+    assert dict(report.written) == dict(expected.written)
+    assert report.notes == expected.notes
+    assert logical_digest(bare_store) == logical_digest(source)
+    # the grasp outcomes found the measurements the workers wrote
+    assert report.written["grasp_proposals"] == 5
+    check = bare_store.rebuild_priors(apply=False)
+    assert check.equal and check.max_difference < 1e-9
+    again = load_archive(bare_store, archive, jobs=2)
+    assert not any(again.written.values()), again.lines()
+    assert again.present["measurements"] == source.counts()["measurements"]
+
+
+def _with_object_file(index: int) -> tuple[dict[str, Any], dict[str, bytes]]:
+    doc = legacy_shaped_document(index, object_count=3)
+    doc["object_instance"]["file"] = "object.png"
+    number = doc["object_instance"]["dataset_id"]
+    return doc, sample_files(doc) | {"object.png": f"picture of {number}".encode()}
+
+
+def test_an_object_with_a_file_is_created_by_its_first_measurement_across_workers(
+    bare_store: GraphStore, tmp_path: Path
+) -> None:
+    first = sqlite_store(tmp_path / "first")
+    try:
+        first.create_user("alice", "alice@example.org", "CTU")
+        items = [UploadItem(*_with_object_file(i)) for i in range(15)]
+        first.write_measurements(items, "alice")
+        path = tmp_path / "objects.tar"
+        dump_store(first, path, page=2)  # the first measurement of each object in chunk 1 or 2
+        report = load_archive(bare_store, path, jobs=2)
+        assert report.written["objects"] == 3 and report.written["measurements"] == 15
+        assert not report.notes, report.notes
+        assert logical_digest(bare_store) == logical_digest(first)
+        for n in range(3):
+            obj = bare_store.find_object_instance(dataset="sample", dataset_id=f"obj_{n:04d}")
+            assert obj is not None and obj.file is not None
+            assert bare_store.files.read(obj.file.sha256) == f"picture of obj_{n:04d}".encode()
+    finally:
+        first.close()
+
+
+def test_a_measurement_a_worker_refuses_names_its_line_and_writes_nothing_of_its_chunk(
+    archive: Path, source: GraphStore, tmp_path: Path
+) -> None:
+    items = members(archive)
+    chunks = measurement_chunks(items)
+    name, data = items[chunks[2]]
+    lines = data.splitlines()
+    bad = json.loads(lines[3])
+    bad["estimates"][0]["property"] = "no such property"
+    lines[3] = json.dumps(bad).encode()
+    items[chunks[2]] = (name, b"\n".join(lines) + b"\n")
+    write_members(tmp_path / "bad.tar", items, fix_manifest=True)
+    target = sqlite_store(tmp_path / "target")
+    try:
+        with pytest.raises(LoadError, match=f"{name} line 4 \\(upload '[^']+'\\): .*property"):
+            load_archive(target, tmp_path / "bad.tar", jobs=2)
+        stored = {
+            (m.owner, m.upload_id) for m in target.list_measurements(first=500, series=False).items
+        }
+        refused = {(json.loads(line)["owner"], json.loads(line)["upload_id"]) for line in lines}
+        before = {
+            (json.loads(line)["owner"], json.loads(line)["upload_id"])
+            for i in chunks[:2]
+            for line in items[i][1].splitlines()
+        }
+        assert before <= stored and not refused & stored
+        load_archive(target, archive, jobs=2)  # the good archive completes the load
+        assert logical_digest(target) == logical_digest(source)
+    finally:
+        target.close()
