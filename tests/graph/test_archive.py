@@ -23,7 +23,7 @@ from ipalm.graph.archive import (
     load_archive,
 )
 from ipalm.graph.model import MeasurementFilter
-from ipalm.graph.portable import Chunk, DumpFilter, LoadError, logical_digest
+from ipalm.graph.portable import DumpFilter, LoadError, logical_digest
 from ipalm.graph.registry import open_store
 from ipalm.graph.store import GraphStore, UploadItem
 from ipalm.schema import auth

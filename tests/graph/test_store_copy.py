@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ipalm.graph.model import MeasurementFilter
 from ipalm.graph.loading import copy_store
+from ipalm.graph.model import MeasurementFilter
 from ipalm.graph.portable import logical_digest
 from ipalm.graph.registry import open_store
 from ipalm.graph.store import GraphStore
