@@ -6,7 +6,7 @@ archive and loads the archive into an empty store of the same backend, with ``--
 processes writing the measurements (default: ``ipalm load``'s, one per CPU up to 4), then again
 into another empty store in one process (``--jobs 1``). Prints measurements/s for the batched
 write, the dump (and a second dump, whose Neo4j read plans are warm) and the loads, and the
-memory of this process and its worker processes (PSS): its peak
+memory of this process and its worker processes (PSS, sampled every 100 ms): its peak
 during the dump and during the load above what it was just before each (flat in N when the
 dump and the load stream).
 
@@ -78,12 +78,13 @@ def memory_bytes() -> int:
 
 @contextmanager
 def peak_memory() -> Iterator[list[int]]:
-    """Sample ``memory_bytes`` every 10 ms while the block runs; yields [baseline, peak]."""
+    """Sample ``memory_bytes`` every 100 ms while the block runs (a sample costs 1-2 ms a
+    process: more often, the sampling would slow what it measures); yields [baseline, peak]."""
     found = [memory_bytes(), memory_bytes()]
     done = threading.Event()
 
     def sample() -> None:
-        while not done.wait(0.01):
+        while not done.wait(0.1):
             found[1] = max(found[1], memory_bytes())
 
     thread = threading.Thread(target=sample, daemon=True)

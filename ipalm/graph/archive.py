@@ -26,7 +26,7 @@ import tarfile
 import zlib
 from collections import Counter
 from collections.abc import Callable, Container, Iterable, Iterator
-from contextlib import ExitStack
+from contextlib import ExitStack, closing
 from functools import partial
 from pathlib import Path
 from typing import IO, Any, BinaryIO, cast
@@ -35,7 +35,7 @@ import orjson
 
 from ipalm import __version__
 from ipalm.graph.files import FileStore
-from ipalm.graph.loading import load_chunks
+from ipalm.graph.loading import MeasurementChecks, load_chunks, parallel_possible
 from ipalm.graph.normalize import canonical_json
 from ipalm.graph.paging import MAX_PAGE_SIZE
 from ipalm.graph.portable import (
@@ -358,23 +358,23 @@ class ArchiveReader:
         return value
 
     @staticmethod
-    def _chunk(name: str, data: bytes) -> Chunk:
+    def _encoded(name: str, data: bytes) -> EncodedChunk:
         match = _CHUNK_NAME.match(name)
         assert match is not None
-        lines = []
-        for n, text in enumerate(data.splitlines(), 1):
-            try:
-                lines.append(orjson.loads(text))
-            except ValueError:
-                raise ArchiveError(f"member {name!r} line {n}: not JSON") from None
-        return Chunk(match.group(2), lines)
+        return EncodedChunk(match.group(2), data)
 
-    def verify(self, check: Callable[[Chunk, str], None], max_file_bytes: int) -> dict[str, Any]:
+    def verify(
+        self,
+        check: Callable[[Chunk | EncodedChunk, str], None],
+        max_file_bytes: int,
+        encoded: Container[str] = (),
+    ) -> dict[str, Any]:
         """Check the whole archive without writing anything; its manifest.
 
         Every member's SHA-256 against the manifest (and a file's against its name), no
         member missing from it or left out of it, and ``check(chunk, member name)`` on every
-        entity chunk, in order. ArchiveError (or ``check``'s LoadError) names the member.
+        entity chunk, in order (chunks of the kinds in ``encoded`` not parsed). ArchiveError
+        (or ``check``'s LoadError) names the member.
         """
         seen: dict[str, str] = {}
         counts: Counter[str] = Counter()
@@ -408,9 +408,9 @@ class ArchiveReader:
             else:
                 data = self._read(info, handle, MAX_CHUNK_BYTES)
                 seen[name] = hashlib.sha256(data).hexdigest()
-                chunk = self._chunk(name, data)
-                counts[chunk.kind] += len(chunk.lines)
-                check(chunk, name)
+                raw = self._encoded(name, data)
+                counts[raw.kind] += raw.count
+                check(raw if raw.kind in encoded else raw.decode(name), name)
         if manifest is None:
             last = next(reversed(seen), None) if seen else None
             raise ArchiveError(
@@ -467,12 +467,8 @@ class ArchiveReader:
             data = self._read(info, handle, MAX_CHUNK_BYTES)
             if hashlib.sha256(data).hexdigest() != listed.get(name):
                 raise ArchiveError(f"member {name!r}: changed since it was checked")
-            match = _CHUNK_NAME.match(name)
-            assert match is not None
-            if match.group(2) in encoded:
-                yield name, EncodedChunk(match.group(2), data)
-            else:
-                yield name, self._chunk(name, data)
+            raw = self._encoded(name, data)
+            yield name, raw if raw.kind in encoded else raw.decode(name)
 
 
 def load_archive(
@@ -487,5 +483,10 @@ def load_archive(
     measurements by ``jobs`` worker processes (``loading.load_chunks``)."""
     loader = Loader(store, map_user)
     reader = ArchiveReader(path)
-    reader.verify(loader.check, store.files.max_bytes)
+    if parallel_possible(loader, jobs):
+        with closing(MeasurementChecks(loader, jobs)) as checks:
+            reader.verify(checks, store.files.max_bytes, {"measurements"})
+            checks.finish_all()
+    else:
+        reader.verify(loader.check, store.files.max_bytes)
     return load_chunks(loader, reader.chunks(store.files, {"measurements"}), progress, jobs)

@@ -140,12 +140,29 @@ class EncodedChunk:
 
     @property
     def count(self) -> int:
-        """The number of entities."""
-        return self.data.count(b"\n")
+        """The number of entities (lines)."""
+        return len(self.data.splitlines())
 
-    def decode(self) -> Chunk:
-        """The entities parsed (the bytes are JSON Lines that were checked already)."""
-        return Chunk(self.kind, [orjson.loads(line) for line in self.data.splitlines()])
+    def decode(self, where: str = "") -> Chunk:
+        """The entities parsed; LoadError naming ``where`` (the member) and the line that is
+        not JSON."""
+        lines = []
+        for n, text in enumerate(self.data.splitlines(), 1):
+            try:
+                lines.append(orjson.loads(text))
+            except ValueError:
+                raise LoadError(f"member {where!r} line {n}: not JSON") from None
+        return Chunk(self.kind, lines)
+
+
+@dataclass(slots=True)
+class CheckSummary:
+    """What checking one chunk's entities on their own found (``Loader.summarise``): each
+    entity's key, in order, and (line, object key) of each measurement of an object with a
+    file."""
+
+    keys: list[str]
+    file_objects: list[tuple[int, str]]
 
 
 @dataclass(slots=True)
@@ -816,16 +833,30 @@ class Loader:
 
     # -- checking ----------------------------------------------------------------------------
 
-    def check(self, chunk: Chunk, where: str) -> None:
+    def check(self, chunk: Chunk | EncodedChunk, where: str) -> None:
         """Check a chunk without writing anything; LoadError naming ``where`` and the entity."""
-        if chunk.kind not in KINDS:
-            raise LoadError(f"{where}: unknown kind of entity {chunk.kind!r}")
-        index = KINDS.index(chunk.kind)
+        if isinstance(chunk, EncodedChunk):
+            chunk = chunk.decode(where)
+        self.check_kind(chunk.kind, len(chunk.lines), where)
+        self.add_summary(chunk.kind, where, self.summarise(chunk, where))
+
+    def check_kind(self, kind: str, count: int, where: str) -> None:
+        """Check that a chunk of ``count`` entities of ``kind`` may come next."""
+        if kind not in KINDS:
+            raise LoadError(f"{where}: unknown kind of entity {kind!r}")
+        index = KINDS.index(kind)
         if index < self._kind_index:
-            raise LoadError(f"{where}: {chunk.kind} after {KINDS[self._kind_index]}")
+            raise LoadError(f"{where}: {kind} after {KINDS[self._kind_index]}")
         self._kind_index = index
-        if len(chunk.lines) > MAX_CHUNK_LINES:
+        if count > MAX_CHUNK_LINES:
             raise LoadError(f"{where}: more than {MAX_CHUNK_LINES} entities in one chunk")
+
+    def summarise(self, chunk: Chunk, where: str) -> CheckSummary:
+        """Check each entity of a chunk on its own (a worker process may do this for a chunk
+        of measurements, with a copy of this loader); its keys and the objects with a file
+        its measurements refer to, for ``add_summary``. Of a chunk of measurements it changes
+        nothing in the loader (those of users and objects it notes)."""
+        summary = CheckSummary([], [])
         for n, line in enumerate(chunk.lines, 1):
             at = f"{where} line {n}"
             if not isinstance(line, dict):
@@ -833,17 +864,28 @@ class Loader:
             missing = [f for f in REQUIRED[chunk.kind] if f not in line]
             if missing:
                 raise LoadError(f"{at}: {chunk.kind} entity without {', '.join(missing)}")
-            key = _entity_key(chunk.kind, line)
-            digest = hashlib.sha256(f"{chunk.kind}\0{key}".encode()).digest()[:16]
-            if digest in self._seen:
-                raise LoadError(f"{at}: duplicated {chunk.kind} entity {key}")
-            self._seen.add(digest)
+            summary.keys.append(_entity_key(chunk.kind, line))
             try:
-                self._check_line(chunk.kind, line, at, where, n)
+                self._check_line(chunk.kind, line, at)
             except (DocumentError, KeyError, TypeError, ValueError, IndexError) as exc:
                 if isinstance(exc, LoadError):
                     raise
                 raise LoadError(f"{at}: {chunk.kind} entity refused: {exc}") from None
+            if chunk.kind == "measurements" and self._objects[line["object"]].get("file"):
+                summary.file_objects.append((n, line["object"]))
+        return summary
+
+    def add_summary(self, kind: str, where: str, summary: CheckSummary) -> None:
+        """Check a summarised chunk against the chunks before it (no entity twice) and note
+        what the load needs from it; LoadError naming the entity."""
+        for n, key in enumerate(summary.keys, 1):
+            digest = hashlib.sha256(f"{kind}\0{key}".encode()).digest()[:16]
+            if digest in self._seen:
+                raise LoadError(f"{where} line {n}: duplicated {kind} entity {key}")
+            self._seen.add(digest)
+        for n, key in summary.file_objects:
+            self._first_use.setdefault(key, (where, n))
+            self._file_refs[where].add(key)
 
     def _known_user(self, username: str | None, at: str) -> None:
         if username is None:
@@ -851,7 +893,7 @@ class Loader:
         if username not in self._users and username not in self.map_user:
             raise LoadError(f"{at}: user {username!r} is not among the archive's users")
 
-    def _check_line(self, kind: str, line: JsonObject, at: str, where: str, n: int) -> None:
+    def _check_line(self, kind: str, line: JsonObject, at: str) -> None:
         if kind == "users":
             if not isinstance(line["username"], str) or not line["username"]:
                 raise LoadError(f"{at}: a username is a non-empty text")
@@ -875,12 +917,8 @@ class Loader:
             self._objects[line["key"]] = {"file": line.get("file")}
         elif kind == "measurements":
             self._known_user(line["owner"], at)
-            key = line["object"]
-            if key not in self._objects:
-                raise LoadError(f"{at}: object {key} is not among the archive's objects")
-            if self._objects[key].get("file"):
-                self._first_use.setdefault(key, (where, n))
-                self._file_refs[where].add(key)
+            if line["object"] not in self._objects:
+                raise LoadError(f"{at}: object {line['object']} is not among the archive's objects")
             for part in ("setup", "sensor_outputs", "estimates"):
                 if not isinstance(line.get(part) or [], list):
                     raise LoadError(f"{at}: {part} of a measurement entity is a list")
@@ -1297,6 +1335,7 @@ def _proposal_input(line: Mapping[str, Any]) -> GraspProposalInput:
 __all__ = [
     "KINDS",
     "BlobBuffer",
+    "CheckSummary",
     "Chunk",
     "ChunkOutcome",
     "DumpFilter",

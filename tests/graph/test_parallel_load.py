@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from ipalm.graph.archive import dump_store, load_archive
-from ipalm.graph.loading import MeasurementWriters
+from ipalm.graph.loading import parallel_possible
 from ipalm.graph.portable import Loader, LoadError, logical_digest
 from ipalm.graph.registry import open_store
 from ipalm.graph.store import GraphStore, UploadItem
@@ -48,7 +48,7 @@ def archive(source: GraphStore, tmp_path_factory: pytest.TempPathFactory) -> Pat
 def test_workers_write_what_one_process_writes(
     bare_store: GraphStore, source: GraphStore, archive: Path, tmp_path: Path
 ) -> None:
-    assert MeasurementWriters.usable(Loader(bare_store), 2)
+    assert parallel_possible(Loader(bare_store), 2)
     assert len(measurement_chunks(members(archive))) > 4
     alone = sqlite_store(tmp_path / "alone")
     try:
