@@ -20,6 +20,7 @@ backend cannot ``reopen``, everything is done in this process.
 
 from __future__ import annotations
 
+import gc
 import multiprocessing
 import os
 import signal
@@ -121,7 +122,17 @@ class _Workers(Generic[R]):
                 initializer=_start_worker,
                 initargs=(self.loader, self._own_store),
             )
-        self._sent[where] = (self._pool.submit(work, where, chunk), chunk.count)
+            # The first submit forks the workers. Frozen objects are left out of garbage
+            # collection, so a worker's collections do not touch (and copy) every page it
+            # shares with this process.
+            gc.freeze()
+            try:
+                future = self._pool.submit(work, where, chunk)
+            finally:
+                gc.unfreeze()
+        else:
+            future = self._pool.submit(work, where, chunk)
+        self._sent[where] = (future, chunk.count)
 
     def _finish(self, where: str) -> None:
         sent = self._sent.pop(where, None)
