@@ -24,6 +24,8 @@ import gc
 import multiprocessing
 import os
 import signal
+import threading
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -53,6 +55,9 @@ MAX_DEFAULT_JOBS = 4
 #: Chunks sent to the workers ahead of those done, per worker (memory stays a few chunks).
 AHEAD_PER_JOB = 2
 
+#: How often a worker checks that the process that started it is still there.
+PARENT_CHECK_SECONDS = 0.2
+
 R = TypeVar("R")
 
 _worker_loader: Loader | None = None
@@ -80,10 +85,18 @@ def parallel_possible(loader: Loader, jobs: int) -> bool:
     return True
 
 
+def _exit_with(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(PARENT_CHECK_SECONDS)
+    os._exit(1)  # the transaction under way rolls back
+
+
 def _start_worker(loader: Loader, own_store: bool) -> None:
     global _worker_loader
     # Ctrl-C stops the parent, which lets each worker finish the chunk it is on.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A parent that is killed cannot stop its workers; they would wait on its queue forever.
+    threading.Thread(target=_exit_with, args=(os.getppid(),), daemon=True).start()
     if own_store:
         loader.store = loader.store.reopen()
     _worker_loader = loader

@@ -5,6 +5,11 @@ across workers; a measurement a worker refuses stops the load naming its line.""
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -126,4 +131,70 @@ def test_a_measurement_a_worker_refuses_names_its_line_and_writes_nothing_of_its
         load_archive(target, archive, jobs=2)  # the good archive completes the load
         assert logical_digest(target) == logical_digest(source)
     finally:
+        target.close()
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        found += [int(c) for c in (task / "children").read_text().split()]
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads /proc (Linux)")
+def test_a_killed_parallel_load_leaves_whole_chunks_no_workers_and_resumes(
+    tmp_path: Path,
+) -> None:
+    first = sqlite_store(tmp_path / "first")
+    try:
+        first.create_user("alice", "alice@example.org", "CTU")
+        docs = [legacy_shaped_document(i, object_count=40, seed=3) for i in range(3000)]
+        for start in range(0, len(docs), 500):
+            batch = docs[start : start + 500]
+            first.write_measurements([UploadItem(d, sample_files(d)) for d in batch], "alice")
+        path = tmp_path / "big.tar"
+        dump_store(first, path, page=100)
+        expected = logical_digest(first)
+    finally:
+        first.close()
+    target = sqlite_store(tmp_path / "target")  # set up, so that it can be counted at once
+    url, files = target.url, str(target.files.root)
+    command = [sys.executable, "-m", "ipalm", "load", str(path), "--jobs", "2"]
+    process = subprocess.Popen(
+        [*command, "--store", url, "--files", files],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and process.poll() is None:
+            if target.counts()["measurements"] >= 300:  # the workers are writing
+                break
+            time.sleep(0.05)
+        workers = [c for c in _children(process.pid) if _alive(c)]
+        assert process.poll() is None, "the load ended before it could be killed"
+        assert len(workers) == 2
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait()
+        deadline = time.monotonic() + 10
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_alive(w) for w in workers), "worker processes outlived the load"
+        stored = target.counts()["measurements"]
+        assert 300 <= stored < len(docs) and stored % 100 == 0  # whole chunks of 100
+        report = load_archive(target, path, jobs=2)
+        assert report.present["measurements"] == stored
+        assert logical_digest(target) == expected
+    finally:
+        if process.poll() is None:
+            process.kill()
         target.close()
