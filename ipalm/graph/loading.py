@@ -109,7 +109,7 @@ def _summarise_in_worker(where: str, chunk: EncodedChunk) -> CheckSummary:
 
 def _write_in_worker(where: str, chunk: EncodedChunk) -> ChunkOutcome:
     assert _worker_loader is not None, "not a worker process of a load"
-    return _worker_loader.write_measurements(chunk.decode(where), where)
+    return _worker_loader.write_measurement_chunk(chunk.decode(where), where)
 
 
 class _Workers(Generic[R]):

@@ -168,7 +168,7 @@ class CheckSummary:
 @dataclass(slots=True)
 class ChunkOutcome:
     """What writing one chunk of measurements did, sent back from a worker process of a
-    parallel load (``Loader.write_measurements`` and ``Loader.merge``)."""
+    parallel load (``Loader.write_measurement_chunk`` and ``Loader.merge``)."""
 
     written: dict[str, int]
     present: dict[str, int]
@@ -959,7 +959,7 @@ class Loader:
         else:
             getattr(self, f"_load_{chunk.kind}")(chunk.lines)
 
-    def write_measurements(self, chunk: Chunk, where: str) -> ChunkOutcome:
+    def write_measurement_chunk(self, chunk: Chunk, where: str) -> ChunkOutcome:
         """Write one checked chunk of measurements, as ``load`` does, and return what it did
         instead of adding it to this loader's report: a loader copied into a worker process
         writes, the loader it was copied from ``merge``s."""
@@ -978,7 +978,7 @@ class Loader:
             self.report, self._measurement_ids = report, ids
 
     def merge(self, outcome: ChunkOutcome) -> None:
-        """Add what a chunk written elsewhere (``write_measurements``) did to this loader."""
+        """Add what a chunk written elsewhere (``write_measurement_chunk``) did to this loader."""
         for kind, n in outcome.written.items():
             self.report.written[kind] += n
         for kind, n in outcome.present.items():
