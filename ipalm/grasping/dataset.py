@@ -19,6 +19,13 @@
    (``saveState``/``restoreState``), each with ``grip_force_for(properties,
    com_offset_m=<its com_distance>)``, as ``propose`` would. The label is the outcome's
    ``success``: lifted 20 cm and still held by both pads after the shake.
+
+   **Hard-example mining** (``mine_top`` k > 0, ``generate --mine K``): instead of a uniform
+   draw, the scene's full candidate set is ranked by a ``LearnedScorer`` (``mine_weights``;
+   None: the shipped weights) and by the ``GeometricScorer``, as the benchmark ranks it, and
+   the union of each ranker's top k (``mined_indices``) is executed and labelled. These are
+   the candidates a ranking actually picks, which uniformly drawn ones rarely are; each
+   scene's summary records every row's rank under each ranker (``mined_ranks``).
 5. **Inputs**: ``closing_region_batch(cloud, executed, n_points)`` (the points between the pads
    in each gripper frame, resampled to ``n_points``; seeded) and ``scalar_features`` (the
    sampler's features plus width, opening and the region's point count).
@@ -44,7 +51,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,6 +73,7 @@ __all__ = [
     "GEOMETRIC_TERMS",
     "GEOMETRIC_TRAINING_FEATURES",
     "GRIPPER_FEATURES",
+    "MINING_RANKERS",
     "SCALAR_FEATURES",
     "TRAINING_FEATURES",
     "GraspDataset",
@@ -76,6 +84,9 @@ __all__ = [
     "generate",
     "geometric_columns",
     "label_scene",
+    "mined_indices",
+    "mined_ranks",
+    "mining_scores",
     "observe",
     "render_views",
     "run_pinned",
@@ -152,7 +163,61 @@ GEOMETRIC_TRAINING_FEATURES: tuple[str, ...] = (*TRAINING_FEATURES, *GEOMETRIC_F
 ``--geometric-features`` (the shipped one takes ``TRAINING_FEATURES`` and blends the geometric
 score instead)."""
 
+MINING_RANKERS: tuple[str, ...] = ("learned", "geometric")
+"""The rankings whose top candidates hard-example mining executes (``label_scene(...,
+mine_top=k)``): the learned scorer's (blended, as shipped) and the geometric scorer's."""
+
 Progress = Callable[[str], None]
+
+
+def mined_indices(scores: Mapping[str, np.ndarray], top: int) -> dict[str, np.ndarray]:
+    """Each ranking's best ``top`` candidate indices, best first: a stable descending sort
+    of its scores, as ``evaluation.evaluate_scene`` ranks (ties keep the sampler's order).
+    Every array of ``scores`` must have the same length K; fewer than ``top`` when K is."""
+    if top < 1:
+        raise ValueError("top must be at least 1")
+    lengths = {len(np.asarray(v).reshape(-1)) for v in scores.values()}
+    if len(lengths) > 1:
+        raise ValueError(f"scores of different lengths: {sorted(lengths)}")
+    return {
+        name: np.argsort(-np.asarray(v, dtype=np.float64).reshape(-1), kind="stable")[:top]
+        for name, v in scores.items()
+    }
+
+
+def mined_ranks(scores: Mapping[str, np.ndarray], chosen: np.ndarray) -> dict[str, list[int]]:
+    """The rank (0: best, in ``mined_indices``' order) of each ``chosen`` candidate index
+    under each ranking."""
+    out: dict[str, list[int]] = {}
+    for name, v in scores.items():
+        order = np.argsort(-np.asarray(v, dtype=np.float64).reshape(-1), kind="stable")
+        rank = np.empty(len(order), dtype=np.int64)
+        rank[order] = np.arange(len(order))
+        out[name] = [int(rank[i]) for i in np.asarray(chosen, dtype=np.int64)]
+    return out
+
+
+def mining_scores(
+    candidates: GraspCandidates,
+    cloud: ObjectCloud,
+    properties: Any,
+    weights: str | os.PathLike[str] | None = None,
+) -> dict[str, np.ndarray]:
+    """The scores of ``MINING_RANKERS`` for a scene's full candidate set: the learned scorer
+    of ``weights`` (None: the shipped weights, blended as the file says) and the geometric
+    scorer, in the benchmark's scoring context (the scene's cloud, the true properties)."""
+    from ipalm.grasping.learned import LearnedScorer
+    from ipalm.grasping.scoring import GeometricScorer, ScoringContext
+
+    context = ScoringContext(cloud=cloud, properties=properties)
+    scorers: dict[str, Any] = {
+        "learned": LearnedScorer(weights_path=weights),
+        "geometric": GeometricScorer(),
+    }
+    return {
+        name: np.asarray(scorers[name].score(candidates, context), dtype=np.float64)
+        for name in MINING_RANKERS
+    }
 
 
 def scalar_features(
@@ -546,11 +611,18 @@ def label_scene(
     n_points: int = DEFAULT_N_POINTS,
     gripper: str = "robotiq_2f85",
     feature_names: Sequence[str] = SCALAR_FEATURES,
+    mine_top: int = 0,
+    mine_weights: str | os.PathLike[str] | None = None,
 ) -> SceneResult:
     """Build one scene, sample candidates and execute up to ``per_scene`` of them (see the
     module docstring) with the registry's built-in ``gripper`` (sampled, forced and executed
     with its geometry); the rows carry ``feature_names`` (``TRAINING_FEATURES`` adds the
-    gripper's). Never raises for a scene that cannot be labelled (``reason``)."""
+    gripper's). Never raises for a scene that cannot be labelled (``reason``).
+
+    ``mine_top`` k > 0 mines hard examples instead of the uniform draw: the union of the top
+    k of each of ``MINING_RANKERS`` over the full candidate set (``mining_scores`` with
+    ``mine_weights``) is executed; ``per_scene`` is then ignored, and the summary's
+    ``mined_ranks`` gives each row's rank under each ranker."""
     import pybullet as p
 
     from ipalm.grasping.candidates import (
@@ -605,9 +677,17 @@ def label_scene(
         summary["sample_s"] = round(time.perf_counter() - t_s, 3)
         if len(candidates) == 0:
             return skip(f"no candidates: {candidates.reason}")
-        rng = np.random.default_rng(scene_seed)
-        order = rng.permutation(len(candidates))[: max(per_scene, 0)]
-        chosen = candidates.subset(np.sort(order))
+        if mine_top > 0:
+            t_m = time.perf_counter()
+            ranked = mining_scores(candidates, cloud, props, mine_weights)
+            tops = mined_indices(ranked, mine_top)
+            picked = np.unique(np.concatenate(list(tops.values())))
+            summary["mined_ranks"] = mined_ranks(ranked, picked)
+            summary["mine_s"] = round(time.perf_counter() - t_m, 3)
+        else:
+            rng = np.random.default_rng(scene_seed)
+            picked = np.sort(rng.permutation(len(candidates))[: max(per_scene, 0)])
+        chosen = candidates.subset(picked)
         t_x = time.perf_counter()
         state = p.saveState(physicsClientId=scene.client)
         labels = np.zeros(len(chosen), dtype=np.uint8)
@@ -705,6 +785,8 @@ def generate(
     progress: Progress | None = _stderr,
     gripper: str = "robotiq_2f85",
     feature_names: Sequence[str] = SCALAR_FEATURES,
+    mine_top: int = 0,
+    mine_weights: str | os.PathLike[str] | None = None,
 ) -> GraspDataset:
     """Label grasps of ``objects`` (names or ids ``load_model`` accepts) in
     ``poses_per_object`` seeded poses each (``scene_seeds``); see the module docstring.
@@ -716,7 +798,10 @@ def generate(
     ``gripper`` the registry's built-in gripper to sample and execute with, ``feature_names``
     the scalars of the rows (``TRAINING_FEATURES`` adds the gripper's, for a model trained
     on several grippers' data; give each gripper its own scene seeds, so that
-    ``learned.top1_by_scene`` keeps their scenes apart).
+    ``learned.top1_by_scene`` keeps their scenes apart). ``mine_top`` k > 0: hard-example
+    mining (``label_scene``): each scene's rows are the top k of the learned scorer of
+    ``mine_weights`` (None: the shipped weights) and of the geometric scorer, not a uniform
+    draw; mine training objects only.
     """
     if views not in (1, 3):
         raise ValueError(f"views must be 1 or 3, got {views}")
@@ -746,6 +831,8 @@ def generate(
         n_points=n_points,
         gripper=gripper,
         feature_names=tuple(feature_names),
+        mine_top=mine_top,
+        mine_weights=None if mine_weights is None else str(mine_weights),
     )
 
     def collect(job: tuple[str, int], res: SceneResult) -> None:
@@ -779,13 +866,32 @@ def generate(
         "views": views,
         "gripper": gripper,
         "per_scene": per_scene,
+        "selection": "mined" if mine_top > 0 else "uniform",
         "n_points": n_points,
         "workers": workers,
         "seconds": round(time.perf_counter() - t0, 1),
         "versions": _versions(),
         "sources": source_digests(),
     }
+    if mine_top > 0:
+        data.meta["mine_top"] = mine_top
+        data.meta["mine_rankers"] = list(MINING_RANKERS)
+        data.meta["mine_weights"] = _weights_identity(mine_weights)
     return data
+
+
+def _weights_identity(path: str | os.PathLike[str] | None) -> dict[str, str]:
+    """Which weights file ranked mined candidates: its path (``shipped`` for None) and the
+    first 16 hex digits of its SHA-256."""
+    import hashlib
+    from importlib import resources
+
+    if path is None:
+        ref = resources.files("ipalm.grasping") / "data" / "scorer.pt"
+        data, name = ref.read_bytes(), "shipped"
+    else:
+        data, name = Path(path).read_bytes(), str(path)
+    return {"path": name, "sha256": hashlib.sha256(data).hexdigest()[:16]}
 
 
 def source_digests() -> dict[str, str]:

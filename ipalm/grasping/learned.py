@@ -1064,6 +1064,19 @@ def _add_generate_args(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="store the gripper's features too (TRAINING_FEATURES), for a model of several",
     )
+    p.add_argument(
+        "--mine",
+        type=int,
+        default=0,
+        metavar="K",
+        help="hard-example mining: execute the top K of the learned scorer (--mine-weights) "
+        "and the top K of the geometric scorer over each scene's full candidate set instead of "
+        "--per-scene uniformly drawn ones (default 0: uniform)",
+    )
+    p.add_argument(
+        "--mine-weights",
+        help="the weights that rank the candidates to mine (default: the shipped scorer.pt)",
+    )
 
 
 def _generate(args: argparse.Namespace) -> GraspDataset:
@@ -1077,6 +1090,8 @@ def _generate(args: argparse.Namespace) -> GraspDataset:
         progress=_stderr,
         gripper=args.gripper,
         feature_names=TRAINING_FEATURES if args.gripper_features else SCALAR_FEATURES,
+        mine_top=args.mine,
+        mine_weights=args.mine_weights,
     )
     s = data.summary()
     _stderr(
