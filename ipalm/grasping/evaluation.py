@@ -17,6 +17,9 @@ the same, since the scene's generator is used for the drop before the cameras.
 ``weights`` (``evaluate_scene``, ``evaluate_object``): the learned scorer's weights file (None:
 the shipped weights), so that a candidate model is benchmarked exactly as the shipped one.
 
+``extra_scorers`` (both): more ``Scorer`` objects by name, ranked alongside the named ones on
+the same candidates (``bench/grasp_variants.py`` compares trained variants this way).
+
 ``wilson_interval(successes, n)`` is the 95 % Wilson score interval (scipy's
 ``binomtest(...).proportion_ci(method="wilson")``).
 """
@@ -25,7 +28,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -125,12 +128,14 @@ def evaluate_scene(
     scorers: Sequence[str] = SCORER_NAMES,
     gripper: str = DEFAULT_GRIPPER,
     weights: str | os.PathLike[str] | None = None,
+    extra_scorers: Mapping[str, Any] | None = None,
 ) -> SceneEvaluation:
     """Evaluate every scorer on one scene (module docstring) with the registry's ``gripper``
     (sampled, scored, forced and executed with its geometry). The reason is set, and nothing
     executed, when the pose is unusable (the caller then tries another seed) or there is no
     candidate (a failure for every scorer). ``weights``: the learned scorer's weights file (None:
-    the shipped weights)."""
+    the shipped weights). ``extra_scorers``: more scorers by name, ranked and executed as the
+    named ones."""
     import pybullet as p
 
     from ipalm.grasping.candidates import (
@@ -150,6 +155,10 @@ def evaluate_scene(
     model = load_model(object_name)
     result = SceneEvaluation(model.name, scene_seed, views)
     by_name = _scorers(scorers, scene_seed, weights)
+    for name, scorer in (extra_scorers or {}).items():
+        if name in by_name:
+            raise ValueError(f"extra scorer {name!r} shadows a named scorer")
+        by_name[name] = scorer
     props = ObjectProperties(
         mass_kg=model.true_mass_kg, source="truth" if model.mass_known else "default"
     )
@@ -219,10 +228,12 @@ def evaluate_object(
     scorers: Sequence[str] = SCORER_NAMES,
     gripper: str = DEFAULT_GRIPPER,
     weights: str | os.PathLike[str] | None = None,
+    extra_scorers: Mapping[str, Any] | None = None,
 ) -> ObjectEvaluation:
     """The first ``poses`` usable poses of the object from ``first_seed`` on, each evaluated
     with every number of ``views`` by ``gripper`` (module docstring); at most ``max_tries``
-    seeds. ``weights``: the learned scorer's weights file (None: the shipped weights)."""
+    seeds. ``weights``: the learned scorer's weights file (None: the shipped weights);
+    ``extra_scorers`` as ``evaluate_scene``'s."""
     scenes: list[SceneEvaluation] = []
     skipped: list[tuple[int, str]] = []
     kept = 0
@@ -235,6 +246,7 @@ def evaluate_object(
             "scorers": scorers,
             "gripper": gripper,
             "weights": weights,
+            "extra_scorers": extra_scorers,
         }
         first = evaluate_scene(object_name, seed, views[0], **options)
         name = first.object_name
