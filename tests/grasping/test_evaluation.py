@@ -72,3 +72,21 @@ def test_the_wilson_interval() -> None:
     assert wilson_interval(0, 0) == (0.0, 1.0)
     low, high = wilson_interval(0, 20)
     assert low == 0.0 and 0.1 < high < 0.2
+
+
+def test_extra_scorers_rank_the_same_candidates_as_the_named_ones() -> None:
+    from ipalm.grasping.scoring import GeometricScorer
+
+    result = evaluate_scene(
+        "061_foam_brick",
+        2,
+        1,
+        top_k=2,
+        scorers=("geometric",),
+        extra_scorers={"geometric again": GeometricScorer()},
+    )
+    assert set(result.outcomes) == {"geometric", "geometric again"}
+    assert result.outcomes["geometric again"] == result.outcomes["geometric"]
+    assert result.seconds["executed"] == len(result.outcomes["geometric"])
+    with pytest.raises(ValueError, match="shadows"):
+        evaluate_scene("061_foam_brick", 2, 1, extra_scorers={"geometric": GeometricScorer()})
