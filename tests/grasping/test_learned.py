@@ -379,10 +379,10 @@ def test_shipped_weights_score_a_scene(scene: tuple[GraspCandidates, ObjectCloud
     meta = scorer.model.metadata
     assert not any(is_evaluation_object(o) for o in meta["train_objects"] + meta["val_objects"])
     # the shipped file's inputs (MODEL_CARD.md): the 22 scalars, the gripper's last; it ranks
-    # by the network's logit plus 2.0 x the geometric score (the weight stored in the file)
+    # by the network's logit plus 1.0 x the geometric score (the weight stored in the file)
     assert scorer.model.feature_names == TRAINING_FEATURES
     assert len(TRAINING_FEATURES) == 22 and TRAINING_FEATURES[-5:] == GRIPPER_FEATURES
-    assert scorer.model.net.n_features == 22 and scorer.model.geometric_weight == 2.0
+    assert scorer.model.net.n_features == 22 and scorer.model.geometric_weight == 1.0
     s = scorer.score(cands, ScoringContext(cloud=cloud))
     assert s.shape == (len(cands),)
     assert np.isfinite(s).all() and (s >= 0).all() and (s <= 1).all()
