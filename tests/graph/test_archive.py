@@ -92,6 +92,25 @@ def measurement_chunks(items: list[tuple[str, bytes]]) -> list[int]:
     return [i for i, (name, _) in enumerate(items) if name.endswith("-measurements.jsonl")]
 
 
+def with_refused_measurement(
+    archive: Path, out: Path
+) -> tuple[list[tuple[str, bytes]], list[int], str]:
+    """Write ``archive`` to ``out`` with line 4 of its third measurement chunk naming a
+    property no store knows (the manifest fixed, so that only the store refuses it); the
+    members written, the indices of the measurement chunks among them, and that chunk's
+    name."""
+    items = members(archive)
+    chunks = measurement_chunks(items)
+    name, data = items[chunks[2]]
+    lines = data.splitlines()
+    bad = json.loads(lines[3])
+    bad["estimates"][0]["property"] = "no such property"
+    lines[3] = json.dumps(bad).encode()
+    items[chunks[2]] = (name, b"\n".join(lines) + b"\n")
+    write_members(out, items, fix_manifest=True)
+    return items, chunks, name
+
+
 def test_a_load_brings_everything_and_a_second_load_writes_nothing(
     bare_store: GraphStore, source: GraphStore, archive: Path
 ) -> None:
@@ -391,15 +410,7 @@ def test_an_entity_of_an_unknown_user_is_refused(archive: Path, tmp_path: Path) 
 def test_a_measurement_the_store_refuses_stops_the_load_at_its_batch(
     archive: Path, source: GraphStore, tmp_path: Path
 ) -> None:
-    items = members(archive)
-    chunks = measurement_chunks(items)
-    name, data = items[chunks[2]]
-    lines = data.splitlines()
-    bad = json.loads(lines[3])
-    bad["estimates"][0]["property"] = "no such property"
-    lines[3] = json.dumps(bad).encode()
-    items[chunks[2]] = (name, b"\n".join(lines) + b"\n")
-    write_members(tmp_path / "bad.tar", items, fix_manifest=True)
+    items, chunks, name = with_refused_measurement(archive, tmp_path / "bad.tar")
     target = open_store(f"sqlite:///{tmp_path}/t.db", str(tmp_path / "files"))
     try:
         target.setup()

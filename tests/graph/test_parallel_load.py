@@ -21,7 +21,7 @@ from ipalm.graph.loading import parallel_possible
 from ipalm.graph.portable import Loader, LoadError, logical_digest
 from ipalm.graph.registry import open_store
 from ipalm.graph.store import GraphStore, UploadItem
-from tests.graph.test_archive import measurement_chunks, members, write_members
+from tests.graph.test_archive import measurement_chunks, members, with_refused_measurement
 from tests.portable_data import populate
 from tests.samples import legacy_shaped_document, sample_files
 
@@ -105,15 +105,8 @@ def test_an_object_with_a_file_is_created_by_its_first_measurement_across_worker
 def test_a_measurement_a_worker_refuses_names_its_line_and_writes_nothing_of_its_chunk(
     archive: Path, source: GraphStore, tmp_path: Path
 ) -> None:
-    items = members(archive)
-    chunks = measurement_chunks(items)
-    name, data = items[chunks[2]]
-    lines = data.splitlines()
-    bad = json.loads(lines[3])
-    bad["estimates"][0]["property"] = "no such property"
-    lines[3] = json.dumps(bad).encode()
-    items[chunks[2]] = (name, b"\n".join(lines) + b"\n")
-    write_members(tmp_path / "bad.tar", items, fix_manifest=True)
+    items, chunks, name = with_refused_measurement(archive, tmp_path / "bad.tar")
+    lines = items[chunks[2]][1].splitlines()
     target = sqlite_store(tmp_path / "target")
     try:
         with pytest.raises(LoadError, match=f"{name} line 4 \\(upload '[^']+'\\): .*property"):
