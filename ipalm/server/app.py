@@ -329,9 +329,12 @@ class IpalmGraphQL(GraphQL[Context, None]):
             if time.monotonic() - started > limit:
                 raise TimeoutError  # finished between two checks of the clock, but too late
             result = task.result()
-            if context.samples.used >= _ENCODE_IN_WORKER:
-                # (walking a response costs about a third of a page of 50 that has no series)
-                result.data = _encoded_series(result.data)
+            if result.data is not None:
+                if context.samples.used >= _ENCODE_IN_WORKER:
+                    result.data = _encoded_series(result.data)
+                # Encoded (and freed) by the thread that made it, while its objects are still
+                # in that CPU's cache: the event loop then only copies the bytes.
+                result.data = orjson.Fragment(orjson.dumps(result.data))  # type: ignore[assignment]
             return result
 
         try:

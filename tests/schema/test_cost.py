@@ -13,6 +13,7 @@ from ipalm.graph.store import GraphStore, UploadItem
 from ipalm.schema import cost
 from ipalm.schema.schema import build_schema
 from tests.api_client import Api
+from tests.samples import legacy_shaped_document, sample_files
 from tests.schema.test_api import make_api
 
 PROBE = "{categories{instances(first:500){edges{node{measurements(first:500){totalCount}}}}}}"
@@ -144,3 +145,54 @@ def test_a_response_over_the_byte_limit_is_replaced_by_an_error(bare_store: Grap
         (error,) = body["errors"]
         assert error["extensions"] == {"code": "RESPONSE_TOO_LARGE", "limit": 2_000}
         assert api.gql("{ __typename }")["__typename"] == "Query"
+
+
+OFF_LOOP_PAGE = """query($first: Int, $after: String) { measurements(first: $first, after: $after) {
+  pageInfo { hasNextPage endCursor }
+  edges { cursor node { id uploadId created objectInstance { id commonName }
+    setup { elements { name type } }
+    estimates { __typename property { name }
+      ... on CategoricalEstimate { probabilities { label p } }
+      ... on ContinuousEstimate { elements { name mean std unit } } } } } } }"""
+
+
+def fill_legacy(store: GraphStore, count: int) -> None:
+    store.create_user("lab", "lab@example.org", "Lab")
+    docs = [legacy_shaped_document(i, object_count=20, seed=3) for i in range(count)]
+    store.write_measurements([UploadItem(d, sample_files(d)) for d in docs], "lab")
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
+def test_a_costly_page_answers_what_cheap_pages_answer(bare_store: GraphStore) -> None:
+    # the costly page runs on a background loop, which encodes its data there; the cheap
+    # pages run on the event loop and are encoded there
+    assert estimate(OFF_LOOP_PAGE, {"first": 40}) > cost.INLINE_MAX
+    assert estimate(OFF_LOOP_PAGE, {"first": 2}) <= cost.INLINE_MAX
+    fill_legacy(bare_store, 40)
+    for api in make_api(bare_store, response_cache_bytes=0):
+        whole = api.gql(OFF_LOOP_PAGE, {"first": 40})["measurements"]
+        edges: list[dict[str, Any]] = []
+        after = None
+        while True:
+            page = api.gql(OFF_LOOP_PAGE, {"first": 2, "after": after})["measurements"]
+            edges += page["edges"]
+            if not page["pageInfo"]["hasNextPage"]:
+                break
+            after = page["pageInfo"]["endCursor"]
+        assert len(whole["edges"]) == 40
+        assert whole["edges"] == edges
+        assert any(e["node"]["estimates"] for e in edges)
+
+
+@pytest.mark.parametrize("bare_store", ["sqlite"], indirect=True)
+def test_a_costly_response_over_the_byte_limit_is_replaced_by_an_error(
+    bare_store: GraphStore,
+) -> None:
+    fill_legacy(bare_store, 60)
+    for api in make_api(bare_store, max_response_bytes=20_000, response_cache_bytes=0):
+        status, body = api.post(OFF_LOOP_PAGE, {"first": 60})
+        assert status == 200 and "data" not in body
+        (error,) = body["errors"]
+        assert error["extensions"] == {"code": "RESPONSE_TOO_LARGE", "limit": 20_000}
+        small = api.gql(OFF_LOOP_PAGE, {"first": 1})
+        assert len(small["measurements"]["edges"]) == 1
