@@ -30,13 +30,14 @@ from ipalm.graph.neo4j.rows import (
     LOOKUP,
     MEASUREMENT_PARTS,
     PAGE_RETURN,
+    PAGE_SETUPS,
     READ_MEASUREMENTS,
     READ_MEASUREMENTS_WITHOUT_SERIES,
     Evidence,
     file_param,
     file_record,
     measurement_map,
-    measurement_record,
+    measurement_records,
     page_info,
 )
 from ipalm.graph.neo4j.statistics import (
@@ -420,18 +421,18 @@ class Neo4jMeasurements(Neo4jConnection):
         unique = list(dict.fromkeys(ids))
         if not unique:
             return []
-        rows = self._query(
+        (row,) = self._query(
             READ_MEASUREMENTS if series else READ_MEASUREMENTS_WITHOUT_SERIES, ids=unique
         )
-        records = {r["r"]["m"]["id"]: measurement_record(r["r"]) for r in rows}
+        records = measurement_records(row["rows"], row["setups"])
         return [records.get(i) for i in ids]
 
     def _get_measurements(
         self, tx: ManagedTransaction, ids: Sequence[str]
     ) -> list[MeasurementRecord | None]:
         """``get_measurements`` inside ``tx``."""
-        rows = self._run(tx, READ_MEASUREMENTS, ids=list(dict.fromkeys(ids)))
-        records = {r["r"]["m"]["id"]: measurement_record(r["r"]) for r in rows}
+        (row,) = self._run(tx, READ_MEASUREMENTS, ids=list(dict.fromkeys(ids)))
+        records = measurement_records(row["rows"], row["setups"])
         return [records.get(i) for i in ids]
 
     def _list_measurements(
@@ -464,10 +465,12 @@ class Neo4jMeasurements(Neo4jConnection):
             + " RETURN collect("
             + measurement_map(series)
             + ") AS rows }"
-            + PAGE_RETURN,
+            + PAGE_SETUPS
+            + PAGE_RETURN
+            + ", setups",
             **params,
         )
-        found = {r["m"]["id"]: measurement_record(r) for r in row["rows"]}
+        found = measurement_records(row["rows"], row["setups"])
         items = (found.get(i) for i in row["ids"])
         return Page(tuple(x for x in items if x is not None), *page_info(row))
 

@@ -27,11 +27,12 @@ from ipalm.graph.neo4j.rows import (
     OBJECT_RETURN,
     PAGE_RETURN,
     READ_SETUPS,
+    SETUP,
     file_param,
     filled,
     object_record,
     page_info,
-    setup_record,
+    setup_records,
 )
 from ipalm.graph.normalize import (
     MeasurementPlan,
@@ -195,18 +196,20 @@ class Neo4jObjects(Neo4jConnection):
     def get_setups(self, ids: Sequence[str]) -> list[SetupRecord | None]:
         """Setups by id with their elements, in the order asked (None where unknown)."""
         rows = self._query(READ_SETUPS, ids=list(dict.fromkeys(ids)))
-        found = {r["id"]: setup_record(r["id"], r["elements"], r["created"]) for r in rows}
+        found = setup_records([r["s"] for r in rows])
         return [found.get(i) for i in ids]
 
     def _list_setups(self, first: int, after: str | None) -> Page[SetupRecord]:
         query, params = self._keyset("MATCH (s:Setup)", "s", [], {}, first, after)
         (row,) = self._query(
-            query + " CALL (page) { UNWIND page AS s RETURN collect({id: s.id,"
-            " created: s.created, elements: COLLECT { MATCH (s)-[:HAS]->(e:SetupElement)"
-            " RETURN e {.*} }}) AS rows }" + PAGE_RETURN,
+            query
+            + " CALL (page) { UNWIND page AS s RETURN collect("
+            + SETUP
+            + ") AS rows }"
+            + PAGE_RETURN,
             **params,
         )
-        found = {r["id"]: setup_record(r["id"], r["elements"], r["created"]) for r in row["rows"]}
+        found = setup_records(row["rows"])
         return Page(tuple(found[i] for i in row["ids"]), *page_info(row))
 
     def _objects_for(

@@ -103,11 +103,20 @@ def setup_record(
     )
 
 
-READ_SETUPS = (
-    "UNWIND $ids AS i MATCH (s:Setup {id: i})"
-    " RETURN s.id AS id, s.created AS created,"
-    " COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} } AS elements"
+#: A Setup ``s`` as one map (its id, creation time and elements' properties): read by
+#: ``setup_records``.
+SETUP = (
+    "{id: s.id, created: s.created,"
+    " elements: COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} }}"
 )
+
+#: Setups by id (``$ids``): a row per setup found, its ``SETUP`` map as ``s``.
+READ_SETUPS = "UNWIND $ids AS i MATCH (s:Setup {id: i}) RETURN " + SETUP + " AS s"
+
+
+def setup_records(setups: Sequence[Mapping[str, Any]]) -> dict[str, SetupRecord]:
+    """The setups of ``SETUP`` maps, by id."""
+    return {s["id"]: setup_record(s["id"], s["elements"], s["created"]) for s in setups}
 
 
 #: Binds ``o`` to each instance of ``$category`` or of a category below it, once: from the
@@ -308,13 +317,13 @@ MEASUREMENT_PARTS = (
 )
 
 
-#: A measurement with all its parts as one map (after ``MEASUREMENT_PARTS``): read by
-#: ``measurement_record``.
+#: A measurement with all its parts but its setup's elements as one map (after
+#: ``MEASUREMENT_PARTS``): read by ``measurement_record``. The setups are read once per query
+#: (``SETUP``), not once per measurement: a page's measurements mostly share a few.
 MEASUREMENT = (
     "{m: m {.*}, owner: u.username, o: o {.*}, category: c.name, oowner: ou.username,"
-    " ofile: ofile {.*}, setup_id: s.id, setup_created: s.created, image: img {.*},"
+    " ofile: ofile {.*}, setup_id: s.id, image: img {.*},"
     " grasp: g {.*},"
-    " elements: COLLECT { MATCH (s)-[:HAS]->(e:SetupElement) RETURN e {.*} },"
     " outputs: COLLECT { MATCH (m)-[:HAS_OUTPUT]->(so:SensorOutput)-[:FROM]->(e:SetupElement)"
     "   OPTIONAL MATCH (so)-[:STORED_IN]->(f:File)"
     "   RETURN {so: so {.*}, eid: e.id, ename: e.name, file: f {.*},"
@@ -341,12 +350,25 @@ def measurement_map(series: bool) -> str:
     return MEASUREMENT if series else MEASUREMENT_WITHOUT_SERIES
 
 
+#: Measurements by id (``$ids``): one row of ``rows`` (``MEASUREMENT`` maps) and ``setups``
+#: (the ``SETUP`` maps of their setups).
 READ_MEASUREMENTS = (
     "UNWIND $ids AS mid MATCH (m:Measurement {id: mid})"
     + MEASUREMENT_PARTS
-    + " RETURN "
+    + " WITH collect("
     + MEASUREMENT
-    + " AS r"
+    + ") AS rows, collect(DISTINCT s) AS used"
+    + " CALL (used) { UNWIND used AS s RETURN collect("
+    + SETUP
+    + ") AS setups }"
+    + " RETURN rows, setups"
+)
+
+#: Continues a page query that has bound ``page`` (its Measurement nodes) with ``setups``,
+#: the ``SETUP`` maps of their setups.
+PAGE_SETUPS = (
+    " CALL (page) { UNWIND page AS m MATCH (m)-[:ON]->(s:Setup) WITH DISTINCT s"
+    " RETURN collect(" + SETUP + ") AS setups }"
 )
 
 #: ``READ_MEASUREMENTS`` without the samples of the series.
@@ -402,8 +424,16 @@ def estimate_record(r: Mapping[str, Any], measurement_id: str) -> EstimateRecord
     )
 
 
-def measurement_record(r: Mapping[str, Any]) -> MeasurementRecord:
-    """The record of a ``MEASUREMENT`` map."""
+def measurement_records(
+    rows: Sequence[Mapping[str, Any]], setups: Sequence[Mapping[str, Any]]
+) -> dict[str, MeasurementRecord]:
+    """The records of ``MEASUREMENT`` maps with the ``SETUP`` maps of their setups, by id."""
+    by_id = setup_records(setups)
+    return {r["m"]["id"]: measurement_record(r, by_id[r["setup_id"]]) for r in rows}
+
+
+def measurement_record(r: Mapping[str, Any], setup: SetupRecord) -> MeasurementRecord:
+    """The record of a ``MEASUREMENT`` map, whose setup is ``setup``."""
     m = r["m"]
     mid = m["id"]
     g = r["grasp"]
@@ -416,7 +446,7 @@ def measurement_record(r: Mapping[str, Any]) -> MeasurementRecord:
         measured_at=read_stored_time(m.get("measured_at"), f"measurement {m['id']}"),
         owner=r["owner"],
         object_instance=object_record(r["o"], r["category"], r["ofile"], r["oowner"]),
-        setup=setup_record(r["setup_id"], r["elements"], r["setup_created"]),
+        setup=setup,
         sensor_outputs=tuple(output_record(o) for o in outputs),
         estimates=tuple(estimate_record(e, mid) for e in estimates),
         grasp=GraspRecord(
