@@ -19,6 +19,7 @@ so a sample is never counted twice.
 from __future__ import annotations
 
 import inspect
+import keyword
 import math
 import operator
 import threading
@@ -77,20 +78,69 @@ _CURRENT_INFO: ContextVar[_ResolverInfo] = ContextVar("ipalm_fastpath_info")
 
 
 class _ObjectPlan:
-    """How to complete one object type under one selection: its fields, in response order."""
+    """How to complete one object type under one selection: its fields, in response order.
 
-    __slots__ = ("fields", "is_type_of")
+    ``finish`` turns the fields into ``complete``, one generated function that reads every
+    field and builds the response object without a loop or a call per plain leaf (a page of
+    50 measurements completes about 3,400 fields; a call per field was most of their cost).
+    """
+
+    __slots__ = ("complete", "fields", "is_type_of")
 
     def __init__(self, type_: GraphQLObjectType) -> None:
         self.is_type_of = type_.is_type_of
-        self.fields: list[tuple[str, Getter, Completer]] = []
+        self.fields: list[_FieldPlan] = []
+        self.complete: Callable[[Any], dict[str, Any]] = self._unfinished
 
-    def complete(self, source: Any) -> dict[str, Any]:
-        """The response object of ``source``; _Fallback (or any error) to give up."""
-        # strawberry's is_type_of reads only the object, never the resolve info
-        if self.is_type_of is not None and not self.is_type_of(source, None):  # type: ignore[arg-type]
-            raise _Fallback
-        return {key: complete(get(source)) for key, get, complete in self.fields}
+    def _unfinished(self, source: Any) -> dict[str, Any]:
+        raise RuntimeError("the plan is used before finish()")
+
+    def finish(self) -> None:
+        """Generate ``complete``: the response object of a source, raising _Fallback (or any
+        error) to give up, evaluating the fields in order as graphql-core would."""
+        # Only names made here and the schema's Python attribute names (identifiers, checked
+        # by _FieldPlan) go into the code; response keys and callables are bound as values.
+        env: dict[str, Any] = {"_Fallback": _Fallback, "is_type_of": self.is_type_of}
+        lines = ["def complete(source):"]
+        if self.is_type_of is not None:
+            # strawberry's is_type_of reads only the object, never the resolve info
+            lines.append("    if not is_type_of(source, None): raise _Fallback")
+        for i, field in enumerate(self.fields):
+            env[f"k{i}"], env[f"g{i}"], env[f"c{i}"] = field.key, field.get, field.complete
+            read = f"source.{field.attribute}" if field.attribute else f"g{i}(source)"
+            if field.complete is _identity:
+                lines.append(f"    v{i} = {read}")
+            elif field.exact is not None:
+                env[f"t{i}"] = field.exact
+                lines.append(f"    v{i} = {read}")
+                lines.append(f"    if type(v{i}) is not t{i}: v{i} = c{i}(v{i})")
+            else:
+                lines.append(f"    v{i} = c{i}({read})")
+        lines.append(
+            "    return {" + ", ".join(f"k{i}: v{i}" for i in range(len(self.fields))) + "}"
+        )
+        exec("\n".join(lines), env)
+        self.complete = env["complete"]
+
+
+class _FieldPlan:
+    """One field of an object plan: its response key, how to read it from the source (an
+    attribute name, or a getter) and to complete its value; ``exact``: the Python type a
+    value passes unchanged as (String, ID, Boolean), checked inline."""
+
+    __slots__ = ("attribute", "complete", "exact", "get", "key")
+
+    def __init__(
+        self,
+        key: str,
+        get: Getter,
+        complete: Completer,
+        attribute: str | None = None,
+        exact: type | None = None,
+    ) -> None:
+        self.key, self.get, self.complete, self.exact = key, get, complete, exact
+        usable = attribute is not None and attribute.isidentifier()
+        self.attribute = attribute if usable and not keyword.iskeyword(attribute or "") else None
 
 
 def _leaf_completer(type_: GraphQLLeafType, nullable: bool) -> Completer:
@@ -128,6 +178,16 @@ _EXACT: dict[str, tuple[type, Callable[[Any], bool]]] = {
     "Float": (float, math.isfinite),
     "Int": (int, lambda v: -(2**31) <= v < 2**31),
 }
+
+
+def _exact_type(type_: GraphQLOutputType) -> type | None:
+    """The Python type whose values a field of ``type_`` returns unchanged, when its check is
+    the type alone (String, ID and Boolean, nullable or not); else None."""
+    named = type_.of_type if is_non_null_type(type_) else type_
+    if not is_leaf_type(named) or named is not specified_scalar_types.get(named.name):
+        return None
+    exact = _EXACT.get(named.name)
+    return exact[0] if exact is not None and exact[1] is _always else None
 
 
 def _typename(name: str) -> Getter:
@@ -253,24 +313,29 @@ class FastExecutionContext(StrawberryGraphQLCoreExecutionContext):
             node = details[0].node
             name = node.name.value
             if name == "__typename":
-                plan.fields.append((response_key, _typename(type_.name), _identity))
+                plan.fields.append(_FieldPlan(response_key, _typename(type_.name), _identity))
                 continue
             field_def = type_.fields.get(name)
             if field_def is None or node.arguments or any(d.node.arguments for d in details):
                 raise _Fallback
-            getter = self._getter(field_def)
-            plan.fields.append((response_key, getter, self._completer(field_def.type, details)))
+            getter, attribute = self._getter(field_def)
+            complete = self._completer(field_def.type, details)
+            plan.fields.append(
+                _FieldPlan(response_key, getter, complete, attribute, _exact_type(field_def.type))
+            )
+        plan.finish()
         return plan
 
-    def _getter(self, field_def: GraphQLField) -> Getter:
-        """How to read the field's value from its parent, as strawberry would."""
+    def _getter(self, field_def: GraphQLField) -> tuple[Getter, str | None]:
+        """How to read the field's value from its parent, as strawberry would, and the
+        attribute it reads (None when a resolver computes it)."""
         field = (field_def.extensions or {}).get(GraphQLCoreConverter.DEFINITION_BACKREF)
         if not isinstance(field, StrawberryField) or field.extensions or field_def.args:
             raise _Fallback
         if field.base_resolver is None:
             if field.default_resolver is not getattr:
                 raise _Fallback
-            return operator.attrgetter(field.python_name)
+            return operator.attrgetter(field.python_name), field.python_name
         resolver = field.base_resolver
         if (
             resolver.is_async
@@ -283,12 +348,12 @@ class FastExecutionContext(StrawberryGraphQLCoreExecutionContext):
         if not callable(func):
             raise _Fallback
         if resolver.info_parameter is None:
-            return func
+            return func, None
         name = resolver.info_parameter.name
         current = _CURRENT_INFO.get
         if list(inspect.signature(func).parameters)[1:2] == [name]:
-            return lambda source: func(source, current())
-        return lambda source: func(source, **{name: current()})
+            return (lambda source: func(source, current())), None
+        return (lambda source: func(source, **{name: current()})), None
 
     def _completer(
         self, type_: GraphQLOutputType, details: FieldDetailsList, nullable: bool = True
