@@ -80,24 +80,20 @@ _CURRENT_INFO: ContextVar[_ResolverInfo] = ContextVar("ipalm_fastpath_info")
 class _ObjectPlan:
     """How to complete one object type under one selection: its fields, in response order.
 
-    ``finish`` turns the fields into ``complete``, one generated function that reads every
-    field and builds the response object without a loop or a call per plain leaf (a page of
-    50 measurements completes about 3,400 fields; a call per field was most of their cost).
+    ``complete`` is one function generated from the fields: it reads every field and builds
+    the response object without a loop or a call per plain leaf (a page of 50 measurements
+    completes about 3,400 fields; a call per field was most of their cost). It returns the
+    response object of a source, raising _Fallback (or any error) to give up, and evaluates
+    the fields in order as graphql-core would.
     """
 
-    __slots__ = ("complete", "fields", "is_type_of")
+    __slots__ = ("complete", "is_type_of")
 
-    def __init__(self, type_: GraphQLObjectType) -> None:
+    def __init__(self, type_: GraphQLObjectType, fields: list[_FieldPlan]) -> None:
         self.is_type_of = type_.is_type_of
-        self.fields: list[_FieldPlan] = []
-        self.complete: Callable[[Any], dict[str, Any]] = self._unfinished
+        self.complete: Callable[[Any], dict[str, Any]] = self._generate(fields)
 
-    def _unfinished(self, source: Any) -> dict[str, Any]:
-        raise RuntimeError("the plan is used before finish()")
-
-    def finish(self) -> None:
-        """Generate ``complete``: the response object of a source, raising _Fallback (or any
-        error) to give up, evaluating the fields in order as graphql-core would."""
+    def _generate(self, fields: list[_FieldPlan]) -> Callable[[Any], dict[str, Any]]:
         # Only names made here and the schema's Python attribute names (identifiers, checked
         # by _FieldPlan) go into the code; response keys and callables are bound as values.
         env: dict[str, Any] = {"_Fallback": _Fallback, "is_type_of": self.is_type_of}
@@ -105,7 +101,7 @@ class _ObjectPlan:
         if self.is_type_of is not None:
             # strawberry's is_type_of reads only the object, never the resolve info
             lines.append("    if not is_type_of(source, None): raise _Fallback")
-        for i, field in enumerate(self.fields):
+        for i, field in enumerate(fields):
             env[f"k{i}"], env[f"g{i}"], env[f"c{i}"] = field.key, field.get, field.complete
             read = f"source.{field.attribute}" if field.attribute else f"g{i}(source)"
             if field.complete is _identity:
@@ -116,11 +112,10 @@ class _ObjectPlan:
                 lines.append(f"    if type(v{i}) is not t{i}: v{i} = c{i}(v{i})")
             else:
                 lines.append(f"    v{i} = c{i}({read})")
-        lines.append(
-            "    return {" + ", ".join(f"k{i}: v{i}" for i in range(len(self.fields))) + "}"
-        )
+        lines.append("    return {" + ", ".join(f"k{i}: v{i}" for i in range(len(fields))) + "}")
         exec("\n".join(lines), env)
-        self.complete = env["complete"]
+        complete: Callable[[Any], dict[str, Any]] = env["complete"]
+        return complete
 
 
 class _FieldPlan:
@@ -147,7 +142,7 @@ def _leaf_completer(type_: GraphQLLeafType, nullable: bool) -> Completer:
     """Completion of a scalar or enum value: the built-in scalars' plain values pass as they
     are (what their coercion would return), the rest go through the type's coercion."""
     coerce = type_.coerce_output_value
-    exact = _EXACT.get(type_.name) if type_ is specified_scalar_types.get(type_.name) else None
+    exact = _exact_entry(type_)
 
     def leaf(value: Any) -> Any:
         if exact is not None and type(value) is exact[0] and exact[1](value):
@@ -180,13 +175,16 @@ _EXACT: dict[str, tuple[type, Callable[[Any], bool]]] = {
 }
 
 
+def _exact_entry(type_: GraphQLLeafType) -> tuple[type, Callable[[Any], bool]] | None:
+    """The ``_EXACT`` entry of a built-in scalar (None for any other leaf type)."""
+    return _EXACT.get(type_.name) if type_ is specified_scalar_types.get(type_.name) else None
+
+
 def _exact_type(type_: GraphQLOutputType) -> type | None:
     """The Python type whose values a field of ``type_`` returns unchanged, when its check is
     the type alone (String, ID and Boolean, nullable or not); else None."""
     named = type_.of_type if is_non_null_type(type_) else type_
-    if not is_leaf_type(named) or named is not specified_scalar_types.get(named.name):
-        return None
-    exact = _EXACT.get(named.name)
+    exact = _exact_entry(named) if is_leaf_type(named) else None
     return exact[0] if exact is not None and exact[1] is _always else None
 
 
@@ -308,23 +306,22 @@ class FastExecutionContext(StrawberryGraphQLCoreExecutionContext):
         grouped, new_defer_usages, _ = self.collect_subfields(type_, field_details_list)
         if new_defer_usages:
             raise _Fallback
-        plan = _ObjectPlan(type_)
+        fields: list[_FieldPlan] = []
         for response_key, details in grouped.items():
             node = details[0].node
             name = node.name.value
             if name == "__typename":
-                plan.fields.append(_FieldPlan(response_key, _typename(type_.name), _identity))
+                fields.append(_FieldPlan(response_key, _typename(type_.name), _identity))
                 continue
             field_def = type_.fields.get(name)
             if field_def is None or node.arguments or any(d.node.arguments for d in details):
                 raise _Fallback
             getter, attribute = self._getter(field_def)
             complete = self._completer(field_def.type, details)
-            plan.fields.append(
+            fields.append(
                 _FieldPlan(response_key, getter, complete, attribute, _exact_type(field_def.type))
             )
-        plan.finish()
-        return plan
+        return _ObjectPlan(type_, fields)
 
     def _getter(self, field_def: GraphQLField) -> tuple[Getter, str | None]:
         """How to read the field's value from its parent, as strawberry would, and the

@@ -452,7 +452,7 @@ _SAMPLES_PER_STEP = 100_000
 
 def _encoded_series(value: Any) -> Any:
     """``value`` with every long series (a tuple of numbers) already encoded as JSON
-    (``orjson.Fragment``), so that encoding the response on the event loop only copies it."""
+    (``orjson.Fragment``, in steps), so that encoding the whole response only copies it."""
     if isinstance(value, dict):
         return {k: _encoded_series(v) for k, v in value.items()}
     if isinstance(value, list):
